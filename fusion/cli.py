@@ -1,0 +1,58 @@
+"""The ``fusion`` command: one subcommand per job, each with ``--help``."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+from fusion.errors import InputError
+
+
+def _cmd_navigate(args):
+    from fusion.pipeline import navigate
+    navigate(args.config, args.out, quiet=args.quiet)
+
+
+def _cmd_simulate(args):
+    from fusion.simulate import write_dataset
+    write_dataset(args.out, profile=args.profile, grade=args.grade, seed=args.seed,
+                  duration=args.duration)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    n = sub.add_parser("navigate", help="free-inertial navigation from a config's initial state",
+                       description="Integrate the IMU (strapdown mechanization, memo figs 5/7/9) from the "
+                                   "config's initial state over its time window; write a .nav trajectory.")
+    n.add_argument("config", help="KF-GINS-style YAML config")
+    n.add_argument("--out", required=True, help="output .nav file (11 columns, degrees)")
+    n.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    n.set_defaults(func=_cmd_navigate)
+
+    s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
+                       description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "
+                                   "IMU increments with the chosen grade's errors, GNSS; i2Nav formats + config.")
+    s.add_argument("--profile", choices=["flight", "car"], default="flight")
+    s.add_argument("--grade", choices=["navigation", "tactical", "industrial", "consumer", "perfect"],
+                   default="tactical")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=_cmd_simulate)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except InputError as e:
+        print(f"fusion: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

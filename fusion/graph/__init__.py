@@ -1,0 +1,1 @@
+"""GTSAM factor graph on the rotating Earth: preintegration, factors, smoothers."""

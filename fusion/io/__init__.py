@@ -1,0 +1,1 @@
+"""Readers and writers, one module per format. Estimators know nothing of files."""
