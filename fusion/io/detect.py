@@ -1,0 +1,169 @@
+"""One entry point for recorded logs: :func:`read_log` detects the format and returns a
+:class:`~fusion.types.Flight`.
+
+* ``ulog``: ``.ulg`` suffix or the ``ULog`` magic bytes -> :func:`fusion.io.ulog.read_ulog`
+* ``dataflash_mat``: ``.mat`` suffix or a ``MATLAB 5.0 MAT-file`` header ->
+  :func:`fusion.io.dataflash_mat.read_dataflash_mat`
+* ``inertialnav``: a zip archive or a folder holding ``IMU.txt`` ->
+  :func:`fusion.io.inertialnav.read_inertialnav`
+* ``comma2k19``: a folder with ``processed_log/`` (or a ``segment/`` holding one) ->
+  :func:`fusion.io.comma2k19.read_comma2k19`
+* ``kitti_gtsam``: one of the ``Kitti*.txt`` files or a folder holding them ->
+  :func:`fusion.io.kitti_gtsam.read_kitti_gtsam`
+* ``kfgins``: a ``.yaml``/``.yml`` KF-GINS config (or a folder with exactly one): the config
+  (:func:`fusion.io.kfgins_yaml.load_config`), its IMU and GNSS files (:mod:`fusion.io.i2nav`)
+* ``i2nav_imu``: a text file of 7 or 8 numbers a line whose angle increments are < 0.5 rad ->
+  :func:`fusion.io.i2nav.read_imu`
+
+Keyword arguments of :func:`read_log` go to the reader (e.g. ``ref_position="gnss"``,
+``gps_time=False``; for ``i2nav_imu`` also ``gnss=`` a GNSS file and ``truth=`` a ``.nav`` file).
+"""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from fusion.errors import InputError
+
+FORMATS = ("ulog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu")
+_KITTI_FILES = ("kittiequivbiasedimu.txt", "kittigps_converted.txt", "kittiequivbiasedimu_metadata.txt")
+
+
+def _zip_has_imu(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return any(n.rsplit("/", 1)[-1].lower() == "imu.txt" for n in z.namelist())
+    except zipfile.BadZipFile:
+        return False
+
+
+def _sniff_text(path: Path):
+    """Field count and first fields of the first data line of a text file, or None."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+    except OSError:
+        return None
+    if b"\x00" in head:
+        return None
+    for raw in head.decode("utf-8", "replace").splitlines():
+        s = raw.split("#", 1)[0].strip()
+        if not s or s[0] == "%":
+            continue
+        try:
+            return [float(x) for x in s.replace(",", " ").split()]
+        except ValueError:
+            return None
+    return None
+
+
+def detect_format(path) -> str:
+    """The format name (one of :data:`FORMATS`) of a log file or folder; InputError if unknown."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError("no such file or folder", path)
+    if p.is_dir():
+        names = {c.name.lower(): c for c in p.iterdir()}
+        if "imu.txt" in names:
+            return "inertialnav"
+        if (p / "processed_log").is_dir() or (p / "segment" / "processed_log").is_dir():
+            return "comma2k19"
+        if "kittiequivbiasedimu.txt" in names:
+            return "kitti_gtsam"
+        yamls = [c for c in p.iterdir() if c.suffix.lower() in (".yaml", ".yml")]
+        if len(yamls) == 1:
+            return "kfgins"
+        raise InputError("unknown log folder: expected IMU.txt (InertialNav), processed_log/ (comma2k19), "
+                         "KittiEquivBiasedImu.txt (KITTI) or one KF-GINS .yaml config", path)
+    suffix = p.suffix.lower()
+    with open(p, "rb") as fh:
+        head = fh.read(128)
+    if suffix == ".ulg" or head.startswith(b"ULog"):
+        return "ulog"
+    if suffix == ".mat" or head.startswith(b"MATLAB"):
+        return "dataflash_mat"
+    if zipfile.is_zipfile(p):
+        if _zip_has_imu(p):
+            return "inertialnav"
+        raise InputError("zip archive without IMU.txt: not an InertialNav log", path)
+    if p.name.lower() in _KITTI_FILES:
+        return "kitti_gtsam"
+    if suffix in (".yaml", ".yml"):
+        return "kfgins"
+    fields = _sniff_text(p)
+    if fields is not None:
+        n = len(fields)
+        if n in (7, 8) and all(abs(x) < 0.5 for x in fields[1:4]):      # angle increments [rad]
+            return "i2nav_imu"
+        if n in (7, 13):
+            raise InputError("this looks like an i2Nav GNSS file; give the IMU file or the KF-GINS config", path)
+        if n == 11:
+            raise InputError("this looks like a .nav trajectory; give the IMU file or the KF-GINS config", path)
+    raise InputError("unknown log format (expected .ulg, .mat, an InertialNav zip/folder, a comma2k19 "
+                     "segment, the KITTI files, a KF-GINS config or an i2Nav IMU file)", path)
+
+
+def _read_kfgins(path, **kw):
+    from fusion.io.i2nav import read_gnss, read_imu
+    from fusion.io.kfgins_yaml import load_config
+    from fusion.io._logutil import gnss_meta, imu_meta
+    from fusion.types import Flight
+    p = Path(path)
+    if p.is_dir():
+        p = next(c for c in p.iterdir() if c.suffix.lower() in (".yaml", ".yml"))
+    cfg = load_config(p)
+    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
+    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    missing = ["reference"] + ([] if gnss is not None else ["GNSS"])
+    meta = {"format": "kfgins", "source": str(p), "config": cfg, "antlever": np.asarray(cfg.antlever, float),
+            "time_system": "GPS seconds of week", "missing": missing, **imu_meta(imu)}
+    if gnss is not None:
+        meta.update(gnss_meta(gnss.t))
+        if gnss.vel_n is None:
+            missing.append("GNSS velocity")
+    return Flight(imu=imu, gnss=gnss, truth=None, meta=meta)
+
+
+def _read_i2nav_imu(path, gnss=None, truth=None, columns=None, rate=None):
+    from fusion.io.i2nav import read_gnss, read_imu, read_nav
+    from fusion.io._logutil import gnss_meta, imu_meta
+    from fusion.types import Flight
+    imu = read_imu(path, columns=columns, rate=rate)
+    g = read_gnss(gnss) if gnss is not None else None
+    tr = read_nav(truth) if truth is not None else None
+    missing = ([] if g is not None else ["GNSS"]) + ([] if tr is not None else ["reference"])
+    meta = {"format": "i2nav_imu", "source": str(path), "time_system": "GPS seconds of week",
+            "antlever": np.zeros(3), "missing": missing, **imu_meta(imu)}
+    if g is not None:
+        meta.update(gnss_meta(g.t))
+    return Flight(imu=imu, gnss=g, truth=tr, meta=meta)
+
+
+def read_log(path, **kwargs):
+    """Read any supported log (see the module docstring) into a :class:`~fusion.types.Flight`.
+
+    ``Flight.meta`` always has ``format``, ``source``, ``imu_rate`` (samples per second over the
+    log), ``imu_rate_median`` (1 / median interval), ``duration`` [s] and ``missing`` (what the
+    log lacks: GNSS velocity, reference attitude, ...).
+    """
+    fmt = detect_format(path)
+    if fmt == "ulog":
+        from fusion.io.ulog import read_ulog
+        return read_ulog(path, **kwargs)
+    if fmt == "dataflash_mat":
+        from fusion.io.dataflash_mat import read_dataflash_mat
+        return read_dataflash_mat(path, **kwargs)
+    if fmt == "inertialnav":
+        from fusion.io.inertialnav import read_inertialnav
+        return read_inertialnav(path, **kwargs)
+    if fmt == "comma2k19":
+        from fusion.io.comma2k19 import read_comma2k19
+        return read_comma2k19(path, **kwargs)
+    if fmt == "kitti_gtsam":
+        from fusion.io.kitti_gtsam import read_kitti_gtsam
+        return read_kitti_gtsam(path, **kwargs)
+    if fmt == "kfgins":
+        return _read_kfgins(path, **kwargs)
+    return _read_i2nav_imu(path, **kwargs)
