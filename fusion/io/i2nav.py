@@ -1,0 +1,244 @@
+"""The i2Nav text formats of KF-GINS and OB_GINS: IMU increments, GNSS positions, ``.nav``.
+
+All three are whitespace-separated numbers, one epoch per line, times in seconds of
+the GPS week:
+
+* IMU file (7 or 8 columns): ``t  dtheta_x dtheta_y dtheta_z [rad]  dv_x dv_y dv_z [m/s]
+  [odometer speed m/s]``, body frame forward-right-down, increments over the interval
+  ending at ``t``.
+* GNSS file (7 or 13 columns): ``t  lat lon [deg]  h [m, ellipsoidal]  std_N std_E std_D [m]``
+  and optionally ``vN vE vD [m/s]  std_vN std_vE std_vD [m/s]``.
+* ``.nav`` trajectory (11 columns): ``week  t  lat lon [deg]  h [m]  vN vE vD [m/s]
+  roll pitch yaw [deg]``, yaw written in [0, 360) like KF-GINS.
+
+Readers skip blank lines and lines starting with ``#`` or ``%`` and raise
+:class:`~fusion.errors.InputError` naming the file, the 1-based line and the problem
+(non-numeric or non-finite field, wrong column count, time not increasing, an IMU gap,
+a non-positive GNSS standard deviation, no data). Writers are atomic: an error never
+leaves a half-written file nor touches an existing one.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from fusion.attitude import wrap_angle
+from fusion.errors import InputError
+from fusion.io._textparse import parse_table, write_columns
+from fusion.types import GnssData, ImuData, Trajectory
+
+SECONDS_PER_WEEK = 604800.0
+
+IMU_FMT = "%.6f" + " %.12e" * 6                    #: 7-column IMU line
+IMU_ODO_FMT = IMU_FMT + " %.6f"                    #: 8-column IMU line (odometer)
+NAV_FMT = "%d %.6f %.11f %.11f %.5f %.6f %.6f %.6f %.8f %.8f %.8f"   #: ``.nav`` line
+_GNSS_POS_FMT = "%.6f %.11f %.11f %.5f"
+
+
+# --- shared validation ----------------------------------------------------------------
+class _Problems:
+    """Collects candidate errors; the one on the earliest line wins."""
+
+    def __init__(self, path):
+        self.path = path
+        self.found = []
+
+    def add(self, line, message, priority=1):
+        self.found.append((int(line), priority, message))
+
+    def raise_first(self):
+        if self.found:
+            line, _, message = min(self.found)
+            raise InputError(message, self.path, line)
+
+
+def _table(path, allowed: tuple[int, ...], what: str):
+    """Parse ``path``; check numbers, column count, finiteness and increasing time.
+
+    Returns (values (R, C) with C the file's column count, line numbers (R,), problems).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("no such file" if not p.exists() else "not a regular file", path)
+    tab = parse_table(p, max(allowed))
+    probs = _Problems(path)
+    if tab.bad_line:
+        probs.add(tab.bad_line, f"field {tab.bad_field} is not a number: {tab.bad_text!r}", 0)
+    if len(tab) == 0:
+        probs.raise_first()
+        raise InputError(f"empty {what} file: no data lines", path)
+    lines, ncols = tab.lines, tab.ncols
+    ncol = int(ncols[0])
+    want = " or ".join(map(str, allowed))
+    if ncol not in allowed:
+        probs.add(lines[0], f"expected {want} columns in a {what} file, got {ncol}", 0)
+        ncol = max(allowed)
+    else:
+        bad = np.flatnonzero(ncols != ncol)
+        if len(bad):
+            i = bad[0]
+            probs.add(lines[i], f"expected {ncol} columns like line {lines[0]}, got {ncols[i]}", 0)
+    vals = tab.values[:, :ncol]
+    finite = np.isfinite(vals)
+    bad = np.flatnonzero(~finite.all(axis=1))
+    if len(bad):
+        i = bad[0]
+        f = int(np.argmin(finite[i]))
+        probs.add(lines[i], f"field {f + 1} is not finite ({vals[i, f]})")
+    return vals, lines, probs
+
+
+def _check_increasing(t, lines, probs, what="epoch"):
+    dt = np.diff(t)
+    bad = np.flatnonzero(~(dt > 0) & np.isfinite(dt))
+    if len(bad):
+        i = bad[0]
+        if dt[i] == 0:
+            probs.add(lines[i + 1], f"duplicate {what} {t[i + 1]:.6f} (same time as line {lines[i]})")
+        else:
+            probs.add(lines[i + 1], f"time goes backwards: {t[i + 1]:.6f} after {t[i]:.6f} on line {lines[i]}")
+    return dt
+
+
+def _check_positive(vals, cols, lines, probs, what):
+    sub = vals[:, cols]
+    bad = np.flatnonzero(~(sub > 0).all(axis=1) & np.isfinite(sub).all(axis=1))
+    if len(bad):
+        i = bad[0]
+        j = int(np.argmin(sub[i] > 0))
+        probs.add(lines[i], f"{what} must be positive, got {sub[i, j]:g} (field {cols[j] + 1})")
+
+
+def _col3(a, n, name):
+    a = np.asarray(a, float)
+    if a.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {a.shape}")
+    return a
+
+
+# --- IMU ------------------------------------------------------------------------------
+def read_imu(path, columns: Optional[int] = None, rate: Optional[float] = None, *,
+             max_gap: Optional[float] = 1.5) -> ImuData:
+    """Read an i2Nav IMU increments file.
+
+    Parameters
+    ----------
+    path : the text file (7 columns, or 8 with odometer speed).
+    columns : expected column count (KF-GINS ``imudatalen``); None accepts 7 or 8.
+    rate : nominal sample rate [Hz] (KF-GINS ``imudatarate``); None uses the median
+        interval. The file's median interval must agree with it within 10 %.
+    max_gap : an interval longer than ``max_gap`` nominal intervals is an error;
+        None accepts gaps.
+
+    Returns
+    -------
+    ImuData with ``t0 = t[0] - 1/rate``.
+    """
+    if columns is not None and columns not in (7, 8):
+        raise ValueError(f"IMU column count must be 7 or 8, got {columns}")
+    vals, lines, probs = _table(path, (columns,) if columns else (7, 8), "IMU")
+    t = vals[:, 0]
+    dt = _check_increasing(t, lines, probs, "IMU epoch")
+    probs.raise_first()
+    if len(t) < 2 and rate is None:
+        raise InputError("a single IMU sample and no rate: cannot tell its interval", path)
+    if rate is not None and not rate > 0:
+        raise ValueError(f"IMU rate must be positive, got {rate}")
+    nominal = 1.0 / rate if rate else float(np.median(dt))
+    if len(dt):
+        med = float(np.median(dt))
+        if abs(med / nominal - 1.0) > 0.1:
+            raise InputError(f"median IMU interval {med:.6g} s ({1 / med:.6g} Hz) does not match "
+                             f"the rate {rate:g} Hz", path)
+        if max_gap is not None:
+            gaps = np.flatnonzero(dt > max_gap * nominal)
+            if len(gaps):
+                i = gaps[0]
+                raise InputError(f"gap of {dt[i]:.6g} s in the IMU data after line {lines[i]} "
+                                 f"(nominal interval {nominal:.6g} s)", path, int(lines[i + 1]))
+    odo = np.ascontiguousarray(vals[:, 7]) if vals.shape[1] == 8 else None
+    return ImuData(t.copy(), np.ascontiguousarray(vals[:, 1:4]), np.ascontiguousarray(vals[:, 4:7]),
+                   odo, float(t[0] - nominal))
+
+
+def write_imu(path, imu: ImuData) -> None:
+    """Write ``imu`` as an i2Nav IMU file (8 columns when it has odometer speed)."""
+    n = len(imu.t)
+    cols = [np.asarray(imu.t, float), *_col3(imu.dtheta, n, "dtheta").T, *_col3(imu.dvel, n, "dvel").T]
+    if imu.odometer is not None:
+        cols.append(np.asarray(imu.odometer, float).reshape(n))
+    write_columns(path, cols, IMU_ODO_FMT if imu.odometer is not None else IMU_FMT)
+
+
+# --- GNSS -----------------------------------------------------------------------------
+def read_gnss(path) -> GnssData:
+    """Read an i2Nav GNSS position file (7 columns) or its velocity extension (13).
+
+    Latitude and longitude are converted to radians; every standard deviation must be
+    positive.
+    """
+    vals, lines, probs = _table(path, (7, 13), "GNSS")
+    _check_increasing(vals[:, 0], lines, probs)
+    std_cols = [4, 5, 6] + ([10, 11, 12] if vals.shape[1] == 13 else [])
+    _check_positive(vals, std_cols, lines, probs, "standard deviation")
+    probs.raise_first()
+    c = lambda a, b: np.ascontiguousarray(vals[:, a:b])  # noqa: E731
+    vel, vel_std = (c(7, 10), c(10, 13)) if vals.shape[1] == 13 else (None, None)
+    return GnssData(vals[:, 0].copy(), np.radians(vals[:, 1]), np.radians(vals[:, 2]), vals[:, 3].copy(),
+                    c(4, 7), vel, vel_std)
+
+
+def write_gnss(path, gnss: GnssData) -> None:
+    """Write ``gnss`` as an i2Nav GNSS file (13 columns when it has velocity)."""
+    n = len(gnss.t)
+    pos_std = _col3(gnss.pos_std, n, "pos_std")
+    cols = [gnss.t, np.degrees(gnss.lat), np.degrees(gnss.lon), gnss.h, *pos_std.T]
+    stds = [pos_std]
+    if gnss.vel_n is not None:
+        if gnss.vel_std is None:
+            raise ValueError("GNSS velocity needs vel_std to be written")
+        vel_std = _col3(gnss.vel_std, n, "vel_std")
+        cols += [*_col3(gnss.vel_n, n, "vel_n").T, *vel_std.T]
+        stds.append(vel_std)
+    # micrometre decimals, or exponent notation if that would round a std to (near) zero
+    std_fmt = " %.6e" * 3 if any(np.any(s < 1e-3) for s in stds) else " %.6f" * 3
+    fmt = _GNSS_POS_FMT + std_fmt + ("" if gnss.vel_n is None else " %.6f" * 3 + std_fmt)
+    write_columns(path, cols, fmt)
+
+
+# --- .nav trajectory ------------------------------------------------------------------
+def read_nav(path) -> Trajectory:
+    """Read a KF-GINS ``.nav`` trajectory (11 columns).
+
+    ``Trajectory.week`` is the first line's GPS week and ``t`` counts seconds from the
+    start of that week (so a week rollover keeps ``t`` increasing). Angles become
+    radians, yaw wrapped to (-pi, pi].
+    """
+    vals, lines, probs = _table(path, (11,), "nav")
+    week = vals[:, 0]
+    bad = np.flatnonzero((week != np.round(week)) | (week < 0))
+    if len(bad):
+        probs.add(lines[bad[0]], f"GPS week must be a non-negative integer, got {week[bad[0]]:g}")
+    week0 = int(week[0]) if np.isfinite(week[0]) else 0
+    t = vals[:, 1] + (week - week0) * SECONDS_PER_WEEK
+    _check_increasing(t, lines, probs)
+    probs.raise_first()
+    euler = np.radians(vals[:, 8:11])
+    euler[:, 2] = wrap_angle(euler[:, 2])
+    return Trajectory(t, np.radians(vals[:, 2]), np.radians(vals[:, 3]), vals[:, 4].copy(),
+                      np.ascontiguousarray(vals[:, 5:8]), euler, week=week0, meta={"source": str(path)})
+
+
+def write_nav(path, traj: Trajectory) -> None:
+    """Write ``traj`` as a KF-GINS ``.nav`` file; times past the week end roll the week over."""
+    n = len(traj.t)
+    t = np.asarray(traj.t, float)
+    dweek = np.floor(t / SECONDS_PER_WEEK)
+    euler = np.degrees(_col3(traj.euler, n, "euler"))
+    yaw = np.mod(euler[:, 2], 360.0)
+    yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
+    cols = [traj.week + dweek, t - dweek * SECONDS_PER_WEEK, np.degrees(traj.lat), np.degrees(traj.lon),
+            traj.h, *_col3(traj.vel_n, n, "vel_n").T, euler[:, 0], euler[:, 1], yaw]
+    write_columns(path, cols, NAV_FMT)
