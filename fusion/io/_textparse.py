@@ -32,6 +32,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from fusion.errors import InputError
+
 # --- double-double powers of ten, 10^k = HI[k + _P0] + LO[k + _P0] ----------------------
 _P0 = 350
 
@@ -602,10 +604,15 @@ def atomic_write(path):
 
     The data go to a temporary file in the same folder, which is fsynced and renamed
     over ``path`` (``os.replace``, atomic on POSIX and Windows). On any error the
-    temporary file is removed and an existing ``path`` is left untouched.
+    temporary file is removed and an existing ``path`` is left untouched. A missing
+    output folder is created; one that cannot be is an :class:`InputError`.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create the output folder: {e.strerror}", folder) from None
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

@@ -1,0 +1,474 @@
+"""The reference error-state Kalman filter (memo appendix A): Python front end.
+
+Closed-loop (feedback) EKF with 21 error states in ECEF (see :mod:`fusion.ekf.model`),
+driven by the numba loop of :mod:`fusion.ekf.loop`. Measurements: GNSS antenna position
+and velocity (lever arm), height, and zero-velocity / zero-angular-rate updates on
+standstills found by :func:`detect_standstill`; all with chi-square innovation gating.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+from numba import njit
+
+from fusion import earth
+from fusion.config import Config, ImuNoise
+from fusion.ekf import loop as _L
+from fusion.ekf.model import NX
+from fusion import strapdown as _sd
+from fusion.strapdown import StrapdownOutputs, StrapdownState
+from fusion.types import GnssData, ImuData, Trajectory
+
+KINDS = ("gnss_pos", "gnss_vel", "height", "zupt", "zaru")
+
+
+@dataclass
+class InitialState:
+    """Initial navigation state, sensor errors and their standard deviations (SI, rad).
+
+    ``pos_std``/``vel_std`` are NED [m, m/s], ``att_std`` roll/pitch/yaw [rad] (taken as
+    north/east/down tilt std), sensor-error std per body axis.
+    """
+    t: float
+    lat: float
+    lon: float
+    h: float
+    v_n: np.ndarray
+    euler: np.ndarray
+    pos_std: np.ndarray
+    vel_std: np.ndarray
+    att_std: np.ndarray
+    gb_std: np.ndarray
+    ab_std: np.ndarray
+    gs_std: np.ndarray
+    as_std: np.ndarray
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @classmethod
+    def from_config(cls, cfg: Config, t: Optional[float] = None) -> "InitialState":
+        """The config's initial state (``init_*``) at its ``start_time`` (or ``t``)."""
+        p = np.asarray(cfg.init_pos, float)
+        return cls(float(cfg.start_time if t is None else t), float(p[0]), float(p[1]), float(p[2]),
+                   np.asarray(cfg.init_vel, float), np.asarray(cfg.init_att, float),
+                   np.asarray(cfg.init_pos_std, float), np.asarray(cfg.init_vel_std, float),
+                   np.asarray(cfg.init_att_std, float), np.asarray(cfg.init_gyro_bias_std, float),
+                   np.asarray(cfg.init_accel_bias_std, float), np.asarray(cfg.init_gyro_scale_std, float),
+                   np.asarray(cfg.init_accel_scale_std, float), np.asarray(cfg.init_gyro_bias, float),
+                   np.asarray(cfg.init_accel_bias, float), np.asarray(cfg.init_gyro_scale, float),
+                   np.asarray(cfg.init_accel_scale, float))
+
+
+@dataclass
+class EkfOptions:
+    """Filter settings that are not part of the sensor model.
+
+    cov_dt : covariance step [s] (rounded to whole IMU samples); cov_every : IMU samples per
+        covariance step, overrides cov_dt. 0.1 s loses nothing against a per-sample
+        covariance on the i2Nav drives (KF-GINS propagates at every sample).
+    node_dt : longest time between smoother nodes [s] (nodes also at every update).
+    zupt, zaru : zero-velocity / zero-angular-rate updates on detected standstills.
+    zupt_window : standstill detector window [s]; zupt_acc_std, zupt_gyro_std: thresholds
+        on the window's specific-force and rate standard deviation (root of the summed
+        per-axis variances) [m/s^2, rad/s]; None: ``zupt_factor`` x the white-noise level
+        of the config's VRW / ARW, with floors 0.02 m/s^2 and 2e-4 rad/s.
+    zupt_vmax : a standstill is only used while the navigation speed is below this [m/s]
+        (a vibration-free vehicle at constant velocity looks static to an IMU), and
+    zupt_dvmax : while the mechanization's own velocity changed by less than this over the
+        detector window [m/s] (a vehicle setting off smoothly passes a variance test), and
+    zupt_rot_prob : while the window-mean compensated rate is the Earth rate at this chi-square
+        probability (noise: ARW over the window, gyro-bias sigma): slow rotations pass a
+        variance test too (a parked vehicle pitching moves an IMU mounted off its pivot).
+    zupt_std [m/s], zaru_std [rad/s] : measurement noise; zupt_dt : their interval [s].
+    gate_prob : chi-square gate probability (0: no gating); max_reject : after this many
+        consecutive rejections of one kind the next one is accepted (0: never).
+    gravity_model, earth_model, omega_e : the mechanization (see fusion.strapdown).
+    corrections : the strapdown algorithm level (fusion.strapdown.CORRECTIONS).
+    standstill_fej, fej_angle : at a standstill, linearize F at the standstill-mean rate and
+        specific force and hold its attitude (first-estimates Jacobian) until the nominal has
+        moved more than ``fej_angle`` [rad] from it. Without this a static alignment learns
+        heading from the jitter of its own corrections (they act like physical rotations)
+        and its heading sigma falls below the gyrocompass limit. Start a static alignment
+        from the analytic gyrocompass (:func:`fusion.alignment.gyrocompass`) so the held
+        linearization stays close.
+    """
+    cov_dt: float = 0.1
+    cov_every: Optional[int] = None
+    node_dt: float = 1.0
+    zupt: bool = True
+    zaru: bool = True
+    zupt_window: float = 1.0
+    zupt_acc_std: Optional[float] = None
+    zupt_gyro_std: Optional[float] = None
+    zupt_factor: float = 3.0
+    zupt_vmax: float = 0.5
+    zupt_dvmax: float = 0.02
+    zupt_rot_prob: float = 0.99999
+    zupt_std: float = 0.02
+    zaru_std: float = 1e-6
+    zupt_dt: float = 0.1
+    gate_prob: float = 0.99999
+    max_reject: int = 5
+    gravity_model: str = "wgs84"
+    earth_model: str = "rotating"
+    omega_e: float = earth.OMEGA_E
+    corrections: str = "savage"
+    standstill_fej: bool = True
+    fej_angle: float = 0.1745
+
+    @classmethod
+    def from_dict(cls, d: Optional[dict], **over) -> "EkfOptions":
+        o = cls(**over)
+        for k, v in (d or {}).items():
+            if not hasattr(o, k):
+                raise ValueError(f"unknown EKF option {k!r}")
+            cur = getattr(o, k)
+            setattr(o, k, type(cur)(v) if cur is not None and v is not None and not isinstance(cur, bool)
+                    else (bool(v) if isinstance(cur, bool) else v))
+        return o
+
+
+@dataclass
+class Measurements:
+    """Merged measurement epochs for the filter loop (NaN: absent).
+
+    ``pos_e`` antenna ECEF position with NED std ``pos_std``; ``vel_n`` antenna NED velocity
+    with std; ``hgt`` IMU ellipsoidal height with std.
+    """
+    t: np.ndarray
+    pos_e: np.ndarray
+    pos_std: np.ndarray
+    vel_n: np.ndarray
+    vel_std: np.ndarray
+    hgt: np.ndarray
+    hgt_std: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Measurements":
+        z3 = np.zeros((0, 3))
+        return cls(np.zeros(0), z3, z3, z3, z3, np.zeros(0), np.zeros(0))
+
+    @classmethod
+    def build(cls, gnss: Optional[GnssData] = None, heights=None, velocities=None, use_gnss_vel: bool = True,
+              tol: float = 1e-6) -> "Measurements":
+        """Merge GNSS fixes, ``heights = (t, h, std)`` and ``velocities = (t, v_n (K,3), std (K,3))``
+        (e.g. a reference navigator's velocity for transfer alignment) into one epoch list."""
+        ts = []
+        if gnss is not None and len(gnss):
+            ts.append(np.asarray(gnss.t, float))
+        if heights is not None:
+            ts.append(np.asarray(heights[0], float))
+        if velocities is not None:
+            ts.append(np.asarray(velocities[0], float))
+        if not ts:
+            return cls.empty()
+        allt = np.unique(np.round(np.concatenate(ts) / tol) * tol)
+        m = len(allt)
+        nan3 = np.full((m, 3), np.nan)
+        me = cls(allt, nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy(), np.full(m, np.nan), np.full(m, np.nan))
+
+        def idx(tt):
+            return np.clip(np.searchsorted(allt, np.round(np.asarray(tt, float) / tol) * tol - tol / 2), 0, m - 1)
+
+        if gnss is not None and len(gnss):
+            i = idx(gnss.t)
+            me.pos_e[i] = earth.geodetic_to_ecef(gnss.lat, gnss.lon, gnss.h).reshape(-1, 3)
+            me.pos_std[i] = np.asarray(gnss.pos_std, float)
+            if use_gnss_vel and gnss.vel_n is not None:
+                me.vel_n[i] = gnss.vel_n
+                me.vel_std[i] = gnss.vel_std if gnss.vel_std is not None else 0.05
+        if heights is not None:
+            i = idx(heights[0])
+            me.hgt[i] = heights[1]
+            me.hgt_std[i] = np.broadcast_to(np.asarray(heights[2], float), np.shape(heights[1]))
+        if velocities is not None:
+            i = idx(velocities[0])
+            me.vel_n[i] = velocities[1]
+            me.vel_std[i] = np.broadcast_to(np.asarray(velocities[2], float), np.shape(velocities[1]))
+        return me
+
+
+def chi2_quantile(prob: float, dof: int) -> float:
+    """Chi-square quantile for 1 to 3 degrees of freedom (bisection on the closed-form CDF;
+    keeps scipy out of the filter's imports)."""
+    if dof not in (1, 2, 3):
+        raise ValueError("dof must be 1, 2 or 3")
+    if dof == 2:
+        return -2.0 * math.log1p(-prob)
+
+    def cdf(x):
+        c = math.erf(math.sqrt(x / 2.0))
+        return c if dof == 1 else c - math.sqrt(2.0 * x / math.pi) * math.exp(-x / 2.0)
+
+    lo, hi = 0.0, 1.0
+    while cdf(hi) < prob:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < prob else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def outage_keep(t, t0: float, length: float, period: float) -> np.ndarray:
+    """OB_GINS outage semantics: False for the GNSS epochs in ``[t0 + k period, t0 + k period +
+    length)``, k = 0, 1, ... (so 1 Hz epochs T0+kP ... T0+kP+L-1 are dropped)."""
+    t = np.asarray(t, float)
+    if period <= 0 or length <= 0:
+        return np.ones(len(t), bool)
+    u = t - t0
+    phase = u - period * np.floor(u / period)
+    return ~((u >= -1e-6) & (phase < length - 1e-6))
+
+
+@njit(cache=True, nogil=True)
+def _moving_variance_flags(dt, dth, dvl, w, acc_thr2, gyr_thr2, flags):
+    """flags[k] = summed per-axis variance of the rates over samples k-w+1..k below both thresholds."""
+    n = dt.shape[0]
+    s1 = np.zeros(6)
+    s2 = np.zeros(6)
+    ref = np.zeros(6)            # first sample as offset: conditioning of the running sums
+    for a in range(3):
+        ref[a] = dvl[0, a] / dt[0]
+        ref[3 + a] = dth[0, a] / dt[0]
+    x = np.zeros(6)
+    for k in range(n):
+        for a in range(3):
+            x[a] = dvl[k, a] / dt[k] - ref[a]
+            x[3 + a] = dth[k, a] / dt[k] - ref[3 + a]
+        for a in range(6):
+            s1[a] += x[a]
+            s2[a] += x[a] * x[a]
+        if k >= w:
+            for a in range(3):
+                y = dvl[k - w, a] / dt[k - w] - ref[a]
+                s1[a] -= y
+                s2[a] -= y * y
+                y = dth[k - w, a] / dt[k - w] - ref[3 + a]
+                s1[3 + a] -= y
+                s2[3 + a] -= y * y
+        if k >= w - 1:
+            va = 0.0
+            vg = 0.0
+            for a in range(3):
+                va += (s2[a] - s1[a] * s1[a] / w) / (w - 1.0)
+                vg += (s2[3 + a] - s1[3 + a] * s1[3 + a] / w) / (w - 1.0)
+            flags[k] = va < acc_thr2 and vg < gyr_thr2
+
+
+def detect_standstill(imu: ImuData, window: float, acc_std: float, gyro_std: float) -> np.ndarray:
+    """Standstill flags per IMU sample: the trailing ``window`` [s] of rates has specific
+    force and angular rate standard deviations (root of summed per-axis variances) below
+    ``acc_std`` [m/s^2] and ``gyro_std`` [rad/s] (a moving-variance detector)."""
+    dt = np.ascontiguousarray(imu.dt, float)
+    n = len(dt)
+    w = max(2, int(round(window * imu.rate)))
+    flags = np.zeros(n, np.bool_)
+    if n >= w:
+        _moving_variance_flags(dt, np.ascontiguousarray(imu.dtheta, float), np.ascontiguousarray(imu.dvel, float),
+                               w, acc_std * acc_std, gyro_std * gyro_std, flags)
+    return flags
+
+
+def _noise_vectors(noise: ImuNoise):
+    tau = float(noise.corr_time)
+    gm = np.isfinite(tau) and tau > 0
+    q = lambda s: (2.0 * np.asarray(s, float) ** 2 / tau) if gm else np.zeros(3)  # noqa: E731
+    qgm = np.concatenate([q(noise.gb_std), q(noise.ab_std), q(noise.gs_std), q(noise.as_std)])
+    taus = np.full(4, tau if gm else np.inf)
+    arw2 = np.broadcast_to(np.asarray(noise.arw, float) ** 2, (3,)).copy()
+    vrw2 = np.broadcast_to(np.asarray(noise.vrw, float) ** 2, (3,)).copy()
+    return arw2, vrw2, qgm, taus
+
+
+def initial_covariance(init: InitialState) -> np.ndarray:
+    """``P0``: NED position/velocity/attitude variances rotated to ECEF, sensor errors diagonal."""
+    R_en = earth.rot_ne(init.lat, init.lon).T
+    P = np.zeros((NX, NX))
+    for o, s in ((0, init.pos_std), (3, init.vel_std), (6, init.att_std)):
+        s = np.broadcast_to(np.asarray(s, float), (3,))
+        P[o:o + 3, o:o + 3] = R_en @ np.diag(s ** 2) @ R_en.T
+    for o, s in ((9, init.gb_std), (12, init.ab_std), (15, init.gs_std), (18, init.as_std)):
+        P[o:o + 3, o:o + 3] = np.diag(np.broadcast_to(np.asarray(s, float), (3,)) ** 2)
+    return P
+
+
+@dataclass
+class EkfResult:
+    """Forward-filter output.
+
+    IMU rate (samples after the start): ``t``, ``p_e``, ``v_e``, ``q_eb``. Covariance rate:
+    ``cov_t``, ``cov_std`` (21: NED std of position, velocity, attitude; std of gyro bias,
+    accel bias, gyro scale, accel scale), ``cov_x`` (12: the sensor-error estimates).
+    ``counts``: accepted / rejected measurements per kind. ``nodes``: smoother nodes
+    (``None`` unless ``store_nodes``). ``mech``: the mechanization.
+    """
+    t: np.ndarray
+    p_e: np.ndarray
+    v_e: np.ndarray
+    q_eb: np.ndarray
+    cov_t: np.ndarray
+    cov_std: np.ndarray
+    cov_x: np.ndarray
+    accepted: dict
+    rejected: dict
+    mech: object
+    nodes: Optional[dict] = None
+    week: int = 0
+    smoothed: Optional[object] = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_rejected(self) -> int:
+        return int(sum(self.rejected.values()))
+
+    def nav(self):
+        """lat, lon, h, v_n (N, 3), euler (N, 3) at IMU rate."""
+        return StrapdownOutputs(self.t, self.p_e, self.v_e, self.q_eb, self.mech).nav()
+
+    def trajectory(self, with_std: bool = True) -> Trajectory:
+        """IMU-rate :class:`Trajectory`; std and sensor errors held from the covariance rate
+        (left out with ``with_std=False``)."""
+        lat, lon, h, v_n, eul = self.nav()
+        if not with_std:
+            return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week,
+                              meta=dict(source="ekf", accepted=self.accepted, rejected=self.rejected))
+        i = np.clip(np.searchsorted(self.cov_t, self.t - 1e-9), 0, len(self.cov_t) - 1)
+        s, x = self.cov_std[i], self.cov_x[i]
+        return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, pos_std=s[:, 0:3], vel_std=s[:, 3:6],
+                          att_std=s[:, 6:9], gyro_bias=x[:, 0:3], accel_bias=x[:, 3:6], gyro_scale=x[:, 6:9],
+                          accel_scale=x[:, 9:12],
+                          meta=dict(source="ekf", accepted=self.accepted, rejected=self.rejected, **self.meta))
+
+
+def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Measurements] = None,
+            lever=(0.0, 0.0, 0.0), options: Optional[EkfOptions] = None, t_end: float = np.inf,
+            store_nodes: bool = False, static: Optional[np.ndarray] = None) -> EkfResult:
+    """Run the forward filter over the IMU samples in ``(init.t, t_end]``.
+
+    Parameters
+    ----------
+    imu : IMU increments (raw: the filter compensates its bias and scale estimates).
+    init : initial state and standard deviations.
+    noise : IMU stochastic model (ARW, VRW, Gauss-Markov sigmas and correlation time).
+    meas : merged measurement epochs (:meth:`Measurements.build`); None: none.
+    lever : GNSS antenna lever arm in the body frame [m].
+    options : :class:`EkfOptions`.
+    store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.smooth`).
+    static : optional per-sample standstill flags (default: :func:`detect_standstill`).
+    """
+    o = options or EkfOptions()
+    meas = meas or Measurements.empty()
+    t_all = np.asarray(imu.t, float)
+    k0 = int(np.searchsorted(t_all, init.t + 1e-9, side="left"))
+    k1 = int(np.searchsorted(t_all, t_end + 1e-9, side="right"))
+    if k1 <= k0:
+        raise ValueError(f"no IMU samples in ({init.t}, {t_end}]")
+    # samples ending after the start (the first one may start before it: partial interval)
+    imu_w = imu.slice(t_all[k0] - 0.5 * (t_all[k0] - (t_all[k0 - 1] if k0 > 0 else imu.t0)), t_all[k1 - 1])
+    t = np.ascontiguousarray(imu_w.t, float)
+    dt = np.ascontiguousarray(imu_w.dt, float)
+    dth = np.ascontiguousarray(imu_w.dtheta, float)
+    dvl = np.ascontiguousarray(imu_w.dvel, float)
+    n = len(t)
+    cov_every = int(o.cov_every) if o.cov_every is not None else max(1, int(round(o.cov_dt * imu_w.rate)))
+    if cov_every < 1:
+        raise ValueError("cov_every must be >= 1")
+
+    st = StrapdownState.from_nav(init.t, init.lat, init.lon, init.h, init.v_n, init.euler,
+                                 earth_model=o.earth_model, gravity_model=o.gravity_model,
+                                 omega_e=o.omega_e, corrections=o.corrections)
+    omega, gk, gprm, hk, hprm = st.mech.kernel_args()
+    arw2, vrw2, qgm, taus = _noise_vectors(noise)
+
+    if static is None:
+        if o.zupt:
+            rate = imu_w.rate
+            acc_thr = o.zupt_acc_std if o.zupt_acc_std is not None else max(
+                o.zupt_factor * math.sqrt(3 * float(np.mean(vrw2)) * rate), 0.02)
+            gyr_thr = o.zupt_gyro_std if o.zupt_gyro_std is not None else max(
+                o.zupt_factor * math.sqrt(3 * float(np.mean(arw2)) * rate), 2e-4)
+            static = detect_standstill(imu_w, o.zupt_window, acc_thr, gyr_thr)
+        else:
+            static = np.zeros(n, bool)
+    static = np.ascontiguousarray(static[-n:] if len(static) != n else static, bool)
+
+    p = np.array(st.p_e, float)
+    v = np.array(st.v_e, float)
+    q = np.array(st.q_eb, float)
+    xs = np.concatenate([np.broadcast_to(np.asarray(a, float), (3,)) for a in
+                         (init.gyro_bias, init.accel_bias, init.gyro_scale, init.accel_scale)])
+    P = initial_covariance(init)
+
+    fprm = np.zeros(_L.NF)
+    fprm[_L.F_OMEGA] = omega
+    fprm[_L.F_NODE_DT] = o.node_dt
+    fprm[_L.F_ZUPT_VMAX] = o.zupt_vmax
+    fprm[_L.F_ZUPT_STD] = o.zupt_std
+    fprm[_L.F_ZUPT_DT] = o.zupt_dt
+    fprm[_L.F_ZARU_STD] = o.zaru_std
+    if o.gate_prob and o.gate_prob > 0:
+        fprm[_L.F_GATE1:_L.F_GATE3 + 1] = [chi2_quantile(o.gate_prob, m) for m in (1, 2, 3)]
+    fprm[_L.F_TOL] = 1e-7
+    fprm[_L.F_ARW_ZARU] = float(np.mean(arw2))
+    fprm[_L.F_ZUPT_DVMAX] = o.zupt_dvmax
+    fprm[_L.F_FEJ_ANGLE] = o.fej_angle
+    fprm[_L.F_ROT_GATE] = chi2_quantile(o.zupt_rot_prob, 3)
+    iprm = np.zeros(_L.NI, np.int64)
+    iprm[_L.I_NCOV] = cov_every
+    iprm[_L.I_ZUPT] = int(o.zupt)
+    iprm[_L.I_ZARU] = int(o.zaru)
+    iprm[_L.I_NODES] = int(store_nodes)
+    iprm[_L.I_MAXREJ] = o.max_reject
+    iprm[_L.I_LEVEL] = int(_sd.CORRECTIONS[st.mech.corrections])
+    iprm[_L.I_GK] = gk
+    iprm[_L.I_HK] = hk
+    iprm[_L.I_GRAD] = int(o.earth_model != "flat")
+    iprm[_L.I_FEJ] = int(o.standstill_fej)
+    iprm[_L.I_ZWIN] = max(1, int(round(o.zupt_window * imu_w.rate)))
+
+    out_p = np.full((n, 3), np.nan)
+    out_v = np.full((n, 3), np.nan)
+    out_q = np.full((n, 4), np.nan)
+    m_ep = len(meas.t)
+    ncs_max = n // cov_every + 2 * m_ep + 4
+    cov_t = np.empty(ncs_max)
+    cov_std = np.empty((ncs_max, NX))
+    cov_x = np.empty((ncs_max, 12))
+    if store_nodes:
+        span = float(t[-1] - init.t)
+        n_static = int(np.count_nonzero(static)) / imu_w.rate if o.zupt else 0.0
+        nseg = int(np.count_nonzero(np.diff(static.astype(np.int8)) == 1)) + 1
+        nn_max = int(span / o.node_dt) + m_ep + int(n_static / max(o.zupt_dt, 1e-3)) + nseg + 16
+    else:
+        nn_max = 0
+    node_t = np.empty(nn_max)
+    node_phi = np.empty((nn_max, NX, NX))
+    node_pm = np.empty((nn_max, NX, NX))
+    node_pp = np.empty((nn_max, NX, NX))
+    node_dx = np.empty((nn_max, NX))
+    node_x = np.empty((nn_max, 12))
+    counts = np.zeros((2, _L.NK), np.int64)
+    c = np.ascontiguousarray
+    ncs, nnodes = _L.filter_loop(
+        t, dt, dth, dvl, static, float(init.t),
+        c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
+        c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float),
+        p, v, q, xs, P, fprm, iprm, arw2, vrw2, qgm, taus, c(np.asarray(lever, float).reshape(3)),
+        gprm, hprm, out_p, out_v, out_q, cov_t, cov_std, cov_x,
+        node_t, node_phi, node_pm, node_pp, node_dx, node_x, counts, np.zeros((n, 3)), np.zeros((n, 3)))
+    keep = t > init.t + 1e-7
+    nodes = None
+    if store_nodes and nnodes > 0:
+        nodes = dict(t=node_t[:nnodes], phi=node_phi[:nnodes], pm=node_pm[:nnodes], pp=node_pp[:nnodes],
+                     dx=node_dx[:nnodes], x=node_x[:nnodes])
+    res = EkfResult(t[keep], out_p[keep], out_v[keep], out_q[keep], cov_t[:ncs], cov_std[:ncs], cov_x[:ncs],
+                    dict(zip(KINDS, counts[0].tolist())), dict(zip(KINDS, counts[1].tolist())), st.mech, nodes,
+                    meta=dict(static_samples=int(np.count_nonzero(static)), final_P=P.copy()))
+    if store_nodes and nnodes < 0:
+        res.meta["smoother"] = "node overflow"
+    return res

@@ -1,0 +1,167 @@
+"""Rauch-Tung-Striebel smoother over the stored forward pass of the closed-loop filter.
+
+In a feedback filter the forward error estimate is reset to zero after every update: the
+filter's information lives in the corrected *nominal* trajectory and in ``P``. The
+smoother therefore estimates the remaining error of that nominal,
+``s_i = E[x_nominal(t_i) - x_true(t_i) | all data]``, at the smoother nodes ``i`` (start,
+every correction, at least every ``node_dt``, end; see :mod:`fusion.ekf.loop`).
+
+Between nodes ``i`` and ``i+1`` the nominal is free-inertial (no correction), so its
+error obeys ``e_{i+1}^- = Phi_{i+1} e_i + w`` with the composite transition ``Phi_{i+1}``
+and predicted covariance ``P_{i+1}^-``; the correction ``dx_{i+1}`` fed back at node
+``i+1`` changes the reference, ``e_{i+1}^- = e_{i+1} + dx_{i+1}``. Since the forward
+filter's mean error is zero relative to its own nominal, the RTS recursion becomes::
+
+    C_i  = P_i^+ Phi_{i+1}^T (P_{i+1}^-)^-1
+    s_i  = C_i (s_{i+1} + dx_{i+1}),                    s_last = 0
+    Ps_i = P_i^+ + C_i (Ps_{i+1} - P_{i+1}^-) C_i^T
+
+(exact over several covariance steps because no measurement falls between nodes). At IMU
+rate the smoothed error of the free-inertial nominal between two nodes is interpolated
+linearly in time between ``s_i`` (relative to the corrected nominal at ``i``) and
+``s_{i+1} + dx_{i+1}`` (relative to the uncorrected nominal arriving at ``i+1``), then
+removed from the stored forward trajectory like a filter correction.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from fusion.ekf.model import IA, IP, IV, NX, ned_std, rot_ne
+from fusion.strapdown import _kernels as _k
+from fusion.types import Trajectory
+
+
+@njit(cache=True, nogil=True)
+def rts_backward(phi, pm, pp, dx, s, ps):
+    """Backward pass; fills ``s`` (N, 21) and ``ps`` (N, 21, 21)."""
+    n = phi.shape[0]
+    s[n - 1, :] = 0.0
+    ps[n - 1] = pp[n - 1]
+    d = np.empty(NX)
+    for i in range(n - 2, -1, -1):
+        A = phi[i + 1]
+        Pm = pm[i + 1]
+        # C^T = Pm^-1 (A Pp_i), solved on the diagonally scaled Pm for conditioning
+        for a in range(NX):
+            d[a] = 1.0 / math.sqrt(max(Pm[a, a], 1e-300))
+        Pms = np.empty((NX, NX))
+        for a in range(NX):
+            for b in range(NX):
+                Pms[a, b] = Pm[a, b] * d[a] * d[b]
+        APp = A @ pp[i]
+        for a in range(NX):
+            for b in range(NX):
+                APp[a, b] *= d[a]
+        Ct = np.linalg.solve(Pms, APp)
+        for a in range(NX):
+            for b in range(NX):
+                Ct[a, b] *= d[a]
+        Cg = Ct.T.copy()
+        r = s[i + 1] + dx[i + 1]
+        s[i] = Cg @ r
+        D = ps[i + 1] - Pm
+        P = pp[i] + Cg @ D @ Ct
+        ps[i] = 0.5 * (P + P.T)
+
+
+@njit(cache=True, nogil=True)
+def apply_smoothing(t, p, v, q, node_t, s, dx, tol, out_p, out_v, out_q):
+    """IMU-rate smoothed states: remove the interpolated smoothed error from the forward
+    nominal (p, v, q) at times ``t``."""
+    n = t.shape[0]
+    nn = node_t.shape[0]
+    b = 0
+    e = np.zeros(NX)
+    for j in range(n):
+        tj = t[j]
+        while b < nn - 1 and node_t[b] < tj - tol:
+            b += 1
+        if abs(node_t[b] - tj) <= tol or b == 0 or node_t[b] < tj:
+            for a in range(NX):
+                e[a] = s[b, a]
+        else:
+            ta = node_t[b - 1]
+            w = (tj - ta) / (node_t[b] - ta)
+            for a in range(NX):
+                e[a] = (1.0 - w) * s[b - 1, a] + w * (s[b, a] + dx[b, a])
+        for a in range(3):
+            out_p[j, a] = p[j, a] - e[IP + a]
+            out_v[j, a] = v[j, a] - e[IV + a]
+        x, y, z = e[IA], e[IA + 1], e[IA + 2]
+        a2 = x * x + y * y + z * z
+        if a2 < 1e-8:
+            c = 1.0 - a2 / 8.0
+            sh = 0.5 - a2 / 48.0
+        else:
+            aa = math.sqrt(a2)
+            c = math.cos(0.5 * aa)
+            sh = math.sin(0.5 * aa) / aa
+        r0, r1, r2, r3 = c, sh * x, sh * y, sh * z
+        q0, q1, q2, q3 = q[j, 0], q[j, 1], q[j, 2], q[j, 3]
+        n0 = r0 * q0 - r1 * q1 - r2 * q2 - r3 * q3
+        n1 = r0 * q1 + r1 * q0 + r2 * q3 - r3 * q2
+        n2 = r0 * q2 - r1 * q3 + r2 * q0 + r3 * q1
+        n3 = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
+        nrm = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+        out_q[j, 0], out_q[j, 1], out_q[j, 2], out_q[j, 3] = n0 * nrm, n1 * nrm, n2 * nrm, n3 * nrm
+
+
+@njit(cache=True, nogil=True)
+def _node_std(ps, p_nodes, out):
+    R = np.zeros((3, 3))
+    std = np.zeros(NX)
+    for i in range(ps.shape[0]):
+        lat, lon, h = _k.geodetic_from_ecef(p_nodes[i, 0], p_nodes[i, 1], p_nodes[i, 2])
+        rot_ne(lat, lon, R)
+        ned_std(ps[i], R, std)
+        out[i] = std
+
+
+class SmoothedResult:
+    """RTS output: IMU-rate ``t, p_e, v_e, q_eb``; node-rate ``node_t``, smoothed sensor
+    errors ``node_x`` (12) and standard deviations ``node_std`` (21, NED as the filter's)."""
+
+    def __init__(self, t, p_e, v_e, q_eb, node_t, node_x, node_std, mech, week=0):
+        self.t, self.p_e, self.v_e, self.q_eb = t, p_e, v_e, q_eb
+        self.node_t, self.node_x, self.node_std, self.mech, self.week = node_t, node_x, node_std, mech, week
+
+    def nav(self):
+        from fusion.strapdown import StrapdownOutputs
+        return StrapdownOutputs(self.t, self.p_e, self.v_e, self.q_eb, self.mech).nav()
+
+    def trajectory(self, with_std: bool = True) -> Trajectory:
+        lat, lon, h, v_n, eul = self.nav()
+        if not with_std:
+            return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, meta=dict(source="ekf-rts"))
+        i = np.clip(np.searchsorted(self.node_t, self.t - 1e-9), 0, len(self.node_t) - 1)
+        s, x = self.node_std[i], self.node_x[i]
+        return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, pos_std=s[:, 0:3], vel_std=s[:, 3:6],
+                          att_std=s[:, 6:9], gyro_bias=x[:, 0:3], accel_bias=x[:, 3:6], gyro_scale=x[:, 6:9],
+                          accel_scale=x[:, 9:12], meta=dict(source="ekf-rts"))
+
+
+def smooth(result) -> SmoothedResult:
+    """RTS-smooth a forward :class:`~fusion.ekf.filter.EkfResult` run with ``store_nodes=True``."""
+    nodes = result.nodes
+    if nodes is None:
+        raise ValueError("the forward pass kept no smoother nodes: run it with store_nodes=True")
+    nn = len(nodes["t"])
+    s = np.zeros((nn, NX))
+    ps = np.zeros((nn, NX, NX))
+    if nn > 1:
+        rts_backward(nodes["phi"], nodes["pm"], nodes["pp"], nodes["dx"], s, ps)
+    else:
+        ps[:] = nodes["pp"]
+    n = len(result.t)
+    out_p, out_v, out_q = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+    apply_smoothing(result.t, result.p_e, result.v_e, result.q_eb, nodes["t"], s, nodes["dx"], 1e-7,
+                    out_p, out_v, out_q)
+    # node-rate sensor errors and std (position for the NED rotation from the nearest sample)
+    k = np.clip(np.searchsorted(result.t, nodes["t"] - 1e-7), 0, n - 1)
+    node_std = np.empty((nn, NX))
+    _node_std(ps, np.ascontiguousarray(out_p[k]), node_std)
+    node_x = nodes["x"] - s[:, 9:21]
+    return SmoothedResult(result.t, out_p, out_v, out_q, nodes["t"], node_x, node_std, result.mech, result.week)
