@@ -13,6 +13,11 @@ def _cmd_navigate(args):
     navigate(args.config, args.out, quiet=args.quiet)
 
 
+def _cmd_filter(args):
+    from fusion.ekf.run import run_filter
+    run_filter(args.config, args.out, smooth=args.smooth, quiet=args.quiet)
+
+
 def _cmd_simulate(args):
     from fusion.simulate import write_dataset
     write_dataset(args.out, profile=args.profile, grade=args.grade, seed=args.seed,
@@ -30,6 +35,17 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--out", required=True, help="output .nav file (11 columns, degrees)")
     n.add_argument("--quiet", action="store_true", help="print nothing but errors")
     n.set_defaults(func=_cmd_navigate)
+
+    f = sub.add_parser("filter", help="reference error-state Kalman filter (optionally RTS-smoothed)",
+                       description="Run the 21-state error-state EKF (memo appendix A) on a KF-GINS-style config "
+                                   "with GNSS position/velocity, zero-velocity and height updates; write the .nav at "
+                                   "IMU rate and OUT_std.txt (standard deviations, sensor errors, rejected counts). "
+                                   "Outage keys isuseoutage/outagetime/outagelen/outageperiod as in OB_GINS.")
+    f.add_argument("config", help="KF-GINS-style YAML config")
+    f.add_argument("--out", required=True, help="output .nav file")
+    f.add_argument("--smooth", action="store_true", help="add the Rauch-Tung-Striebel backward pass")
+    f.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    f.set_defaults(func=_cmd_filter)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
                        description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "

@@ -20,7 +20,6 @@ Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions
 from __future__ import annotations
 
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,17 +31,6 @@ def std_path(out_path) -> Path:
     """The companion standard-deviation file of ``out_path``."""
     p = Path(out_path)
     return p.with_name(p.stem + "_std.txt")
-
-
-def _read_ekf_section(cfg_path):
-    import yaml
-    try:
-        with open(cfg_path) as fh:
-            doc = yaml.safe_load(fh) or {}
-    except Exception:   # load_config already validated the file
-        return {}
-    sec = doc.get("ekf") if isinstance(doc, dict) else None
-    return sec if isinstance(sec, dict) else {}
 
 
 def write_std(path, t, std, x, accepted, rejected):
@@ -83,10 +71,8 @@ def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False,
     from fusion.io.kfgins_yaml import load_config
     from fusion.ekf.filter import EkfOptions, InitialState, Measurements, outage_keep, run_ekf
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*unknown key 'ekf' ignored")
-        cfg = load_config(config_path)
-    opts = EkfOptions.from_dict(_read_ekf_section(config_path), gravity_model=cfg.gravity_model,
+    cfg = load_config(config_path)
+    opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}), gravity_model=cfg.gravity_model,
                                 earth_model=cfg.earth_model)
     imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
     gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None

@@ -303,7 +303,19 @@ def load_config(path) -> Config:
     if earth not in EARTH_MODELS:
         raise top.error("earth_model", f"must be one of {', '.join(EARTH_MODELS)}, got {earth!r}", line)
 
+    # fusion's estimator sections (options of fusion.ekf / fusion.graph), passed through raw
+    sections = {}
+    for sec in ESTIMATOR_SECTIONS:
+        v, line = top.value(sec, required=False)
+        if v is not None:
+            if not isinstance(v, dict):
+                raise top.error(sec, f"must be a mapping of options, got {v!r}", line)
+            sections[sec] = v
+
     unknown = top.unknown() + nsec.unknown()
+    extra = {"sections": sections} if sections else {}
+    if unknown:
+        extra["unknown_keys"] = [name for name, _ in unknown]
     for name, line in unknown:
         warnings.warn(f"{path}:{line}: unknown key '{name}' ignored", stacklevel=2)
 
@@ -316,8 +328,11 @@ def load_config(path) -> Config:
         use_outage=bool(use_outage), outage_time=outage["outagetime"], outage_len=outage["outagelen"],
         outage_period=outage["outageperiod"],
         gravity_model=gravity, earth_model=earth, source=Path(os.path.abspath(path)),
-        extra={"unknown_keys": [name for name, _ in unknown]} if unknown else {},
-        **init)
+        extra=extra, **init)
+
+
+#: optional per-estimator option sections (fusion extensions, not KF-GINS keys)
+ESTIMATOR_SECTIONS = ("ekf", "graph")
 
 
 # --- writing --------------------------------------------------------------------------
