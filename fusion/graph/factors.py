@@ -1,0 +1,178 @@
+"""Factors of the ECEF navigation graph, all built-in GTSAM (C++) factors.
+
+Variables per keyframe: ``X(k)`` Pose3 ``(R_eb, p_e)`` of the IMU in ECEF, ``V(k)`` ECEF
+velocity, ``B(k)`` IMU bias (accelerometer, gyro). GNSS velocity factors add two scalar
+``C`` variables per epoch (see :func:`gnss_velocity_factors`).
+
+* GNSS position with lever arm: ``GPSFactorArm``: ``p_e + R_eb l_b`` = antenna.
+* GNSS velocity with lever arm: GTSAM 4.3 has no velocity factor, but its
+  ``DopplerFactorArm`` is one along a line of sight: range rate ``g . v_ant`` with
+  ``v_ant = v_e + R_eb (w_eb_b x l_b)`` and ``g = -e + (Sagnac term, ~2.4e-6)``. Three of
+  them along the local north, east and down, a far "satellite" at rest, clock drift
+  decoupled (``dt = 1e30``), and the measured Doppler set to ``-g . v_meas``, give the
+  residuals ``g_k . (v_ant - v_meas) / sigma_k``: exactly the NED velocity measurement
+  (the Sagnac term tilts each direction by ~2e-6 rad, immaterial). The body rate
+  ``w_eb_b`` is a known input (measured gyro minus bias minus Earth rate).
+* Zero velocity: ``PriorFactorVector`` on ``V``; standstill: ``BetweenFactorPose3`` with
+  identity (a body at rest keeps ``R_eb`` and ``p_e``); zero angular rate: a prior on the
+  gyro bias, ``b_g = mean gyro - R_be w_ie`` (attitude from the current estimate).
+* Height: ``GPSFactorArm`` with a covariance tight along the local vertical and loose
+  (1e4 m) horizontally.
+* Priors on pose, velocity, bias with NED sigmas rotated into GTSAM's tangent spaces;
+  bias random walk as ``BetweenFactorConstantBias``.
+
+:func:`robust` wraps a base noise model in an M-estimator (Huber by default).
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, C, V, X
+
+from fusion import earth
+
+__all__ = ["X", "V", "B", "C", "robust", "ned_cov_to_ecef", "gnss_position_factor", "gnss_velocity_factors",
+           "zero_velocity_factor", "standstill_pose_factor", "zero_rate_factor", "height_factor", "pose_prior",
+           "velocity_prior", "bias_prior", "bias_between", "imu_factor", "weak_prior"]
+
+GNSS_OMEGA = 7.2921151467e-5      # gnss::OMGE in GTSAM's GnssCommon
+GNSS_C = 299792458.0              # gnss::C_LIGHT
+LOS_RANGE = 2.0e7                 # distance of the pseudo-satellites [m]
+CLOCK_DT = 1.0e30                 # epoch interval decoupling the clock drift [s]
+
+
+def robust(base, kind: str | None = "huber", k: float = 1.345):
+    """``base`` wrapped in an M-estimator (``huber``, ``cauchy``, ``tukey``); ``None`` keeps it."""
+    if kind is None or kind == "none":
+        return base
+    est = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+           "tukey": gtsam.noiseModel.mEstimator.Tukey}[kind].Create(k)
+    return gtsam.noiseModel.Robust.Create(est, base)
+
+
+def ned_cov_to_ecef(lat, lon, std_ned):
+    """ECEF covariance of NED standard deviations at ``lat, lon``: ``R_en diag(s^2) R_ne``."""
+    R_ne = earth.rot_ne(lat, lon)
+    return R_ne.T @ np.diag(np.asarray(std_ned, float) ** 2) @ R_ne
+
+
+def gnss_position_factor(key, p_ant_e, cov_e, lever_b, robust_kind=None, k=1.345):
+    """Antenna position ``p_e + R_eb l_b`` = ``p_ant_e`` (ECEF), covariance ``cov_e``."""
+    model = robust(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov_e, float)), robust_kind, k)
+    return gtsam.GPSFactorArm(key, np.asarray(p_ant_e, float), np.asarray(lever_b, float), model)
+
+
+def gnss_velocity_factors(key_x, key_v, epoch: int, v_ant_e, p_ant_e, lat, lon, std_ned, lever_b, w_eb_b,
+                          robust_kind=None, k=1.345):
+    """Antenna ECEF velocity ``v_e + R_eb (w_eb_b x l_b)`` = ``v_ant_e`` with NED sigmas.
+
+    Returns (factors, clock_keys): three ``DopplerFactorArm`` along north, east, down and
+    the priors holding this epoch's two decoupled clock variables ``C(2 epoch)``,
+    ``C(2 epoch + 1)``; the caller inserts 0.0 for both clock keys.
+    """
+    R_ne = earth.rot_ne(lat, lon)
+    p_ant_e = np.asarray(p_ant_e, float)
+    v_ant_e = np.asarray(v_ant_e, float)
+    kc0, kc1 = C(2 * epoch), C(2 * epoch + 1)
+    kg = GNSS_OMEGA / GNSS_C
+    out = []
+    for axis in range(3):
+        e = R_ne[axis]
+        sat = p_ant_e + LOS_RANGE * e
+        g = np.array([-kg * sat[1], kg * sat[0], 0.0]) - e
+        model = robust(gtsam.noiseModel.Isotropic.Sigma(1, float(std_ned[axis])), robust_kind, k)
+        out.append(gtsam.DopplerFactorArm(key_x, key_v, kc0, kc1, float(-g @ v_ant_e), 1.0, sat, np.zeros(3),
+                                          p_ant_e, np.asarray(lever_b, float), np.asarray(w_eb_b, float),
+                                          CLOCK_DT, 0.0, model))
+    clock = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
+    out.append(gtsam.PriorFactorDouble(kc0, 0.0, clock))
+    out.append(gtsam.PriorFactorDouble(kc1, 0.0, clock))
+    return out, (kc0, kc1)
+
+
+def zero_velocity_factor(key_v, sigma: float = 0.01):
+    """Zero ECEF velocity (ZUPT), sigma [m/s] per axis."""
+    return gtsam.PriorFactorVector(key_v, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+
+
+def standstill_pose_factor(key_i, key_j, sigma_rot: float = 1e-5, sigma_pos: float = 1e-3):
+    """A body at rest on the Earth keeps its ECEF pose: ``X(i)^-1 X(j) = I``."""
+    sig = np.r_[np.full(3, sigma_rot), np.full(3, sigma_pos)]
+    return gtsam.BetweenFactorPose3(key_i, key_j, gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def zero_rate_factor(key_b, mean_gyro, R_eb, sigma: float, accel_sigma: float = 10.0):
+    """Zero angular rate at rest: gyro bias = mean gyro rate - Earth rate in body.
+
+    ``R_eb`` is the (estimated) attitude; ``sigma`` [rad/s] on the gyro bias, the
+    accelerometer part left free (``accel_sigma``).
+    """
+    bg = np.asarray(mean_gyro, float) - np.asarray(R_eb, float).T @ earth.W_IE_E
+    prior = gtsam.imuBias.ConstantBias(np.zeros(3), bg)
+    sig = np.r_[np.full(3, accel_sigma), np.full(3, sigma)]
+    return gtsam.PriorFactorConstantBias(key_b, prior, gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def height_factor(key_x, lat, lon, h, sigma: float, lever_b=None, horizontal_sigma: float = 1e4):
+    """Ellipsoidal height ``h`` [m] of the point ``p_e + R_eb l_b`` (IMU when no lever arm).
+
+    A position factor at ``(lat, lon, h)`` whose covariance is ``sigma^2`` along the local
+    vertical and ``horizontal_sigma^2`` across it; take ``lat, lon`` from the current
+    horizontal estimate (curvature error ``d^2 / 2R`` for a horizontal offset ``d``).
+    """
+    p = earth.geodetic_to_ecef(lat, lon, h)
+    cov = ned_cov_to_ecef(lat, lon, (horizontal_sigma, horizontal_sigma, sigma))
+    lever = np.zeros(3) if lever_b is None else np.asarray(lever_b, float)
+    return gtsam.GPSFactorArm(key_x, p, lever, gtsam.noiseModel.Gaussian.Covariance(cov))
+
+
+def pose_prior(key, pose: gtsam.Pose3, lat, lon, att_std_ned, pos_std_ned):
+    """Prior on ``X``: attitude error sigmas about NED axes [rad], position NED [m].
+
+    GTSAM's Pose3 tangent is body-frame ``[rotation, translation]``: both blocks are
+    rotated by ``R_bn``.
+    """
+    R_bn = pose.rotation().matrix().T @ earth.rot_ne(lat, lon).T
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = R_bn @ np.diag(np.asarray(att_std_ned, float) ** 2) @ R_bn.T
+    cov[3:, 3:] = R_bn @ np.diag(np.asarray(pos_std_ned, float) ** 2) @ R_bn.T
+    return gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Covariance(cov))
+
+
+def velocity_prior(key, v_e, lat, lon, std_ned):
+    """Prior on ``V`` (ECEF) with NED sigmas."""
+    return gtsam.PriorFactorVector(key, np.asarray(v_e, float),
+                                   gtsam.noiseModel.Gaussian.Covariance(ned_cov_to_ecef(lat, lon, std_ned)))
+
+
+def bias_prior(key, bias6, std6):
+    """Prior on ``B``: (accelerometer, gyro) values and sigmas."""
+    b = np.asarray(bias6, float)
+    return gtsam.PriorFactorConstantBias(key, gtsam.imuBias.ConstantBias(b[:3], b[3:]),
+                                         gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std6, float)))
+
+
+def bias_between(key_i, key_j, sigmas6):
+    """Bias random walk between keyframes (sigmas of the change, accelerometer then gyro)."""
+    return gtsam.BetweenFactorConstantBias(key_i, key_j, gtsam.imuBias.ConstantBias(),
+                                           gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas6, float)))
+
+
+def imu_factor(k_from: int, k_to: int, pim):
+    """``ImuFactor`` between keyframes ``k_from`` and ``k_to`` with the bias of ``k_from``."""
+    return gtsam.ImuFactor(X(k_from), V(k_from), X(k_to), V(k_to), B(k_from), pim)
+
+
+def weak_prior(key, values: gtsam.Values, sigma: float = 1e3):
+    """A weak prior holding ``key`` at its value in ``values`` (recovery of an
+    indeterminant system). Picks the factor type from the key's symbol."""
+    ch = chr(gtsam.Symbol(key).chr())
+    if ch == "x":
+        return gtsam.PriorFactorPose3(key, values.atPose3(key), gtsam.noiseModel.Isotropic.Sigma(6, sigma))
+    if ch == "v":
+        return gtsam.PriorFactorVector(key, values.atVector(key), gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+    if ch == "b":
+        return gtsam.PriorFactorConstantBias(key, values.atConstantBias(key), gtsam.noiseModel.Isotropic.Sigma(6, sigma))
+    if ch == "c":
+        return gtsam.PriorFactorDouble(key, values.atDouble(key), gtsam.noiseModel.Isotropic.Sigma(1, sigma))
+    raise KeyError(f"no weak prior for key {gtsam.DefaultKeyFormatter(key)}")

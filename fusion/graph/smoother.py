@@ -1,0 +1,621 @@
+"""One graph builder, three estimators: batch Levenberg-Marquardt, iSAM2 and an
+incremental fixed-lag smoother, navigating in ECEF on the rotating Earth.
+
+:class:`GraphProblem` turns a :class:`~fusion.types.Flight` and a
+:class:`~fusion.config.Config` (any object with its attribute names) into keyframes
+(every ``keyframe_dt`` plus every GNSS epoch), rotating-Earth preintegrated IMU factors
+(:mod:`fusion.graph.preintegration`) and the factors of :mod:`fusion.graph.factors`.
+:func:`smooth` runs one estimator and returns a full-rate
+:class:`~fusion.types.Trajectory`: every IMU epoch is predicted from its keyframe's
+optimized state and bias through the same model as the IMU factor (numba,
+:func:`fusion.graph._kernels.full_rate_output`).
+
+Estimators
+----------
+``batch``      all factors, Levenberg-Marquardt from a dead-reckoning guess reset to the
+               GNSS fixes; then gravity is re-centred on the solved midpoints and LM resumed.
+``isam2``      one ``ISAM2.update`` per keyframe (QR factorization); the causal estimate
+               of each new keyframe is recorded (``meta["causal"]``); output from the
+               final (smoothed) estimate unless ``options.output == "causal"``.
+``fixed_lag``  ``IncrementalFixedLagSmoother`` (lag ``options.lag`` s, QR); each keyframe's
+               last estimate inside the window is its fixed-lag smoothed value.
+
+An ``IndeterminantLinearSystemException`` (a ``RuntimeError`` naming the variable) is
+caught: a weak prior is put on that variable, the system relinearized, the event logged
+in ``meta["recoveries"]``, and the run goes on.
+"""
+from __future__ import annotations
+
+import logging
+import re
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fusion import earth
+from fusion.attitude import euler_to_dcm
+from fusion.graph import _kernels
+from fusion.graph import factors as F
+from fusion.graph.factors import B, V, X
+from fusion.graph.preintegration import ImuModel, Preintegrator, bias_of, build_stream, keyframe_times
+from fusion.types import Trajectory
+
+log = logging.getLogger(__name__)
+
+ESTIMATORS = ("batch", "isam2", "fixed_lag")
+
+
+@dataclass
+class GraphOptions:
+    """Knobs of the graph estimators (SI units)."""
+    keyframe_dt: float = 1.0              #: keyframe spacing without GNSS [s]
+    earth_rotation: bool | None = None    #: None: from ``config.earth_model`` ("rotating" -> True)
+    use_gnss_velocity: bool = True        #: GNSS velocity factors when the data has velocity
+    robust: str | None = "huber"          #: M-estimator on GNSS factors (huber, cauchy, tukey, None)
+    robust_k: float = 1.345               #: its threshold, in sigmas
+    gnss_pos_std_min: float = 1e-3        #: floor on the GNSS position sigmas [m]
+    gnss_vel_std_min: float = 1e-3        #: floor on the GNSS velocity sigmas [m/s]
+    zupt_sigma: float = 0.01              #: zero-velocity sigma [m/s]
+    zaru_sigma: float | None = None       #: zero-rate sigma on the gyro bias [rad/s] (None: ARW / sqrt(T))
+    standstill_sigmas: tuple = (1e-5, 1e-3)  #: pose-between sigmas at rest (rad, m); None: off
+    lm_max_iterations: int = 100
+    lm_relative_tol: float = 1e-4         #: stop when chi2 falls by less (A15: 4 iterations, the 5th moves chi2 by 3e-3)
+    refine_gravity: bool = True           #: batch: re-centre gravity on the solution, resume LM ...
+    refine_gravity_tol: float = 1e-6      #: ... when it moved by more than this [m/s^2] (1e-6: 5e-7 m in 1 s)
+    relinearize_threshold: float = 0.01   #: iSAM2 / fixed lag
+    relinearize_skip: int = 1
+    lag: float = 10.0                     #: fixed-lag window [s]
+    output: str = "final"                 #: online estimators: "final" or "causal" trajectory
+    marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
+    preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
+    compensate: bool = True               #: coning / sculling compensation of the increments
+    max_recoveries: int = 20
+
+
+@dataclass
+class KeyframeStates:
+    """Estimates at the keyframes: ``t`` (K,), ``R_eb`` (K,3,3), ``p_e``, ``v_e`` (K,3),
+    ``bias`` (K,6) accelerometer then gyro; optional NED std ``pos_std``, ``vel_std``,
+    ``att_std`` (K,3)."""
+    t: np.ndarray
+    R_eb: np.ndarray
+    p_e: np.ndarray
+    v_e: np.ndarray
+    bias: np.ndarray
+    pos_std: np.ndarray | None = None
+    vel_std: np.ndarray | None = None
+    att_std: np.ndarray | None = None
+
+    @classmethod
+    def empty(cls, t):
+        K = len(t)
+        return cls(np.asarray(t, float), np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3)), np.zeros((K, 3)),
+                   np.zeros((K, 6)))
+
+    def set_from(self, k: int, pose: gtsam.Pose3, vel, bias: gtsam.imuBias.ConstantBias):
+        self.R_eb[k] = pose.rotation().matrix()
+        self.p_e[k] = pose.translation()
+        self.v_e[k] = vel
+        self.bias[k] = bias.vector()
+
+    def pose(self, k):
+        return gtsam.Pose3(gtsam.Rot3(self.R_eb[k]), self.p_e[k])
+
+
+def _cfg(config, name, default=None):
+    return getattr(config, name, default) if config is not None else default
+
+
+class GraphProblem:
+    """Keyframes, preintegration and factors of one run (the shared graph builder).
+
+    Parameters
+    ----------
+    flight : :class:`~fusion.types.Flight` (IMU increments, GNSS fixes, standstills).
+    config : a :class:`~fusion.config.Config`-like object: ``init_pos`` (lat, lon, h of
+        the IMU), ``init_vel`` (NED), ``init_att`` (roll, pitch, yaw), their ``*_std``,
+        ``init_gyro_bias``, ``init_accel_bias`` and their std, ``noise``
+        (:class:`~fusion.config.ImuNoise`), ``antlever``, ``start_time``, ``end_time``,
+        ``gravity_model``, ``earth_model``.
+    options : :class:`GraphOptions`.
+    """
+
+    def __init__(self, flight, config, options: GraphOptions | None = None):
+        self.options = opt = options or GraphOptions()
+        self.flight, self.config = flight, config
+        imu = flight.imu
+        t0 = max(float(_cfg(config, "start_time", imu.t0) or imu.t0), float(imu.t0))
+        t1 = min(float(_cfg(config, "end_time", np.inf)), float(imu.t[-1]))
+        if not t1 > t0:
+            raise ValueError(f"empty processing window [{t0}, {t1}]")
+        self.gravity_model = _cfg(config, "gravity_model", "wgs84") or "wgs84"
+        er = opt.earth_rotation
+        if er is None:
+            er = (_cfg(config, "earth_model", "rotating") or "rotating") == "rotating"
+        self.earth_rotation = bool(er)
+        lever = _cfg(config, "antlever", None)
+        if lever is None:
+            lever = flight.meta.get("antlever", np.zeros(3))
+        self.lever = np.asarray(lever, float)
+
+        # GNSS in the window, ECEF
+        g = flight.gnss
+        if g is not None and len(g):
+            sel = (g.t >= t0) & (g.t <= t1) & np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h)
+            g = g.select(sel)
+        self.gnss = g if g is not None and len(g) else None
+        gt = None if self.gnss is None else self.gnss.t
+        kf = keyframe_times(t0, t1, gt, opt.keyframe_dt)
+        self.stream, self.kf_index, self.kf_t = build_stream(imu, kf, compensate=opt.compensate)
+        self.K = len(self.kf_t)
+        self.model = ImuModel.from_noise(config.noise)
+        self._init_state(config)
+        method = opt.preint_method
+        if method == "auto":
+            method = "loop" if self.earth_rotation else "numba"
+        self.pre = Preintegrator(self.stream, self.kf_index, self.model, self.earth_rotation, self.gravity_model,
+                                 p_start=self.p0, method=method)
+        self.pims: list = [None] * (self.K - 1)
+        #: extra factors per keyframe index (e.g. :func:`fusion.graph.factors.height_factor`),
+        #: added with the keyframe's own factors
+        self.extra_factors: dict = {}
+        self._gnss_tables()
+        self._standstill_tables(flight.zupt)
+
+    # --- set-up ---------------------------------------------------------------------
+    def _init_state(self, c):
+        lat, lon, h = (float(x) for x in np.asarray(c.init_pos, float))
+        R_ne = earth.rot_ne(lat, lon)
+        R_nb = euler_to_dcm(*np.asarray(c.init_att, float))
+        self.R0 = R_ne.T @ R_nb
+        self.p0 = earth.geodetic_to_ecef(lat, lon, h)
+        self.v0 = R_ne.T @ np.asarray(c.init_vel, float)
+        self.lat0, self.lon0 = lat, lon
+        self.bias0 = np.r_[np.asarray(c.init_accel_bias, float), np.asarray(c.init_gyro_bias, float)]
+        self.att_std0 = np.maximum(np.asarray(c.init_att_std, float), 1e-6)
+        self.pos_std0 = np.maximum(np.asarray(c.init_pos_std, float), 1e-4)
+        self.vel_std0 = np.maximum(np.asarray(c.init_vel_std, float), 1e-5)
+        bstd = np.r_[np.asarray(_cfg(c, "init_accel_bias_std", c.noise.ab_std), float),
+                     np.asarray(_cfg(c, "init_gyro_bias_std", c.noise.gb_std), float)]
+        self.bias_std0 = np.maximum(bstd, np.r_[np.full(3, 1e-6), np.full(3, 1e-9)])
+
+    def _gnss_tables(self):
+        K, opt = self.K, self.options
+        self.gnss_at = np.full(K, -1)
+        if self.gnss is None:
+            self.p_ant = self.cov_ant = self.v_ant = None
+            return
+        g = self.gnss
+        k = np.searchsorted(self.kf_t, g.t)
+        k = np.clip(k, 0, K - 1)
+        dt_med = float(np.median(self.stream.dt))
+        for j in (k, np.maximum(k - 1, 0)):
+            ok = np.abs(self.kf_t[j] - g.t) <= 1e-3 * dt_med + 1e-9
+            self.gnss_at[j[ok]] = np.nonzero(ok)[0]
+        self.p_ant = earth.geodetic_to_ecef(g.lat, g.lon, g.h)
+        R_ne = earth.rot_ne(g.lat, g.lon)
+        ps = np.maximum(np.asarray(g.pos_std, float), opt.gnss_pos_std_min)
+        self.cov_ant = np.einsum("nji,nj,njk->nik", R_ne, ps ** 2, R_ne)
+        self.v_ant = None
+        if opt.use_gnss_velocity and g.vel_n is not None:
+            self.v_ant = np.einsum("nji,nj->ni", R_ne, g.vel_n)
+            self.vel_std = np.maximum(np.asarray(g.vel_std, float), opt.gnss_vel_std_min)
+
+    def _standstill_tables(self, zupt):
+        K = self.K
+        self.static = np.zeros(K, bool)
+        self.seg_static = np.zeros(max(K - 1, 0), bool)
+        if zupt is None or len(zupt) == 0:
+            return
+        z = np.asarray(zupt, float).reshape(-1, 2)
+        for a, b in z:
+            inside = (self.kf_t >= a) & (self.kf_t <= b)
+            self.static |= inside
+            self.seg_static |= inside[:-1] & inside[1:]
+
+    # --- pieces ------------------------------------------------------------------
+    def make_pim(self, s: int, p_i, v_i, bias_hat):
+        """Preintegrate segment ``s`` seen from ``p_i, v_i`` (gravity midpoint)."""
+        pim, _ = self.pre.segment(s, p_i, v_i, bias_hat)
+        self.pims[s] = pim
+        return pim
+
+    def gravity_of(self, s: int) -> np.ndarray:
+        return np.asarray(self.pre.params[s].n_gravity, float).ravel()
+
+    def w_eb_b(self, k: int, R_eb, bias):
+        """Body rate over the Earth at keyframe ``k``: gyro of the sample ending there,
+        minus the gyro bias, minus the Earth rate in body axes."""
+        i = max(int(self.kf_index[k]) - 1, 0)
+        return self.stream.gyr[i] - np.asarray(bias, float)[3:] - np.asarray(R_eb).T @ earth.W_IE_E
+
+    def factors_at(self, k: int, R_eb, bias):
+        """Factors that complete keyframe ``k`` (IMU factor of segment ``k-1`` included).
+
+        ``R_eb``, ``bias``: current estimates at ``k`` (lever-arm velocity, zero rate).
+        Returns (list of factors, {clock key: 0.0}).
+        """
+        opt = self.options
+        out, extra = [], {}
+        if k == 0:
+            pose0 = gtsam.Pose3(gtsam.Rot3(self.R0), self.p0)
+            out.append(F.pose_prior(X(0), pose0, self.lat0, self.lon0, self.att_std0, self.pos_std0))
+            out.append(F.velocity_prior(V(0), self.v0, self.lat0, self.lon0, self.vel_std0))
+            out.append(F.bias_prior(B(0), self.bias0, self.bias_std0))
+        else:
+            s = k - 1
+            T = self.pre.T[s]
+            out.append(F.imu_factor(s, k, self.pims[s]))
+            out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
+            if self.seg_static[s]:
+                i0, i1 = self.kf_index[s], self.kf_index[k]
+                if opt.standstill_sigmas is not None:
+                    out.append(F.standstill_pose_factor(X(s), X(k), *opt.standstill_sigmas))
+                sig = opt.zaru_sigma
+                if sig is None:
+                    sig = float(np.sqrt(np.max(self.model.gyro_psd) / max(T, 1e-3)))
+                mean_gyro = np.average(self.stream.gyr[i0:i1], axis=0, weights=self.stream.dt[i0:i1])
+                out.append(F.zero_rate_factor(B(s), mean_gyro, R_eb, sig))
+        if self.static[k]:
+            out.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
+        j = self.gnss_at[k]
+        if j >= 0:
+            out.append(F.gnss_position_factor(X(k), self.p_ant[j], self.cov_ant[j], self.lever, opt.robust,
+                                              opt.robust_k))
+            if self.v_ant is not None and np.all(np.isfinite(self.v_ant[j])):
+                g = self.gnss
+                fs, ck = F.gnss_velocity_factors(X(k), V(k), int(j), self.v_ant[j], self.p_ant[j], g.lat[j],
+                                                 g.lon[j], self.vel_std[j], self.lever, self.w_eb_b(k, R_eb, bias),
+                                                 opt.robust, opt.robust_k)
+                out.extend(fs)
+                extra.update({c: 0.0 for c in ck})
+        out.extend(self.extra_factors.get(k, ()))
+        return out, extra
+
+    def dead_reckoning(self):
+        """Initial keyframe states: the IMU from the initial state, position (and velocity)
+        reset to the GNSS fixes; velocity from GNSS velocity or from position differences."""
+        K = self.K
+        reset_p = np.full((K, 3), np.nan)
+        reset_v = np.full((K, 3), np.nan)
+        ks = np.nonzero(self.gnss_at >= 0)[0]
+        if len(ks):
+            j = self.gnss_at[ks]
+            reset_p[ks] = self.p_ant[j]
+            if self.v_ant is not None:
+                reset_v[ks] = self.v_ant[j]
+            elif len(ks) > 2:
+                t = self.kf_t[ks]
+                p = self.p_ant[j]
+                vd = np.gradient(p, t, axis=0)
+                gap = np.minimum(np.diff(t, prepend=-np.inf), np.diff(t, append=np.inf))
+                ok = gap <= 2.5 * self.options.keyframe_dt
+                reset_v[ks[ok]] = vd[ok]
+        reset_p[0] = np.nan
+        reset_v[0] = np.nan
+        g0 = self.pre.g_rough if self.pre.g_rough is not None else np.zeros(3)
+        st = self.stream
+        Rs, ps, vs, gs = _kernels.dead_reckon(self.R0, self.p0, self.v0, self.bias0, self.kf_index, st.acc, st.gyr,
+                                              st.dt, earth.W_IE_E, self.earth_rotation, g0, reset_p, reset_v,
+                                              self.lever, _kernels.GRAVITY_CODES[self.gravity_model])
+        est = KeyframeStates(self.kf_t.copy(), Rs, ps, vs, np.tile(self.bias0, (K, 1)))
+        return est
+
+    def values_at(self, k: int, est: KeyframeStates, extra=None, into: gtsam.Values | None = None) -> gtsam.Values:
+        """Initial values of keyframe ``k`` (and the ``extra`` scalars), into ``into`` if given."""
+        vals = gtsam.Values() if into is None else into
+        vals.insert(X(k), est.pose(k))
+        vals.insert(V(k), est.v_e[k])
+        vals.insert(B(k), bias_of(est.bias[k]))
+        for key, val in (extra or {}).items():
+            vals.insert(key, val)
+        return vals
+
+    # --- output -----------------------------------------------------------------
+    def trajectory(self, est: KeyframeStates, meta=None) -> Trajectory:
+        """Full-rate trajectory predicted from the keyframe estimates (one fused numba pass:
+        prediction, geodetic position, NED velocity, Euler angles)."""
+        st = self.stream
+        S = self.K - 1
+        grav = np.array([self.gravity_of(s) for s in range(S)]) if S else np.zeros((0, 3))
+        lat, lon, h, v_n, eul, seg = _kernels.full_rate_output(
+            est.R_eb, est.p_e, est.v_e, est.bias, self.kf_index, grav, st.acc, st.gyr, st.dt, st.is_end,
+            earth.W_IE_E, self.earth_rotation)
+        bias = est.bias[seg]
+        traj = Trajectory(st.t[st.is_end], lat, lon, h, v_n, eul, week=int(self.flight.meta.get("week", 0)),
+                          gyro_bias=bias[:, 3:], accel_bias=bias[:, :3], meta=dict(meta or {}))
+        if est.pos_std is not None:
+            traj.pos_std, traj.vel_std, traj.att_std = est.pos_std[seg], est.vel_std[seg], est.att_std[seg]
+        traj.meta["keyframes"] = est
+        return traj
+
+
+# --- recovery from indeterminant systems ---------------------------------------------
+_NEAR = re.compile(r"near variable\s+(\d+)")
+
+
+def _offending_key(err: Exception):
+    m = _NEAR.search(str(err))
+    return int(m.group(1)) if m else None
+
+
+def _is_indeterminant(err: Exception) -> bool:
+    return isinstance(err, RuntimeError) and "ndetermina" in str(err)
+
+
+def _read_states(problem: GraphProblem, values, est: KeyframeStates, ks=None):
+    for k in (range(problem.K) if ks is None else ks):
+        est.set_from(k, values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k)))
+    return est
+
+
+def _std_from_marginals(problem, est, cov_of):
+    K = problem.K
+    est.pos_std = np.zeros((K, 3))
+    est.vel_std = np.zeros((K, 3))
+    est.att_std = np.zeros((K, 3))
+    for k in range(K):
+        lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
+        R_ne = earth.rot_ne(lat, lon)
+        R_nb = R_ne @ est.R_eb[k]
+        Px = cov_of(X(k))
+        Pv = cov_of(V(k))
+        est.att_std[k] = np.sqrt(np.diag(R_nb @ Px[:3, :3] @ R_nb.T))
+        est.pos_std[k] = np.sqrt(np.diag(R_nb @ Px[3:, 3:] @ R_nb.T))
+        est.vel_std[k] = np.sqrt(np.diag(R_ne @ Pv @ R_ne.T))
+
+
+# --- batch -------------------------------------------------------------------------
+def _lm(graph, values, problem, stats, method: str = "lm"):
+    """Levenberg-Marquardt (or Gauss-Newton, ``method="gn"``) with the weak-prior recovery."""
+    opt = problem.options
+    if method == "lm":
+        params, cls = gtsam.LevenbergMarquardtParams(), gtsam.LevenbergMarquardtOptimizer
+    else:
+        params, cls = gtsam.GaussNewtonParams(), gtsam.GaussNewtonOptimizer
+    params.setMaxIterations(opt.lm_max_iterations)
+    params.setRelativeErrorTol(opt.lm_relative_tol)
+    params.setAbsoluteErrorTol(0.0)
+    for attempt in range(opt.max_recoveries + 1):
+        try:
+            lm = cls(graph, values, params)
+            result = lm.optimize()
+            stats["iterations"] = stats.get("iterations", 0) + lm.iterations()
+            return result
+        except RuntimeError as err:
+            if not _is_indeterminant(err) or attempt == opt.max_recoveries:
+                raise
+            key = _offending_key(err)
+            log.warning("indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
+            stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
+            graph.add(F.weak_prior(key, values))
+
+
+def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
+    """Batch LM over all keyframes; returns the keyframe estimates."""
+    t = time.perf_counter()
+    est = problem.dead_reckoning()
+    stats["t_guess"] = time.perf_counter() - t
+    t = time.perf_counter()
+    problem.pims = problem.pre.all_segments(est.p_e, est.v_e, problem.bias0)
+    stats["t_preintegrate"] = time.perf_counter() - t
+    t = time.perf_counter()
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for k in range(problem.K):
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[k])
+        for f in fs:
+            graph.add(f)
+        problem.values_at(k, est, extra, into=values)
+    stats["t_build"] = time.perf_counter() - t
+    stats["factors"] = graph.size()
+    t = time.perf_counter()
+    stats["error_initial"] = graph.error(values)
+    result = _lm(graph, values, problem, stats)
+    est = _read_states(problem, result, est)
+    opt_refine_tol = problem.options.refine_gravity_tol
+    if problem.options.refine_gravity and problem.earth_rotation and problem.K > 1:
+        g_new = problem.pre.gravity(est.p_e[:-1], est.v_e[:-1], problem.pre.T)
+        g_old = np.array([problem.gravity_of(s) for s in range(problem.K - 1)])
+        stats["gravity_change_max"] = float(np.abs(g_new - g_old).max())
+        if stats["gravity_change_max"] > opt_refine_tol:
+            for s in range(problem.K - 1):
+                problem.pre.set_gravity(s, g_new[s])
+            result = _lm(graph, result, problem, stats)
+            est = _read_states(problem, result, est)
+    stats["error_final"] = graph.error(result)
+    stats["t_solve"] = time.perf_counter() - t
+    if problem.options.marginals:
+        t = time.perf_counter()
+        marg = gtsam.Marginals(graph, result)
+        _std_from_marginals(problem, est, marg.marginalCovariance)
+        stats["t_marginals"] = time.perf_counter() - t
+    return est
+
+
+# --- online: iSAM2 and fixed lag ---------------------------------------------------------
+def _isam2_params(opt: GraphOptions) -> gtsam.ISAM2Params:
+    p = gtsam.ISAM2Params()
+    p.setFactorization("QR")
+    p.setRelinearizeThreshold(opt.relinearize_threshold)
+    p.relinearizeSkip = opt.relinearize_skip
+    return p
+
+
+def _predict_next(problem: GraphProblem, est: KeyframeStates, k: int):
+    """Preintegrate segment ``k-1`` from the estimate at ``k-1`` and predict keyframe ``k``."""
+    s = k - 1
+    pim = problem.make_pim(s, est.p_e[s], est.v_e[s], est.bias[s])
+    b = bias_of(est.bias[s])
+    x = gtsam.NavState(gtsam.Rot3(est.R_eb[s]), est.p_e[s], est.v_e[s])
+    y = pim.predict(x, b)
+    est.R_eb[k] = y.attitude().matrix()
+    est.p_e[k] = y.position()
+    est.v_e[k] = y.velocity()
+    est.bias[k] = est.bias[s]
+
+
+def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
+    opt = problem.options
+    K = problem.K
+    est = KeyframeStates.empty(problem.kf_t)
+    est.R_eb[0], est.p_e[0], est.v_e[0], est.bias[0] = problem.R0, problem.p0, problem.v0, problem.bias0
+    causal = KeyframeStates.empty(problem.kf_t)
+    params = _isam2_params(opt)
+    if fixed_lag:
+        smoother = gtsam.IncrementalFixedLagSmoother(opt.lag, params)
+    else:
+        smoother = gtsam.ISAM2(params)
+    window: list = []     # keyframes possibly still in the fixed-lag window
+    t_update = []
+    t_pre = 0.0
+    for k in range(K):
+        if k > 0:
+            t = time.perf_counter()
+            _predict_next(problem, est, k)
+            t_pre += time.perf_counter() - t
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[k])
+        graph = gtsam.NonlinearFactorGraph()
+        for f in fs:
+            graph.add(f)
+        values = problem.values_at(k, est, extra)
+        t = time.perf_counter()
+        if fixed_lag:
+            stamps = {key: float(problem.kf_t[k]) for key in values.keys()}
+            _update_fixed_lag(smoother, graph, values, stamps, problem, stats)
+        else:
+            _update_isam2(smoother, graph, values, problem, stats)
+        t_update.append(time.perf_counter() - t)
+        # read back the newest keyframe (causal) and, for fixed lag, the window
+        if fixed_lag:
+            window.append(k)
+            cur = smoother.calculateEstimate()
+            keep = []
+            for j in window:
+                if cur.exists(X(j)):
+                    est.set_from(j, cur.atPose3(X(j)), cur.atVector(V(j)), cur.atConstantBias(B(j)))
+                    keep.append(j)
+            window = keep
+        else:
+            est.set_from(k, smoother.calculateEstimatePose3(X(k)), smoother.calculateEstimateVector(V(k)),
+                         smoother.calculateEstimateConstantBias(B(k)))
+        causal.R_eb[k], causal.p_e[k], causal.v_e[k], causal.bias[k] = est.R_eb[k], est.p_e[k], est.v_e[k], est.bias[k]
+    if not fixed_lag:
+        final = smoother.calculateEstimate()
+        est = _read_states(problem, final, est)
+        if opt.marginals:
+            _std_from_marginals(problem, est, smoother.marginalCovariance)
+    stats["t_preintegrate"] = t_pre
+    stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
+    stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
+    stats["causal"] = causal
+    return est
+
+
+def _update_isam2(isam, graph, values, problem, stats):
+    opt = problem.options
+    try:
+        isam.update(graph, values)
+        return
+    except RuntimeError as err:
+        if not _is_indeterminant(err):
+            raise
+        err0 = err
+    # the failed update kept its factors and values: relinearize with weak priors
+    pending = gtsam.NonlinearFactorGraph()
+    for attempt in range(opt.max_recoveries):
+        key = _offending_key(err0)
+        lin = isam.getLinearizationPoint()
+        src = lin if (key is not None and lin.exists(key)) else values
+        if key is None or not src.exists(key):
+            raise err0
+        log.warning("iSAM2: indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
+        stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
+        pending.add(F.weak_prior(key, src))
+        try:
+            up = gtsam.ISAM2UpdateParams()
+            up.force_relinearize = True
+            isam.update(pending, gtsam.Values(), up)
+            return
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            err0 = err
+            pending = gtsam.NonlinearFactorGraph()
+    raise err0
+
+
+def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
+    opt = problem.options
+    try:
+        smoother.update(graph, values, stamps)
+        return
+    except RuntimeError as err:
+        if not _is_indeterminant(err):
+            raise
+        err0 = err
+    for attempt in range(opt.max_recoveries):
+        key = _offending_key(err0)
+        cur = smoother.getLinearizationPoint()
+        src = cur if (key is not None and cur.exists(key)) else values
+        if key is None or not src.exists(key):
+            raise err0
+        log.warning("fixed lag: indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
+        stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
+        g = gtsam.NonlinearFactorGraph()
+        g.add(F.weak_prior(key, src))
+        try:
+            smoother.update(g, gtsam.Values(), {})
+            return
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            err0 = err
+    raise err0
+
+
+# --- entry point -----------------------------------------------------------------------
+def smooth(flight, config, options: GraphOptions | None = None, estimator: str = "batch",
+           problem: GraphProblem | None = None) -> Trajectory:
+    """Estimate the trajectory of ``flight`` with a GTSAM factor graph.
+
+    Parameters
+    ----------
+    flight : :class:`~fusion.types.Flight`; config : :class:`~fusion.config.Config`-like
+        (initial state, IMU noise, lever arm, window); options : :class:`GraphOptions`;
+    estimator : "batch", "isam2" or "fixed_lag"; problem : a prepared
+        :class:`GraphProblem` (e.g. with ``extra_factors``) instead of building one.
+
+    Returns
+    -------
+    Trajectory at every IMU epoch of the window (IMU position, NED velocity, Euler
+    angles, biases). ``meta``: ``estimator``, ``keyframes`` (:class:`KeyframeStates`),
+    ``stats`` (timings [s], iterations, factor count, recoveries), and for the online
+    estimators ``causal`` (the estimate each keyframe had when it was newest).
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
+    t_all = time.perf_counter()
+    stats: dict = {}
+    t = time.perf_counter()
+    if problem is None:
+        problem = GraphProblem(flight, config, options)
+    stats["t_setup"] = time.perf_counter() - t
+    stats["keyframes"] = problem.K
+    stats["imu_samples"] = len(problem.stream)
+    if estimator == "batch":
+        est = solve_batch(problem, stats)
+    else:
+        est = _online(problem, stats, fixed_lag=(estimator == "fixed_lag"))
+    causal = stats.pop("causal", None)
+    if causal is not None and problem.options.output == "causal":
+        est, causal = causal, est
+    t = time.perf_counter()
+    traj = problem.trajectory(est, dict(estimator=estimator, stats=stats))
+    stats["t_output"] = time.perf_counter() - t
+    if causal is not None:
+        traj.meta["causal" if problem.options.output != "causal" else "final"] = causal
+    stats["t_total"] = time.perf_counter() - t_all
+    return traj
