@@ -51,6 +51,21 @@ def _gate(fprm, m, consec, maxrej):
 
 
 @njit(cache=True, nogil=True)
+def _book(d2, kind, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+    """Count an update of ``kind`` (accepted when ``d2 >= 0``) and feed its correction back."""
+    if d2 < 0.0:
+        counts[1, kind] += 1
+        consec[kind] += 1
+        return False
+    counts[0, kind] += 1
+    consec[kind] = 0
+    for a in range(dx.shape[0]):
+        dx_tot[a] += dx[a]
+    apply_correction(dx, p, v, q, bg, ba, sg, sa)
+    return True
+
+
+@njit(cache=True, nogil=True)
 def filter_loop(t, dt, dth, dvl, static, t_start,
                 te, ep_pos, ep_pos_std, ep_vel, ep_vel_std, ep_hgt, ep_hgt_std,
                 p, v, q, xs, P,
@@ -315,17 +330,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                     Rm[r, 2] = 0.0
                     Rm[r, r] = ep_pos_std[ie, r] ** 2
                 d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, consec[K_POS], iprm[I_MAXREJ]), dx, work)
-                if d2 >= 0.0:
-                    counts[0, K_POS] += 1
-                    consec[K_POS] = 0
-                    for a in range(NX):
-                        dx_tot[a] += dx[a]
-                    apply_correction(dx, p, v, q, bg, ba, sg, sa)
+                if _book(d2, K_POS, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
-                else:
-                    counts[1, K_POS] += 1
-                    consec[K_POS] += 1
             # -- GNSS velocity (antenna, lever arm with w_eb x l)
             if not math.isnan(ep_vel[ie, 0]):
                 quat_to_dcm(q, C)
@@ -364,17 +371,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                     Rm[r, 2] = 0.0
                     Rm[r, r] = ep_vel_std[ie, r] ** 2
                 d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, consec[K_VEL], iprm[I_MAXREJ]), dx, work)
-                if d2 >= 0.0:
-                    counts[0, K_VEL] += 1
-                    consec[K_VEL] = 0
-                    for a in range(NX):
-                        dx_tot[a] += dx[a]
-                    apply_correction(dx, p, v, q, bg, ba, sg, sa)
+                if _book(d2, K_VEL, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
-                else:
-                    counts[1, K_VEL] += 1
-                    consec[K_VEL] += 1
             # -- height (barometer / altimeter at the IMU)
             if not math.isnan(ep_hgt[ie]):
                 rot_ne(lat, lon, Rne)
@@ -385,17 +384,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                 Rm[0, 0] = ep_hgt_std[ie] ** 2
                 d2 = kalman_update(P, H[:1], z[:1], Rm[:1, :1], 1,
                                    _gate(fprm, 1, consec[K_HGT], iprm[I_MAXREJ]), dx, work)
-                if d2 >= 0.0:
-                    counts[0, K_HGT] += 1
-                    consec[K_HGT] = 0
-                    for a in range(NX):
-                        dx_tot[a] += dx[a]
-                    apply_correction(dx, p, v, q, bg, ba, sg, sa)
+                if _book(d2, K_HGT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
-                else:
-                    counts[1, K_HGT] += 1
-                    consec[K_HGT] += 1
             ie += 1
         # -- standstill: zero velocity and zero angular rate (w.r.t. the Earth)
         klast = k - 1
@@ -431,16 +422,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                         H[r, ISG + r] = -wr
                         Rm[r, r] = fprm[F_ZARU_STD] ** 2 + fprm[F_ARW_ZARU] / hstep
                     d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, 0, 0), dx, work)
-                    if d2 >= 0.0:
-                        counts[0, K_ZARU] += 1
-                        consec[K_ZARU] = 0
-                        for a in range(NX):
-                            dx_tot[a] += dx[a]
-                        apply_correction(dx, p, v, q, bg, ba, sg, sa)
+                    if _book(d2, K_ZARU, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
                         corrected = True
                     else:
-                        counts[1, K_ZARU] += 1
-                        consec[K_ZARU] += 1
                         rotating = True
                 if not rotating:
                     H[:, :] = 0.0
@@ -450,16 +434,8 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                         H[r, IV + r] = 1.0
                         Rm[r, r] = fprm[F_ZUPT_STD] ** 2
                     d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, 0, 0), dx, work)
-                    if d2 >= 0.0:
-                        counts[0, K_ZUPT] += 1
-                        consec[K_ZUPT] = 0
-                        for a in range(NX):
-                            dx_tot[a] += dx[a]
-                        apply_correction(dx, p, v, q, bg, ba, sg, sa)
+                    if _book(d2, K_ZUPT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
                         corrected = True
-                    else:
-                        counts[1, K_ZUPT] += 1
-                        consec[K_ZUPT] += 1
         if corrected and last_full:
             # the sample ending here reports the corrected state
             j = k - 1
