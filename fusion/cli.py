@@ -18,6 +18,17 @@ def _cmd_filter(args):
     run_filter(args.config, args.out, smooth=args.smooth, quiet=args.quiet)
 
 
+def _cmd_smooth(args):
+    from fusion.graph.run import run_graph
+    run_graph(args.config, args.out, estimator="batch", quiet=args.quiet)
+
+
+def _cmd_online(args):
+    from fusion.graph.run import run_graph
+    run_graph(args.config, args.out, estimator="isam2" if args.lag is None else "fixed_lag", lag=args.lag,
+              quiet=args.quiet)
+
+
 def _cmd_simulate(args):
     from fusion.simulate import write_dataset
     write_dataset(args.out, profile=args.profile, grade=args.grade, seed=args.seed,
@@ -46,6 +57,29 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--smooth", action="store_true", help="add the Rauch-Tung-Striebel backward pass")
     f.add_argument("--quiet", action="store_true", help="print nothing but errors")
     f.set_defaults(func=_cmd_filter)
+
+    g = sub.add_parser("smooth", help="batch factor-graph smoother (GTSAM, rotating Earth)",
+                       description="Batch Levenberg-Marquardt over a GTSAM factor graph in ECEF: rotating-Earth "
+                                   "preintegrated IMU factors between keyframes (every 1 s and every GNSS epoch), "
+                                   "GNSS position/velocity with lever arm, zero-velocity and standstill factors on "
+                                   "detected standstills. Writes the smoothed .nav at IMU rate. Options from the "
+                                   "config's optional graph: section; outage keys as in OB_GINS.")
+    g.add_argument("config", help="KF-GINS-style YAML config")
+    g.add_argument("--out", required=True, help="output .nav file")
+    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    g.set_defaults(func=_cmd_smooth)
+
+    o = sub.add_parser("online", help="causal factor-graph navigation (iSAM2, or fixed-lag with --lag)",
+                       description="Incremental factor graph, one update per keyframe (iSAM2, or the incremental "
+                                   "fixed-lag smoother with --lag). The .nav is causal: between keyframes k and k+1 "
+                                   "the IMU is integrated from keyframe k's first estimate, made before any later "
+                                   "measurement arrived. Prints the update latency (mean, p50, p99, max).")
+    o.add_argument("config", help="KF-GINS-style YAML config")
+    o.add_argument("--out", required=True, help="output .nav file")
+    o.add_argument("--lag", type=float, default=None, metavar="SECONDS",
+                   help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
+    o.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    o.set_defaults(func=_cmd_online)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
                        description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "

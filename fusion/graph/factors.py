@@ -14,8 +14,10 @@ velocity, ``B(k)`` IMU bias (accelerometer, gyro). GNSS velocity factors add two
   (the Sagnac term tilts each direction by ~2e-6 rad, immaterial). The body rate
   ``w_eb_b`` is a known input (measured gyro minus bias minus Earth rate).
 * Zero velocity: ``PriorFactorVector`` on ``V``; standstill: ``BetweenFactorPose3`` with
-  identity (a body at rest keeps ``R_eb`` and ``p_e``); zero angular rate: a prior on the
-  gyro bias, ``b_g = mean gyro - R_be w_ie`` (attitude from the current estimate).
+  identity (a body at rest keeps ``R_eb`` and ``p_e``); zero angular rate:
+  ``b_g + R_be w_ie = mean gyro`` on the pose and the bias (:func:`zero_rate_attitude_factor`,
+  the estimators' choice), or a prior on the gyro bias alone with the Earth rate projected
+  by a fixed attitude (:func:`zero_rate_factor`: it freezes the heading it was built with).
 * Height: ``GPSFactorArm`` with a covariance tight along the local vertical and loose
   (1e4 m) horizontally.
 * Priors on pose, velocity, bias with NED sigmas rotated into GTSAM's tangent spaces;
@@ -32,7 +34,7 @@ from gtsam.symbol_shorthand import B, C, V, X
 from fusion import earth
 
 __all__ = ["X", "V", "B", "C", "robust", "ned_cov_to_ecef", "gnss_position_factor", "gnss_velocity_factors",
-           "zero_velocity_factor", "standstill_pose_factor", "zero_rate_factor", "height_factor", "pose_prior",
+           "zero_velocity_factor", "standstill_pose_factor", "zero_rate_factor", "zero_rate_attitude_factor", "height_factor", "pose_prior",
            "velocity_prior", "bias_prior", "bias_between", "imu_factor", "weak_prior"]
 
 GNSS_OMEGA = 7.2921151467e-5      # gnss::OMGE in GTSAM's GnssCommon
@@ -111,6 +113,37 @@ def zero_rate_factor(key_b, mean_gyro, R_eb, sigma: float, accel_sigma: float = 
     prior = gtsam.imuBias.ConstantBias(np.zeros(3), bg)
     sig = np.r_[np.full(3, accel_sigma), np.full(3, sigma)]
     return gtsam.PriorFactorConstantBias(key_b, prior, gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def _skew(a):
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def zero_rate_attitude_factor(key_x, key_b, mean_gyro, sigma: float):
+    """Zero angular rate at rest with the attitude as a variable (gyrocompassing).
+
+    Residual ``b_g + R_eb^T w_ie - mean_gyro`` [rad/s] on ``X`` (Pose3) and ``B``: the
+    Earth rate is projected with the *estimated* attitude, so the factor pulls the heading
+    towards north instead of freezing the heading it was built with (a Python
+    ``CustomFactor``; Jacobians ``[(R^T w_ie)x, 0]`` on the pose tangent (rotation first,
+    body frame) and ``[0, I]`` on the bias).
+    """
+    z = np.asarray(mean_gyro, float).copy()
+    w = np.asarray(earth.W_IE_E, float).copy()
+    zero3 = np.zeros((3, 3))
+    eye3 = np.eye(3)
+
+    def error(this, values, H):
+        kx, kb = this.keys()[0], this.keys()[1]
+        R = values.atPose3(kx).rotation().matrix()
+        bg = values.atConstantBias(kb).gyroscope()
+        wb = R.T @ w
+        if H is not None:
+            H[0] = np.hstack([_skew(wb), zero3])
+            H[1] = np.hstack([zero3, eye3])
+        return bg + wb - z
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, float(sigma)), [key_x, key_b], error)
 
 
 def height_factor(key_x, lat, lon, h, sigma: float, lever_b=None, horizontal_sigma: float = 1e4):

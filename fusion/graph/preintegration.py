@@ -323,9 +323,10 @@ class Preintegrator:
                 st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1], b.accelerometer(), b.gyroscope(), *self._mats)
             return pim_from_arrays(params, b, T, z, Ha, Hw, P)
         pim = gtsam.PreintegratedImuMeasurements(params, b)
-        A, W, H = self.stream.rows()
+        st = self.stream
         f = pim.integrateMeasurement
-        for a, w, h in zip(A[i0:i1], W[i0:i1], H[i0:i1]):
+        # row views made per segment (a list of all rows held ~170 MB on a 1 h 200 Hz run)
+        for a, w, h in zip(st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1].tolist()):
             f(a, w, h)
         return pim
 

@@ -58,9 +58,26 @@ class GraphOptions:
     gnss_pos_std_min: float = 1e-3        #: floor on the GNSS position sigmas [m]
     gnss_vel_std_min: float = 1e-3        #: floor on the GNSS velocity sigmas [m/s]
     zupt_sigma: float = 0.01              #: zero-velocity sigma [m/s]
-    zaru_sigma: float | None = None       #: zero-rate sigma on the gyro bias [rad/s] (None: ARW / sqrt(T))
+    zaru_sigma: float | None = None       #: zero-rate factor sigma [rad/s] (None: ARW / sqrt(T))
+    #: zero angular rate at rest: "pose" (default) the standstill pose factor's rotation sigma
+    #: becomes ``zero_rate_pose_sigma * T``, so the IMU factor itself states "gyro - bias =
+    #: Earth rate in body" with the attitude a variable (gyrocompassing, built-in C++ factors,
+    #: gyro noise counted once); "factor" an extra zero-rate factor on pose and bias
+    #: (:func:`~fusion.graph.factors.zero_rate_attitude_factor`, Python, slow); "bias" a prior
+    #: on the gyro bias with the Earth rate projected by the attitude at build time (freezes
+    #: that heading: wrong when the guess is off)
+    zero_rate: str = "pose"
+    zero_rate_pose_sigma: float = 1e-6    #: [rad/s] attitude wobble allowed at rest (the EKF's zaru_std)
     standstill_sigmas: tuple = (1e-5, 1e-3)  #: pose-between sigmas at rest (rad, m); None: off
     lm_max_iterations: int = 100
+    #: batch linear solver: "MULTIFRONTAL_QR", "MULTIFRONTAL_CHOLESKY" or "auto" (QR when the
+    #: graph has standstill pose factors, else Cholesky). Standstill factors make heading a
+    #: direction of small curvature next to stiff ones; Cholesky of the normal equations
+    #: squares that condition number and LM then crawls (a static gyrocompass start stays
+    #: 3-5 deg off after 200 iterations), QR converges in 5-6. Cholesky is faster and
+    #: reports indeterminant systems (QR solves through them), so it stays the default
+    #: without standstills.
+    linear_solver: str = "auto"
     lm_relative_tol: float = 1e-4         #: stop when chi2 falls by less (A15: 4 iterations, the 5th moves chi2 by 3e-3)
     refine_gravity: bool = True           #: batch: re-centre gravity on the solution, resume LM ...
     refine_gravity_tol: float = 1e-6      #: ... when it moved by more than this [m/s^2] (1e-6: 5e-7 m in 1 s)
@@ -251,13 +268,21 @@ class GraphProblem:
             out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
             if self.seg_static[s]:
                 i0, i1 = self.kf_index[s], self.kf_index[k]
+                mode = opt.zero_rate
                 if opt.standstill_sigmas is not None:
-                    out.append(F.standstill_pose_factor(X(s), X(k), *opt.standstill_sigmas))
-                sig = opt.zaru_sigma
-                if sig is None:
-                    sig = float(np.sqrt(np.max(self.model.gyro_psd) / max(T, 1e-3)))
-                mean_gyro = np.average(self.stream.gyr[i0:i1], axis=0, weights=self.stream.dt[i0:i1])
-                out.append(F.zero_rate_factor(B(s), mean_gyro, R_eb, sig))
+                    s_rot, s_pos = opt.standstill_sigmas
+                    if mode == "pose":
+                        s_rot = min(s_rot, opt.zero_rate_pose_sigma * T)
+                    out.append(F.standstill_pose_factor(X(s), X(k), s_rot, s_pos))
+                if mode in ("factor", "bias") or (mode == "pose" and opt.standstill_sigmas is None):
+                    sig = opt.zaru_sigma
+                    if sig is None:
+                        sig = float(np.sqrt(np.max(self.model.gyro_psd) / max(T, 1e-3)))
+                    mean_gyro = np.average(self.stream.gyr[i0:i1], axis=0, weights=self.stream.dt[i0:i1])
+                    if mode == "bias":
+                        out.append(F.zero_rate_factor(B(s), mean_gyro, R_eb, sig))
+                    else:
+                        out.append(F.zero_rate_attitude_factor(X(s), B(s), mean_gyro, sig))
         if self.static[k]:
             out.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
         j = self.gnss_at[k]
@@ -375,6 +400,13 @@ def _lm(graph, values, problem, stats, method: str = "lm"):
         params, cls = gtsam.LevenbergMarquardtParams(), gtsam.LevenbergMarquardtOptimizer
     else:
         params, cls = gtsam.GaussNewtonParams(), gtsam.GaussNewtonOptimizer
+    solver = opt.linear_solver
+    if solver == "auto":
+        stiff = bool(np.any(getattr(problem, "seg_static", ()))) and opt.standstill_sigmas is not None
+        solver = "MULTIFRONTAL_QR" if stiff else "MULTIFRONTAL_CHOLESKY"
+    if solver:
+        params.setLinearSolverType(solver)
+    stats["linear_solver"] = solver
     params.setMaxIterations(opt.lm_max_iterations)
     params.setRelativeErrorTol(opt.lm_relative_tol)
     params.setAbsoluteErrorTol(0.0)
@@ -429,8 +461,17 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
     stats["t_solve"] = time.perf_counter() - t
     if problem.options.marginals:
         t = time.perf_counter()
-        marg = gtsam.Marginals(graph, result)
-        _std_from_marginals(problem, est, marg.marginalCovariance)
+        try:
+            cov_of = gtsam.Marginals(graph, result).marginalCovariance      # Cholesky
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            # tight standstill sigmas can defeat Cholesky: QR through a one-shot iSAM2
+            isam = gtsam.ISAM2(_isam2_params(problem.options))
+            isam.update(graph, result)
+            cov_of = isam.marginalCovariance
+            stats["marginals_qr"] = True
+        _std_from_marginals(problem, est, cov_of)
         stats["t_marginals"] = time.perf_counter() - t
     return est
 
@@ -510,6 +551,9 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
     stats["t_preintegrate"] = t_pre
     stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
     stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
+    stats["update_ms"] = 1e3 * np.asarray(t_update, float)     #: per-keyframe update times [ms]
+    for q in (50, 99):
+        stats[f"update_ms_p{q}"] = float(np.percentile(stats["update_ms"], q)) if t_update else 0.0
     stats["causal"] = causal
     return est
 
@@ -577,6 +621,20 @@ def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
 
 
 # --- entry point -----------------------------------------------------------------------
+def release_heap():
+    """Hand freed C++ heap back to the OS (glibc ``malloc_trim``; no-op elsewhere).
+
+    GTSAM's factors, PIMs and eliminations are many small allocations: freed, they stay in
+    the process (~80 MB on a 1 h 200 Hz run) while the full-rate output then maps fresh
+    pages for its arrays.
+    """
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def smooth(flight, config, options: GraphOptions | None = None, estimator: str = "batch",
            problem: GraphProblem | None = None) -> Trajectory:
     """Estimate the trajectory of ``flight`` with a GTSAM factor graph.
@@ -609,6 +667,7 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
         est = solve_batch(problem, stats)
     else:
         est = _online(problem, stats, fixed_lag=(estimator == "fixed_lag"))
+    release_heap()
     causal = stats.pop("causal", None)
     if causal is not None and problem.options.output == "causal":
         est, causal = causal, est
