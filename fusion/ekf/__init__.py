@@ -1,7 +1,8 @@
 """Reference error-state Kalman filter (memo appendix A), RTS smoother and CLI plumbing.
 
 * :func:`run_ekf` — closed-loop 21-state EKF (ECEF errors: position, velocity, attitude;
-  gyro/accel bias and scale factor as Gauss-Markov), numba loop over every IMU sample with
+  gyro/accel bias and scale factor as Gauss-Markov; 24 states with the optional GNSS
+  lever arm, ``EkfOptions.estimate_lever``), numba loop over every IMU sample with
   the strapdown kernel of :mod:`fusion.strapdown`; GNSS position/velocity with lever arm
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
 * :func:`smooth` — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).

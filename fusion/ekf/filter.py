@@ -1,6 +1,7 @@
 """The reference error-state Kalman filter (memo appendix A): Python front end.
 
-Closed-loop (feedback) EKF with 21 error states in ECEF (see :mod:`fusion.ekf.model`),
+Closed-loop (feedback) EKF with 21 error states in ECEF (see :mod:`fusion.ekf.model`), 24 with
+the optional GNSS lever-arm states (``EkfOptions.estimate_lever``),
 driven by the numba loop of :mod:`fusion.ekf.loop`. Measurements: GNSS antenna position
 and velocity (lever arm), height, and zero-velocity / zero-angular-rate updates on
 standstills found by :func:`detect_standstill`; all with chi-square innovation gating.
@@ -9,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Optional, Sequence, Union
 
 import numpy as np
 from numba import njit
@@ -17,7 +18,7 @@ from numba import njit
 from fusion import earth
 from fusion.config import Config, ImuNoise
 from fusion.ekf import loop as _L
-from fusion.ekf.model import NX
+from fusion.ekf.model import IL, NL, NX
 from fusion import strapdown as _sd
 from fusion.strapdown import StrapdownOutputs, StrapdownState
 from fusion.types import GnssData, ImuData, Trajectory
@@ -96,6 +97,12 @@ class EkfOptions:
         and its heading sigma falls below the gyrocompass limit. Start a static alignment
         from the analytic gyrocompass (:func:`fusion.alignment.gyrocompass`) so the held
         linearization stays close.
+    estimate_lever : add 3 states for the GNSS antenna lever arm (body frame, a random
+        constant; 24 states) starting from ``run_ekf``'s ``lever``, with initial std
+        ``lever_std`` [m] (a float for every axis, or 3 values) and random-walk density
+        ``lever_rw`` [m/sqrt(s)] (0: random constant). The estimate and its std are the
+        extra columns 12:15 of ``cov_x`` and 21:24 of ``cov_std`` (:attr:`EkfResult.lever`).
+        Off (the default), the filter has its 21 states and is unchanged.
     """
     cov_dt: float = 0.1
     cov_every: Optional[int] = None
@@ -120,6 +127,9 @@ class EkfOptions:
     corrections: str = "savage"
     standstill_fej: bool = True
     fej_angle: float = 0.1745
+    estimate_lever: bool = False
+    lever_std: Union[float, Sequence[float]] = 0.1
+    lever_rw: float = 0.0
 
     @classmethod
     def from_dict(cls, d: Optional[dict], **over) -> "EkfOptions":
@@ -128,6 +138,9 @@ class EkfOptions:
             if not hasattr(o, k):
                 raise ValueError(f"unknown EKF option {k!r}")
             cur = getattr(o, k)
+            if isinstance(cur, float) and isinstance(v, (list, tuple)):       # lever_std per axis
+                setattr(o, k, tuple(float(a) for a in v))
+                continue
             setattr(o, k, type(cur)(v) if cur is not None and v is not None and not isinstance(cur, bool)
                     else (bool(v) if isinstance(cur, bool) else v))
         return o
@@ -303,7 +316,9 @@ class EkfResult:
 
     IMU rate (samples after the start): ``t``, ``p_e``, ``v_e``, ``q_eb``. Covariance rate:
     ``cov_t``, ``cov_std`` (21: NED std of position, velocity, attitude; std of gyro bias,
-    accel bias, gyro scale, accel scale), ``cov_x`` (12: the sensor-error estimates).
+    accel bias, gyro scale, accel scale; 24 with ``estimate_lever``: then the lever-arm std
+    [m], body x y z), ``cov_x`` (12: the sensor-error estimates; 15 with ``estimate_lever``:
+    then the lever-arm estimate [m]; see :attr:`lever`, :attr:`lever_std`).
     ``counts``: accepted / rejected measurements per kind. ``nodes``: smoother nodes
     (``None`` unless ``store_nodes``). ``mech``: the mechanization.
     """
@@ -321,6 +336,16 @@ class EkfResult:
     week: int = 0
     smoothed: Optional[object] = None
     meta: dict = field(default_factory=dict)
+
+    @property
+    def lever(self) -> Optional[np.ndarray]:
+        """Lever-arm estimate (covariance rate, (K, 3) [m], body) with ``estimate_lever``, else None."""
+        return self.cov_x[:, 12:15] if self.cov_x.shape[1] > 12 else None
+
+    @property
+    def lever_std(self) -> Optional[np.ndarray]:
+        """Lever-arm std (covariance rate, (K, 3) [m]) with ``estimate_lever``, else None."""
+        return self.cov_std[:, IL:IL + NL] if self.cov_std.shape[1] > NX else None
 
     @property
     def n_rejected(self) -> int:
@@ -356,7 +381,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     init : initial state and standard deviations.
     noise : IMU stochastic model (ARW, VRW, Gauss-Markov sigmas and correlation time).
     meas : merged measurement epochs (:meth:`Measurements.build`); None: none.
-    lever : GNSS antenna lever arm in the body frame [m].
+    lever : GNSS antenna lever arm in the body frame [m] (the initial estimate with
+        ``options.estimate_lever``; the final one is ``result.meta["lever"]``).
     options : :class:`EkfOptions`.
     store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.smooth`).
     static : optional per-sample standstill flags (default: :func:`detect_standstill`).
@@ -403,6 +429,14 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     xs = np.concatenate([np.broadcast_to(np.asarray(a, float), (3,)) for a in
                          (init.gyro_bias, init.accel_bias, init.gyro_scale, init.accel_scale)])
     P = initial_covariance(init)
+    lev = np.array(lever, float).reshape(3)        # a copy: estimated in place with estimate_lever
+    if o.estimate_lever:
+        P0 = P
+        P = np.zeros((NX + NL, NX + NL))
+        P[:NX, :NX] = P0
+        P[IL:IL + NL, IL:IL + NL] = np.diag(np.broadcast_to(np.asarray(o.lever_std, float), (NL,)) ** 2)
+    nx = P.shape[0]
+    nxs = 12 + nx - NX                             # sensor errors (+ lever arm) in cov_x / node_x
 
     fprm = np.zeros(_L.NF)
     fprm[_L.F_OMEGA] = omega
@@ -437,8 +471,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     m_ep = len(meas.t)
     ncs_max = n // cov_every + 2 * m_ep + 4
     cov_t = np.empty(ncs_max)
-    cov_std = np.empty((ncs_max, NX))
-    cov_x = np.empty((ncs_max, 12))
+    cov_std = np.empty((ncs_max, nx))
+    cov_x = np.empty((ncs_max, nxs))
     if store_nodes:
         span = float(t[-1] - init.t)
         n_static = int(np.count_nonzero(static)) / imu_w.rate if o.zupt else 0.0
@@ -447,18 +481,18 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     else:
         nn_max = 0
     node_t = np.empty(nn_max)
-    node_phi = np.empty((nn_max, NX, NX))
-    node_pm = np.empty((nn_max, NX, NX))
-    node_pp = np.empty((nn_max, NX, NX))
-    node_dx = np.empty((nn_max, NX))
-    node_x = np.empty((nn_max, 12))
+    node_phi = np.empty((nn_max, nx, nx))
+    node_pm = np.empty((nn_max, nx, nx))
+    node_pp = np.empty((nn_max, nx, nx))
+    node_dx = np.empty((nn_max, nx))
+    node_x = np.empty((nn_max, nxs))
     counts = np.zeros((2, _L.NK), np.int64)
     c = np.ascontiguousarray
     ncs, nnodes = _L.filter_loop(
         t, dt, dth, dvl, static, float(init.t),
         c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
         c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float),
-        p, v, q, xs, P, fprm, iprm, arw2, vrw2, qgm, taus, c(np.asarray(lever, float).reshape(3)),
+        p, v, q, xs, P, fprm, iprm, arw2, vrw2, qgm, taus, lev, float(o.lever_rw) ** 2,
         gprm, hprm, out_p, out_v, out_q, cov_t, cov_std, cov_x,
         node_t, node_phi, node_pm, node_pp, node_dx, node_x, counts, np.zeros((n, 3)), np.zeros((n, 3)))
     keep = t > init.t + 1e-7
@@ -469,6 +503,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     res = EkfResult(t[keep], out_p[keep], out_v[keep], out_q[keep], cov_t[:ncs], cov_std[:ncs], cov_x[:ncs],
                     dict(zip(KINDS, counts[0].tolist())), dict(zip(KINDS, counts[1].tolist())), st.mech, nodes,
                     meta=dict(static_samples=int(np.count_nonzero(static)), final_P=P.copy()))
+    if o.estimate_lever:
+        res.meta["lever"] = lev.copy()
     if store_nodes and nnodes < 0:
         res.meta["smoother"] = "node overflow"
     return res

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from fusion.strapdown import _kernels as _k
-from fusion.ekf.model import (IA, IBG, IP, ISG, IV, NX, accumulate_phi, apply_correction, build_F,
+from fusion.ekf.model import (IA, IBG, IL, IP, ISG, IV, NX, accumulate_phi, apply_correction, build_F,
                               build_Qc, kalman_update, ned_std, propagate_cov, quat_to_dcm, rot_ne, transition)
 
 # float parameters
@@ -51,7 +51,7 @@ def _gate(fprm, m, consec, maxrej):
 
 
 @njit(cache=True, nogil=True)
-def _book(d2, kind, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+def _book(d2, kind, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
     """Count an update of ``kind`` (accepted when ``d2 >= 0``) and feed its correction back."""
     if d2 < 0.0:
         counts[1, kind] += 1
@@ -61,7 +61,7 @@ def _book(d2, kind, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
     consec[kind] = 0
     for a in range(dx.shape[0]):
         dx_tot[a] += dx[a]
-    apply_correction(dx, p, v, q, bg, ba, sg, sa)
+    apply_correction(dx, p, v, q, bg, ba, sg, sa, lever)
     return True
 
 
@@ -69,7 +69,7 @@ def _book(d2, kind, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
 def filter_loop(t, dt, dth, dvl, static, t_start,
                 te, ep_pos, ep_pos_std, ep_vel, ep_vel_std, ep_hgt, ep_hgt_std,
                 p, v, q, xs, P,
-                fprm, iprm, arw2, vrw2, qgm, taus, lever, gprm, hprm,
+                fprm, iprm, arw2, vrw2, qgm, taus, lever, qlev, gprm, hprm,
                 out_p, out_v, out_q,
                 cov_t, cov_std, cov_x,
                 node_t, node_phi, node_pm, node_pp, node_dx, node_x,
@@ -77,7 +77,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
     """Run the filter over all samples ending after ``t_start``.
 
     State (updated in place): ``p, v`` (3,) ECEF, ``q`` (4,) ``q_eb``, ``xs`` (12,) gyro
-    bias, accel bias, gyro scale, accel scale, ``P`` (21, 21).
+    bias, accel bias, gyro scale, accel scale, ``P`` (n, n) with n = 21, or 24 with the
+    lever-arm states; ``lever`` (3,) the body-frame antenna lever arm, estimated (corrected
+    in place) when n = 24, with random-walk PSD ``qlev`` [m^2/s].
 
     Measurement epochs ``te`` (M,) sorted; per epoch ECEF antenna position ``ep_pos``
     (NaN row: none) with NED std, NED antenna velocity ``ep_vel`` (NaN: none) with std,
@@ -85,7 +87,9 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
 
     Outputs: IMU-rate ``out_p, out_v, out_q`` (rows of samples before ``t_start`` are left
     untouched); per covariance step ``cov_t``, ``cov_std`` (NED std of p, v, phi and the
-    sensor errors' std), ``cov_x`` (sensor errors); smoother nodes; ``counts`` (2, NK):
+    sensor errors' std, and the lever arm's when n = 24), ``cov_x`` (the 12 sensor errors,
+    then the lever-arm estimate when n = 24: ``12 + n - 21`` columns); smoother nodes
+    (``node_x`` like ``cov_x``); ``counts`` (2, NK):
     accepted and rejected measurements per kind. ``cumdv`` (N, 3) is scratch: the running
     sum of the mechanization's own velocity changes (corrections excluded) per sample, for
     the standstill test "the inertial velocity changed by less than ``zupt_dvmax`` over the
@@ -105,6 +109,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
     ba = xs[3:6]
     sg = xs[6:9]
     sa = xs[9:12]
+    nx = P.shape[0]       # NX, or NX + 3 with the lever-arm states
 
     # scratch
     s_dt = np.empty(ncov + 1)
@@ -118,26 +123,27 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
     dthp = np.zeros(3)
     dvlp = np.zeros(3)
     has_prev = False
-    F = np.zeros((NX, NX))
-    Qc = np.zeros((NX, NX))
-    Phi = np.zeros((NX, NX))
-    M1 = np.zeros((NX, NX))
-    M2 = np.zeros((NX, NX))
-    Pacc = np.eye(NX)
-    Pm = np.zeros((NX, NX))
-    rows = np.empty(NX * NX, np.int64)
-    cols = np.empty(NX * NX, np.int64)
-    vals = np.empty(NX * NX)
-    work = np.zeros((3, NX, NX))
-    dx = np.zeros(NX)
-    dx_tot = np.zeros(NX)
-    H = np.zeros((3, NX))
+    F = np.zeros((nx, nx))
+    Qc = np.zeros((nx, nx))
+    Phi = np.zeros((nx, nx))
+    M1 = np.zeros((nx, nx))
+    M2 = np.zeros((nx, nx))
+    Pacc = np.eye(nx)
+    Pm = np.zeros((nx, nx))
+    rows = np.empty(nx * nx, np.int64)
+    cols = np.empty(nx * nx, np.int64)
+    vals = np.empty(nx * nx)
+    work = np.zeros((3, nx, nx))
+    dx = np.zeros(nx)
+    dx_tot = np.zeros(nx)
+    H = np.zeros((3, nx))
     z = np.zeros(3)
     Rm = np.zeros((3, 3))
     C = np.zeros((3, 3))
     C2 = np.zeros((3, 3))
     Rne = np.zeros((3, 3))
-    std = np.zeros(NX)
+    std = np.zeros(nx)
+    CW = np.zeros((3, 3))
     w_b = np.zeros(3)
     f_b = np.zeros(3)
     consec = np.zeros(NK, np.int64)
@@ -169,11 +175,14 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
     t_zupt = -1e300
     if store_nodes and nmax_nodes > 0:
         node_t[0] = t_start
-        node_phi[0] = np.eye(NX)
+        node_phi[0] = np.eye(nx)
         node_pm[0] = P
         node_pp[0] = P
         node_dx[0, :] = 0.0
-        node_x[0, :] = xs
+        for a in range(12):
+            node_x[0, a] = xs[a]
+        for a in range(nx - NX):
+            node_x[0, 12 + a] = lever[a]
         nnodes = 1
     while k < n:
         # ---- gather the pieces of this covariance step
@@ -294,7 +303,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                 w_F[a] = w_b[a]
                 f_F[a] = f_b[a]
         build_F(F, C, f_F, w_F, pbuf, gmag, omega, taus[0], taus[1], taus[2], taus[3])
-        build_Qc(Qc, C, arw2, vrw2, qgm)
+        build_Qc(Qc, C, arw2, vrw2, qgm, qlev)
         nnz = transition(F, hstep, Phi, rows, cols, vals)
         propagate_cov(P, Qc, hstep, rows, cols, vals, nnz, M1, M2)
         if store_nodes:
@@ -302,7 +311,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
         # ---- measurement updates at the end of the step
         Pm[:, :] = P
         corrected = False
-        for a in range(NX):
+        for a in range(nx):
             dx_tot[a] = 0.0
         lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
         while end_epoch and ie < M and abs(te[ie] - t_cur) <= tol:
@@ -325,12 +334,16 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                     H[r, IA + 0] = Rne[r, 1] * lz - Rne[r, 2] * ly
                     H[r, IA + 1] = Rne[r, 2] * lx - Rne[r, 0] * lz
                     H[r, IA + 2] = Rne[r, 0] * ly - Rne[r, 1] * lx
+                    if nx > NX:
+                        # lever-arm states: d z / d l = R_ne R_eb
+                        for c in range(3):
+                            H[r, IL + c] = Rne[r, 0] * C[0, c] + Rne[r, 1] * C[1, c] + Rne[r, 2] * C[2, c]
                     Rm[r, 0] = 0.0
                     Rm[r, 1] = 0.0
                     Rm[r, 2] = 0.0
                     Rm[r, r] = ep_pos_std[ie, r] ** 2
                 d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, consec[K_POS], iprm[I_MAXREJ]), dx, work)
-                if _book(d2, K_POS, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+                if _book(d2, K_POS, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
             # -- GNSS velocity (antenna, lever arm with w_eb x l)
@@ -354,6 +367,12 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                     Lx[r, 0] = C[r, 1] * lever[2] - C[r, 2] * lever[1]
                     Lx[r, 1] = C[r, 2] * lever[0] - C[r, 0] * lever[2]
                     Lx[r, 2] = C[r, 0] * lever[1] - C[r, 1] * lever[0]
+                if nx > NX:
+                    # C [w_eb x]
+                    for r in range(3):
+                        CW[r, 0] = C[r, 1] * web2 - C[r, 2] * web1
+                        CW[r, 1] = C[r, 2] * web0 - C[r, 0] * web2
+                        CW[r, 2] = C[r, 0] * web1 - C[r, 1] * web0
                 H[:, :] = 0.0
                 for r in range(3):
                     z[r] = Rne[r, 0] * ve0 + Rne[r, 1] * ve1 + Rne[r, 2] * ve2 - ep_vel[ie, r]
@@ -366,12 +385,17 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                         s = Rne[r, 0] * Lx[0, c] + Rne[r, 1] * Lx[1, c] + Rne[r, 2] * Lx[2, c]
                         H[r, IBG + c] = s
                         H[r, ISG + c] = s * w_b[c]
+                    if nx > NX:
+                        # lever-arm states: d z / d l = R_ne R_eb [w_eb x]
+                        for c in range(3):
+                            s = Rne[r, 0] * CW[0, c] + Rne[r, 1] * CW[1, c] + Rne[r, 2] * CW[2, c]
+                            H[r, IL + c] = s
                     Rm[r, 0] = 0.0
                     Rm[r, 1] = 0.0
                     Rm[r, 2] = 0.0
                     Rm[r, r] = ep_vel_std[ie, r] ** 2
                 d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, consec[K_VEL], iprm[I_MAXREJ]), dx, work)
-                if _book(d2, K_VEL, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+                if _book(d2, K_VEL, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
             # -- height (barometer / altimeter at the IMU)
@@ -384,7 +408,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                 Rm[0, 0] = ep_hgt_std[ie] ** 2
                 d2 = kalman_update(P, H[:1], z[:1], Rm[:1, :1], 1,
                                    _gate(fprm, 1, consec[K_HGT], iprm[I_MAXREJ]), dx, work)
-                if _book(d2, K_HGT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+                if _book(d2, K_HGT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
                     corrected = True
                     lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
             ie += 1
@@ -422,7 +446,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                         H[r, ISG + r] = -wr
                         Rm[r, r] = fprm[F_ZARU_STD] ** 2 + fprm[F_ARW_ZARU] / hstep
                     d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, 0, 0), dx, work)
-                    if _book(d2, K_ZARU, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+                    if _book(d2, K_ZARU, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
                         corrected = True
                     else:
                         rotating = True
@@ -434,7 +458,7 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                         H[r, IV + r] = 1.0
                         Rm[r, r] = fprm[F_ZUPT_STD] ** 2
                     d2 = kalman_update(P, H, z, Rm, 3, _gate(fprm, 3, 0, 0), dx, work)
-                    if _book(d2, K_ZUPT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa):
+                    if _book(d2, K_ZUPT, counts, consec, dx, dx_tot, p, v, q, bg, ba, sg, sa, lever):
                         corrected = True
         if corrected and last_full:
             # the sample ending here reports the corrected state
@@ -451,7 +475,10 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
             ned_std(P, Rne, std)
             cov_t[ncs] = t_cur
             cov_std[ncs] = std
-            cov_x[ncs] = xs
+            for a in range(12):
+                cov_x[ncs, a] = xs[a]
+            for a in range(nx - NX):
+                cov_x[ncs, 12 + a] = lever[a]
             ncs += 1
         # ---- smoother node
         if store_nodes and nnodes >= 0 and (corrected or t_cur - t_node >= fprm[F_NODE_DT] - tol or k >= n):
@@ -461,10 +488,13 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
                 node_pm[nnodes] = Pm
                 node_pp[nnodes] = P
                 node_dx[nnodes] = dx_tot
-                node_x[nnodes] = xs
+                for a in range(12):
+                    node_x[nnodes, a] = xs[a]
+                for a in range(nx - NX):
+                    node_x[nnodes, 12 + a] = lever[a]
                 nnodes += 1
                 Pacc[:, :] = 0.0
-                for a in range(NX):
+                for a in range(nx):
                     Pacc[a, a] = 1.0
                 t_node = t_cur
             else:

@@ -10,6 +10,14 @@ errors, which are per body axis::
    12:15 dba   accelerometer bias error [m/s^2]        (b)
    15:18 dsg   gyro scale-factor error [-]             (b)
    18:21 dsa   accelerometer scale-factor error [-]    (b)
+   21:24 dl    GNSS antenna lever-arm error [m]         (b)   optional (``estimate_lever``)
+
+The state size is taken from ``P.shape[0]`` everywhere (21, or 24 with the lever-arm
+states); the lever block is only touched when present, so the 21-state filter is unchanged.
+The lever arm is a random constant (optionally a random walk of PSD ``qlev`` [m^2/s]); it
+enters only the GNSS measurement models (:mod:`fusion.ekf.loop`): the antenna position
+``p + R_eb l`` gives ``d z / d l = R_ne R_eb`` and the antenna velocity
+``v + R_eb (w_eb x l)`` gives ``R_ne R_eb [w_eb x]``.
 
 Sensor model (memo appendix B): ``w_meas = (1 + s_g) w + b_g + n_g``, likewise for the
 specific force; biases and scale factors are first-order Gauss-Markov processes
@@ -35,8 +43,9 @@ import math
 import numpy as np
 from numba import njit
 
-NX = 21
+NX = 21                      # the base state; P.shape[0] is NX or NX + NL
 IP, IV, IA, IBG, IBA, ISG, ISA = 0, 3, 6, 9, 12, 15, 18
+IL, NL = 21, 3               # optional lever-arm block (present when P.shape[0] == NX + NL)
 
 _JIT = dict(cache=True, nogil=True)
 
@@ -81,7 +90,8 @@ def set_skew(M, r, c, x, y, z, s):
 
 @njit(**_JIT)
 def build_F(F, C, f_b, w_b, p, g_mag, omega, tau_g, tau_a, tau_sg, tau_sa):
-    """Continuous error-dynamics matrix ``F`` (21x21) at the nominal state.
+    """Continuous error-dynamics matrix ``F`` (21x21, or 24x24 with the lever-arm block,
+    whose rows stay zero: a random constant) at the nominal state.
 
     ``C`` is ``R_eb``, ``f_b``/``w_b`` the compensated mean specific force and rate over the
     step, ``p`` the ECEF position, ``g_mag`` the gravity magnitude there, ``omega`` the
@@ -122,10 +132,11 @@ def build_F(F, C, f_b, w_b, p, g_mag, omega, tau_g, tau_a, tau_sg, tau_sa):
 
 
 @njit(**_JIT)
-def build_Qc(Qc, C, arw2, vrw2, qgm):
+def build_Qc(Qc, C, arw2, vrw2, qgm, qlev):
     """Continuous process-noise PSD (diagonal blocks): ``R_eb diag(vrw^2) R_eb^T`` on dv,
-    ``R_eb diag(arw^2) R_eb^T`` on phi, and ``qgm`` (12,) = ``2 sigma^2 / T`` on the
-    Gauss-Markov sensor errors (memo appendix B)."""
+    ``R_eb diag(arw^2) R_eb^T`` on phi, ``qgm`` (12,) = ``2 sigma^2 / T`` on the
+    Gauss-Markov sensor errors (memo appendix B) and, with the lever-arm block, ``qlev``
+    [m^2/s] (random walk; 0: random constant) on each lever axis."""
     Qc[:, :] = 0.0
     for i in range(3):
         for j in range(3):
@@ -138,6 +149,8 @@ def build_Qc(Qc, C, arw2, vrw2, qgm):
             Qc[IA + i, IA + j] = sa
     for i in range(12):
         Qc[IBG + i, IBG + i] = qgm[i]
+    for i in range(Qc.shape[0] - NX):
+        Qc[IL + i, IL + i] = qlev
 
 
 @njit(**_JIT)
@@ -174,7 +187,7 @@ def transition(F, dt, Phi, rows, cols, vals):
 def propagate_cov(P, Qc, dt, rows, cols, vals, nnz, M, Out):
     """``P <- Phi (P + Qc dt/2) Phi^T + Qc dt/2`` with the sparse ``Phi`` (in place).
 
-    ``M`` and ``Out`` are 21x21 work arrays."""
+    ``M`` and ``Out`` are n x n work arrays (n = ``P.shape[0]``)."""
     n = P.shape[0]
     h = 0.5 * dt
     for i in range(n):
@@ -253,12 +266,12 @@ def small_inv(S, Si, m):
 def kalman_update(P, H, z, Rm, m, gate, dx, work):
     """One Joseph-form update (memo eqs. A8', A9') with chi-square gating.
 
-    ``H`` (m x 21), innovation ``z = predicted - measured = H dx + noise`` (m,), ``Rm``
+    ``H`` (m x n, n = ``P.shape[0]``), innovation ``z = predicted - measured = H dx + noise`` (m,), ``Rm``
     (m x m) its noise covariance. When ``z^T S^-1 z > gate`` (``gate <= 0``: no gating)
     the measurement is rejected and nothing changes. On acceptance ``P`` is replaced by
     ``(I - K H) P (I - K H)^T + K R K^T`` and ``dx += K z`` (the error estimate to be fed
     back). Returns the normalized innovation squared (negative when rejected).
-    ``work`` is a (3, 21, 21) scratch array.
+    ``work`` is a (3, n, n) scratch array.
     """
     n = P.shape[0]
     PHt = np.zeros((n, m))
@@ -332,11 +345,12 @@ def kalman_update(P, H, z, Rm, m, gate, dx, work):
 
 
 @njit(**_JIT)
-def apply_correction(dx, p, v, q, bg, ba, sg, sa):
+def apply_correction(dx, p, v, q, bg, ba, sg, sa, lever):
     """Closed-loop feedback: subtract the estimated errors from the nominal state.
 
     ``p -= dp``, ``v -= dv``, ``R_eb <- exp([phi x]) R_eb`` (quaternion ``q(phi) q``),
-    sensor errors ``-=``; then ``dx`` is zeroed."""
+    sensor errors ``-=``, and with the lever-arm block (``dx`` of 24) ``lever -= dl`` (the
+    lever arm the GNSS measurement models use); then ``dx`` is zeroed."""
     for i in range(3):
         p[i] -= dx[IP + i]
         v[i] -= dx[IV + i]
@@ -361,14 +375,16 @@ def apply_correction(dx, p, v, q, bg, ba, sg, sa):
     n3 = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
     nn = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
     q[0], q[1], q[2], q[3] = n0 * nn, n1 * nn, n2 * nn, n3 * nn
-    for i in range(NX):
+    for i in range(dx.shape[0] - NX):
+        lever[i] -= dx[IL + i]
+    for i in range(dx.shape[0]):
         dx[i] = 0.0
 
 
 @njit(**_JIT)
 def ned_std(P, Rne, out):
-    """Standard deviations (21,): position, velocity, attitude rotated to NED, the sensor
-    errors as they are."""
+    """Standard deviations (n = ``P.shape[0]``: 21, or 24): position, velocity, attitude
+    rotated to NED, the sensor errors (and the body-frame lever arm) as they are."""
     for blk in range(3):
         o = 3 * blk
         for i in range(3):
@@ -377,5 +393,5 @@ def ned_std(P, Rne, out):
                 for b in range(3):
                     s += Rne[i, a] * P[o + a, o + b] * Rne[i, b]
             out[o + i] = math.sqrt(max(s, 0.0))
-    for i in range(9, NX):
+    for i in range(9, P.shape[0]):
         out[i] = math.sqrt(max(P[i, i], 0.0))

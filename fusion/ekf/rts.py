@@ -21,6 +21,9 @@ rate the smoothed error of the free-inertial nominal between two nodes is interp
 linearly in time between ``s_i`` (relative to the corrected nominal at ``i``) and
 ``s_{i+1} + dx_{i+1}`` (relative to the uncorrected nominal arriving at ``i+1``), then
 removed from the stored forward trajectory like a filter correction.
+
+The state size is that of the stored nodes (21, or 24 with the lever-arm states of
+``EkfOptions.estimate_lever``; the smoothed lever arm is then in ``node_x[:, 12:15]``).
 """
 from __future__ import annotations
 
@@ -29,35 +32,36 @@ import math
 import numpy as np
 from numba import njit
 
-from fusion.ekf.model import IA, IP, IV, NX, ned_std, rot_ne
+from fusion.ekf.model import IA, IL, IP, IV, NL, NX, ned_std, rot_ne
 from fusion.strapdown import _kernels as _k
 from fusion.types import Trajectory
 
 
 @njit(cache=True, nogil=True)
 def rts_backward(phi, pm, pp, dx, s, ps):
-    """Backward pass; fills ``s`` (N, 21) and ``ps`` (N, 21, 21)."""
+    """Backward pass; fills ``s`` (N, n) and ``ps`` (N, n, n), n = 21 or 24."""
     n = phi.shape[0]
+    nx = pm.shape[1]
     s[n - 1, :] = 0.0
     ps[n - 1] = pp[n - 1]
-    d = np.empty(NX)
+    d = np.empty(nx)
     for i in range(n - 2, -1, -1):
         A = phi[i + 1]
         Pm = pm[i + 1]
         # C^T = Pm^-1 (A Pp_i), solved on the diagonally scaled Pm for conditioning
-        for a in range(NX):
+        for a in range(nx):
             d[a] = 1.0 / math.sqrt(max(Pm[a, a], 1e-300))
-        Pms = np.empty((NX, NX))
-        for a in range(NX):
-            for b in range(NX):
+        Pms = np.empty((nx, nx))
+        for a in range(nx):
+            for b in range(nx):
                 Pms[a, b] = Pm[a, b] * d[a] * d[b]
         APp = A @ pp[i]
-        for a in range(NX):
-            for b in range(NX):
+        for a in range(nx):
+            for b in range(nx):
                 APp[a, b] *= d[a]
         Ct = np.linalg.solve(Pms, APp)
-        for a in range(NX):
-            for b in range(NX):
+        for a in range(nx):
+            for b in range(nx):
                 Ct[a, b] *= d[a]
         Cg = Ct.T.copy()
         r = s[i + 1] + dx[i + 1]
@@ -74,18 +78,19 @@ def apply_smoothing(t, p, v, q, node_t, s, dx, tol, out_p, out_v, out_q):
     n = t.shape[0]
     nn = node_t.shape[0]
     b = 0
-    e = np.zeros(NX)
+    nx = s.shape[1]
+    e = np.zeros(nx)
     for j in range(n):
         tj = t[j]
         while b < nn - 1 and node_t[b] < tj - tol:
             b += 1
         if abs(node_t[b] - tj) <= tol or b == 0 or node_t[b] < tj:
-            for a in range(NX):
+            for a in range(nx):
                 e[a] = s[b, a]
         else:
             ta = node_t[b - 1]
             w = (tj - ta) / (node_t[b] - ta)
-            for a in range(NX):
+            for a in range(nx):
                 e[a] = (1.0 - w) * s[b - 1, a] + w * (s[b, a] + dx[b, a])
         for a in range(3):
             out_p[j, a] = p[j, a] - e[IP + a]
@@ -112,7 +117,7 @@ def apply_smoothing(t, p, v, q, node_t, s, dx, tol, out_p, out_v, out_q):
 @njit(cache=True, nogil=True)
 def _node_std(ps, p_nodes, out):
     R = np.zeros((3, 3))
-    std = np.zeros(NX)
+    std = np.zeros(ps.shape[1])
     for i in range(ps.shape[0]):
         lat, lon, h = _k.geodetic_from_ecef(p_nodes[i, 0], p_nodes[i, 1], p_nodes[i, 2])
         rot_ne(lat, lon, R)
@@ -122,11 +127,22 @@ def _node_std(ps, p_nodes, out):
 
 class SmoothedResult:
     """RTS output: IMU-rate ``t, p_e, v_e, q_eb``; node-rate ``node_t``, smoothed sensor
-    errors ``node_x`` (12) and standard deviations ``node_std`` (21, NED as the filter's)."""
+    errors ``node_x`` (12; 15 with the lever-arm states: then the lever arm [m]) and standard
+    deviations ``node_std`` (21, NED as the filter's; 24: then the lever arm's)."""
 
     def __init__(self, t, p_e, v_e, q_eb, node_t, node_x, node_std, mech, week=0):
         self.t, self.p_e, self.v_e, self.q_eb = t, p_e, v_e, q_eb
         self.node_t, self.node_x, self.node_std, self.mech, self.week = node_t, node_x, node_std, mech, week
+
+    @property
+    def lever(self):
+        """Smoothed lever arm (node rate, (K, 3) [m]) with the lever-arm states, else None."""
+        return self.node_x[:, 12:15] if self.node_x.shape[1] > 12 else None
+
+    @property
+    def lever_std(self):
+        """Its std (node rate, (K, 3) [m]), else None."""
+        return self.node_std[:, IL:IL + NL] if self.node_std.shape[1] > NX else None
 
     def nav(self):
         from fusion.strapdown import StrapdownOutputs
@@ -149,8 +165,9 @@ def smooth(result) -> SmoothedResult:
     if nodes is None:
         raise ValueError("the forward pass kept no smoother nodes: run it with store_nodes=True")
     nn = len(nodes["t"])
-    s = np.zeros((nn, NX))
-    ps = np.zeros((nn, NX, NX))
+    nx = nodes["pp"].shape[1]
+    s = np.zeros((nn, nx))
+    ps = np.zeros((nn, nx, nx))
     if nn > 1:
         rts_backward(nodes["phi"], nodes["pm"], nodes["pp"], nodes["dx"], s, ps)
     else:
@@ -161,7 +178,7 @@ def smooth(result) -> SmoothedResult:
                     out_p, out_v, out_q)
     # node-rate sensor errors and std (position for the NED rotation from the nearest sample)
     k = np.clip(np.searchsorted(result.t, nodes["t"] - 1e-7), 0, n - 1)
-    node_std = np.empty((nn, NX))
+    node_std = np.empty((nn, nx))
     _node_std(ps, np.ascontiguousarray(out_p[k]), node_std)
-    node_x = nodes["x"] - s[:, 9:21]
+    node_x = nodes["x"] - s[:, 9:nx]
     return SmoothedResult(result.t, out_p, out_v, out_q, nodes["t"], node_x, node_std, result.mech, result.week)

@@ -11,11 +11,13 @@ Outputs
         t  pos_std N E D [m]  vel_std N E D [m/s]  att_std roll pitch yaw [deg]
            gyro_bias x y z [deg/h]  accel_bias x y z [mGal]  gyro_scale x y z [ppm]
            accel_scale x y z [ppm]  and the std of those four, same units
+           [with ``estimate_lever`` only: lever x y z [m]  lever_std x y z [m] (body)]
 
     and a last comment line with the accepted / rejected measurement counts.
 
 Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions` field
-(e.g. ``zupt: false``, ``cov_every: 20``, ``gate_prob: 0``).
+(e.g. ``zupt: false``, ``cov_every: 20``, ``gate_prob: 0``, ``estimate_lever: true`` with
+``lever_std: 0.3``: the config's ``antlever`` is then the initial lever-arm estimate).
 """
 from __future__ import annotations
 
@@ -34,18 +36,23 @@ def std_path(out_path) -> Path:
 
 
 def write_std(path, t, std, x, accepted, rejected):
-    """Write the companion file (see the module docstring)."""
+    """Write the companion file (see the module docstring); ``std`` (K, 21) and ``x`` (K, 12),
+    or (K, 24) and (K, 15) with the lever-arm states (six more columns)."""
     from fusion.io._textparse import write_columns
     conv = np.concatenate([np.ones(6), np.full(3, 1 / DEG)])
     sens = np.concatenate([np.full(3, 3600 / DEG), np.full(3, 1e5), np.full(6, 1e6)])
     cols = [np.asarray(t, float)]
     cols += list((std[:, :9] * conv).T)
-    cols += list((x * sens).T)
+    cols += list((x[:, :12] * sens).T)
     cols += list((std[:, 9:21] * sens).T)
-    fmt = "%.6f" + " %.6e" * 33
     header = ("t pos_std_N pos_std_E pos_std_D[m] vel_std_N vel_std_E vel_std_D[m/s] att_std_r att_std_p "
               "att_std_y[deg] bg_x bg_y bg_z[deg/h] ba_x ba_y ba_z[mGal] sg_x sg_y sg_z[ppm] sa_x sa_y sa_z[ppm] "
               "bg_std(3) ba_std(3) sg_std(3) sa_std(3)")
+    if std.shape[1] > 21:                       # lever-arm states
+        cols += list(x[:, 12:15].T)
+        cols += list(std[:, 21:24].T)
+        header += " lever_x lever_y lever_z[m] lever_std(3)[m]"
+    fmt = "%.6f" + " %.6e" * (len(cols) - 1)
     write_columns(path, cols, fmt, header=header)
     with open(path, "a") as fh:
         fh.write("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n")
