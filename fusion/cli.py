@@ -3,30 +3,79 @@ from __future__ import annotations
 
 import argparse
 import sys
-
+from pathlib import Path
 
 from fusion.errors import InputError
 
+GRADES = ["navigation", "tactical", "industrial", "consumer"]
+
+
+def _is_config(path) -> bool:
+    return Path(path).suffix.lower() in (".yaml", ".yml")
+
+
+def _overrides(pairs):
+    """``--set KEY=VALUE`` pairs as a dict, values read as YAML scalars or lists."""
+    import yaml
+    out = {}
+    for item in pairs or []:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"--set needs KEY=VALUE, got {item!r}")
+        out[key.strip()] = yaml.safe_load(val)
+    return out
+
+
+def _from_log(args, estimator, **kw):
+    from fusion.logsetup import run_log
+    run_log(args.config, estimator, args.out, grade=args.grade, overrides=_overrides(args.set),
+            quiet=args.quiet, **kw)
+
 
 def _cmd_navigate(args):
+    if not _is_config(args.config):
+        return _from_log(args, "navigate")
     from fusion.pipeline import navigate
     navigate(args.config, args.out, quiet=args.quiet)
 
 
 def _cmd_filter(args):
+    if not _is_config(args.config):
+        return _from_log(args, "filter", smooth=args.smooth)
     from fusion.ekf.run import run_filter
     run_filter(args.config, args.out, smooth=args.smooth, quiet=args.quiet)
 
 
 def _cmd_smooth(args):
+    if not _is_config(args.config):
+        return _from_log(args, "smooth")
     from fusion.graph.run import run_graph
     run_graph(args.config, args.out, estimator="batch", quiet=args.quiet)
 
 
 def _cmd_online(args):
+    if not _is_config(args.config):
+        return _from_log(args, "online", lag=args.lag)
     from fusion.graph.run import run_graph
     run_graph(args.config, args.out, estimator="isam2" if args.lag is None else "fixed_lag", lag=args.lag,
               quiet=args.quiet)
+
+
+def _cmd_report(args):
+    from fusion.report import run_from_args
+    run_from_args(args)
+
+
+def _input_args(p):
+    """The shared input options: a KF-GINS YAML config, or a recorded log with a grade."""
+    p.add_argument("config", metavar="CONFIG_OR_LOG",
+                   help="KF-GINS-style YAML config (.yaml), or a log: PX4 .ulg, ArduPilot .mat, InertialNav "
+                        "zip/folder, comma2k19 segment, KITTI folder, i2Nav IMU file")
+    p.add_argument("--grade", choices=GRADES, default="consumer",
+                   help="IMU noise defaults for a log without a config (default: consumer)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a default for a log, e.g. --set antlever=[0.1,0,0] --set noise.arw=0.3 "
+                        "(repeatable; see fusion.logsetup)")
 
 
 def _cmd_simulate(args):
@@ -42,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     n = sub.add_parser("navigate", help="free-inertial navigation from a config's initial state",
                        description="Integrate the IMU (strapdown mechanization, memo figs 5/7/9) from the "
                                    "config's initial state over its time window; write a .nav trajectory.")
-    n.add_argument("config", help="KF-GINS-style YAML config")
+    _input_args(n)
     n.add_argument("--out", required=True, help="output .nav file (11 columns, degrees)")
     n.add_argument("--quiet", action="store_true", help="print nothing but errors")
     n.set_defaults(func=_cmd_navigate)
@@ -52,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "with GNSS position/velocity, zero-velocity and height updates; write the .nav at "
                                    "IMU rate and OUT_std.txt (standard deviations, sensor errors, rejected counts). "
                                    "Outage keys isuseoutage/outagetime/outagelen/outageperiod as in OB_GINS.")
-    f.add_argument("config", help="KF-GINS-style YAML config")
+    _input_args(f)
     f.add_argument("--out", required=True, help="output .nav file")
     f.add_argument("--smooth", action="store_true", help="add the Rauch-Tung-Striebel backward pass")
     f.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -64,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "GNSS position/velocity with lever arm, zero-velocity and standstill factors on "
                                    "detected standstills. Writes the smoothed .nav at IMU rate. Options from the "
                                    "config's optional graph: section; outage keys as in OB_GINS.")
-    g.add_argument("config", help="KF-GINS-style YAML config")
+    _input_args(g)
     g.add_argument("--out", required=True, help="output .nav file")
     g.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g.set_defaults(func=_cmd_smooth)
@@ -74,12 +123,20 @@ def build_parser() -> argparse.ArgumentParser:
                                    "fixed-lag smoother with --lag). The .nav is causal: between keyframes k and k+1 "
                                    "the IMU is integrated from keyframe k's first estimate, made before any later "
                                    "measurement arrived. Prints the update latency (mean, p50, p99, max).")
-    o.add_argument("config", help="KF-GINS-style YAML config")
+    _input_args(o)
     o.add_argument("--out", required=True, help="output .nav file")
     o.add_argument("--lag", type=float, default=None, metavar="SECONDS",
                    help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
     o.add_argument("--quiet", action="store_true", help="print nothing but errors")
     o.set_defaults(func=_cmd_online)
+
+    r = sub.add_parser("report", help="figures and summary tables of results against a reference",
+                       description="PNG figures (track, height, N/E/D position, velocity and attitude errors with "
+                                   "+-3 sigma, bias/scale estimates against truth, outage windows shaded) and a "
+                                   "summary table (RMS, max, outage errors) as Markdown and JSON.")
+    from fusion.report import add_arguments
+    add_arguments(r)
+    r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
                        description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "

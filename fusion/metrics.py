@@ -17,7 +17,6 @@ Error conventions (estimate minus reference):
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from fusion.attitude import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, rotvec_to_dcm, wrap_angle
 from fusion.earth import geodetic_to_ecef, rot_ne
@@ -214,6 +213,7 @@ def nees_band(dim: int, n_epochs: int = 1, n_runs: int = 1, confidence: float = 
     """
     k = n_epochs * n_runs
     a = 1.0 - confidence
+    from scipy import stats   # lazy: scipy.stats costs ~1 s of import time
     lo, hi = stats.chi2.ppf([a / 2, 1 - a / 2], dim * k) / k
     return float(lo), float(hi)
 
