@@ -385,7 +385,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
         ``options.estimate_lever``; the final one is ``result.meta["lever"]``).
     options : :class:`EkfOptions`.
     store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.smooth`).
-    static : optional per-sample standstill flags (default: :func:`detect_standstill`).
+    static : optional standstill flags per IMU sample, for the processed window or for all
+        of ``imu`` (default: :func:`detect_standstill`).
     """
     o = options or EkfOptions()
     meas = meas or Measurements.empty()
@@ -421,7 +422,13 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
             static = detect_standstill(imu_w, o.zupt_window, acc_thr, gyr_thr)
         else:
             static = np.zeros(n, bool)
-    static = np.ascontiguousarray(static[-n:] if len(static) != n else static, bool)
+    elif len(static) == len(imu) and len(static) != n:
+        # flags for the whole IMU record: take the processed window's samples
+        k_first = int(np.searchsorted(imu.t, t[0]))
+        static = static[k_first:k_first + n]
+    if len(static) != n:
+        raise ValueError(f"static flags: need {n} (the window) or {len(imu)} (all samples), got {len(static)}")
+    static = np.ascontiguousarray(static, bool)
 
     p = np.array(st.p_e, float)
     v = np.array(st.v_e, float)
