@@ -33,6 +33,13 @@ measurement (offset to GNSS at the start; the GNSS vertical sigma is then widene
 these receivers' heights wander by tens of metres). Standstills (still IMU and slow GNSS)
 go to ``flight.zupt`` for the graph and drive the EKF's zero-velocity updates.
 
+Graph options for every log (:data:`GRAPH_DEFAULTS`, merged under a ``"graph"`` override):
+``scale_noise`` -- the graph has no scale-factor states, so the grade's scale sigmas count as
+IMU noise per keyframe segment (:func:`fusion.graph.preintegration.scale_noise_mats`). With
+the consumer preset's datasheet ARW / VRW alone the IMU factors were far stiffer than these
+sensors are (on the PX4 fixed-wing log the batch left the GNSS fixes by up to 11 m in turns,
+5.6 m RMS; with it 1.1 m RMS, the EKF + RTS with its scale states 1.5 m).
+
 Where the log lacks something an estimator needs (no GNSS velocity, no standstill, a low
 IMU rate, no GNSS at all) one message each goes to ``flight.meta["warnings"]`` and is
 issued once with :func:`warnings.warn`; the run carries on.
@@ -82,6 +89,13 @@ SETUP_DEFAULTS = dict(
     baro_rate=5.0,           # at most this many baro heights per second
     gnss_down_std_with_baro=20.0,  # GNSS vertical sigma [m] when the baro gives the height
 )
+
+#: graph options of every log run (``"graph"`` overrides are merged in): a grade preset's
+#: scale-factor sigmas counted as IMU noise, since the graph has no scale states (MEMS
+#: scale errors of a few per cent over turns of 60 deg/s are 100 x the preset's ARW over a
+#: 0.2 s keyframe interval; without it the IMU factors outweigh the GNSS and the Huber
+#: loss then down-weights the fixes the track departs from)
+GRAPH_DEFAULTS = dict(scale_noise=True)
 
 
 def _warn(msgs: list, text: str, quiet: bool = False):
@@ -269,7 +283,7 @@ def _set_override(cfg: Config, key: str, value):
         setattr(cfg.noise, name, value if name == "corr_time" else np.broadcast_to(
             np.asarray(value, float), (3,)).copy())
     elif key in ("ekf", "graph"):
-        cfg.extra.setdefault("sections", {})[key] = dict(value)
+        cfg.extra.setdefault("sections", {}).setdefault(key, {}).update(dict(value))
     elif hasattr(cfg, key):
         cur = getattr(cfg, key)
         setattr(cfg, key, np.broadcast_to(np.asarray(value, float), np.shape(cur)).copy()
@@ -464,7 +478,7 @@ def setup_from_log(path, grade: str = "consumer", overrides: dict | None = None,
         init_gyro_scale_std=np.asarray(istd["gyro_scale"], float),
         init_accel_scale_std=np.asarray(istd["accel_scale"], float),
         noise=noise, antlever=antlever, source=Path(path),
-        extra={"grade": grade, "sections": {}})
+        extra={"grade": grade, "sections": {"graph": dict(GRAPH_DEFAULTS)}})
     for k, v in ov.items():
         _set_override(cfg, k, v)
     _baro_heights(flight, cfg, info, knobs)

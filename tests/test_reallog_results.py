@@ -10,11 +10,11 @@ estimate:
 =========================== =================== =================== =========================
 log                         EKF + RTS r/p/y     graph batch r/p/y   horizontal vs onboard
 =========================== =================== =================== =========================
-PX4 fixed wing (150 s)      3.2 / 2.0 / 12.9    3.2 / 1.8 / 11.3    EKF 5.0 (2.4 with the
-                                                                    onboard re-stamped by the
-                                                                    0.21 s GNSS delay); graph 7.2
+PX4 fixed wing (150 s)      3.2 / 2.0 / 12.9    3.2 / 2.0 / 11.8    EKF 5.0, graph 4.6 (2.4 / 2.1
+                                                                    with the onboard re-stamped
+                                                                    by the 0.21 s GNSS delay)
 F450 (170 s, glitch)        (reference ATT not roll/pitch/yaw)      EKF 4.1 outside 118-140 s
-TestLog2 after the static   2.7 / 2.6 / 4.7     2.7 / 2.7 / 4.2     (attitude-only reference)
+TestLog2 after the static   2.7 / 2.6 / 4.7     2.7 / 2.7 / 4.7     (attitude-only reference)
 quad106 (multirotor, 670 s) 0.7 / 0.8 / 3.1                         (attitude-only reference)
 =========================== =================== =================== =========================
 
@@ -22,6 +22,10 @@ TestLog2 at the end of its 170 s standstill: roll -0.25, pitch -0.05 deg vs ATT 
 latency 0.20 s estimated from the log itself, :func:`fusion.logsetup.estimate_gnss_latency`). F450 glitch:
 EKF gating rejects GNSS (110 position / 205 velocity epochs over the log), the graph's Huber
 loss down-weights all 15 GNSS epochs of 123-126 s; neither track jumps.
+PX4 distance to the GNSS fixes (time of validity), RMS: graph 1.1 m, EKF + RTS 1.5 m; the
+onboard GPOS is 4.6 m from them (1.8 m at their receipt time). The graph counts the grade's
+scale-factor sigmas as IMU noise (``scale_noise``, the set-up's graph default; without it
+5.6 m RMS, 11 m in turns). PX4 yaw against the magnetometer heading: ours 4 deg RMS, ATT 9 deg.
 Thresholds are those figures with a margin; where they miss the brief's targets (roll /
 pitch 2 deg, yaw 5 deg, horizontal 3 m) the test says so.
 """
@@ -199,7 +203,9 @@ def _graph(name):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         flight, cfg = setup_from_log(_need(name), grade="consumer")
-    return flight, cfg, smooth(flight, cfg, GraphOptions(), estimator="batch")
+    # the set-up's graph options (as run_log uses them): scale sigmas counted as noise
+    gopt = GraphOptions(**cfg.extra["sections"].get("graph", {}))
+    return flight, cfg, smooth(flight, cfg, gopt, estimator="batch")
 
 
 def test_graph_batch_testlog2():
@@ -213,15 +219,69 @@ def test_graph_batch_testlog2():
     assert roll < 4.0 and pitch < 4.0 and yaw < 8.5
 
 
-def test_graph_batch_px4():
+def _gnss_offsets(traj, g):
+    """Horizontal distances [m] of the track (interpolated) from the GNSS fixes in its span."""
+    from fusion import earth
+    k = (g.t > traj.t[0]) & (g.t < traj.t[-1])
+    lat, lon = np.interp(g.t[k], traj.t, traj.lat), np.interp(g.t[k], traj.t, traj.lon)
+    d = earth.geodetic_to_ecef(lat, lon, g.h[k]) - earth.geodetic_to_ecef(g.lat[k], g.lon[k], g.h[k])
+    d = d @ earth.rot_ne(g.lat[0], g.lon[0]).T
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+@pytest.fixture(scope="module")
+def px4_graph():
+    return _graph("InputFilesPX4_flow.zip")
+
+
+def test_graph_batch_px4(px4_graph):
+    """The graph follows the GNSS fixes (time of validity) within their noise; before the
+    scale sigmas were counted as noise it left them by up to 11 m in turns (5.6 m RMS)."""
+    import dataclasses
     from fusion.metrics import nav_errors
-    flight, cfg, traj = _graph("InputFilesPX4_flow.zip")
+    flight, cfg, traj = px4_graph
     e = nav_errors(traj, flight.truth)
     roll, pitch, yaw = (_rms(e["att"][:, i]) / DEG for i in range(3))
+    d = _gnss_offsets(traj, flight.gnss)
+    dp = flight.meta["setup"]["gnss_delay"]["pos"]
+    hor2 = _rms(nav_errors(traj, dataclasses.replace(flight.truth, t=flight.truth.t - dp))["horizontal"])
     print(f"PX4 graph batch: RMS roll {roll:.2f} pitch {pitch:.2f} yaw {yaw:.2f} deg, "
-          f"horizontal {_rms(e['horizontal']):.2f} m vs onboard")
-    assert roll < 4.5 and pitch < 3.0 and yaw < 16.0
-    assert _rms(e["horizontal"]) < 9.0
+          f"horizontal {_rms(e['horizontal']):.2f} m vs onboard ({hor2:.2f} m re-stamped by {dp} s); "
+          f"to the GNSS fixes RMS {_rms(d):.2f} m, max {d.max():.1f} m")
+    assert _rms(d) < 1.5 and d.max() < 6.0
+    # roll / yaw miss the 2 / 5 deg targets against ATT: ATT itself turns 4-7 % less than the
+    # magnetometer and the wind triangle say (test_px4_yaw_vs_magnetometer)
+    assert roll < 4.0 and pitch < 2.6 and yaw < 14.0
+    # 3 m target vs the onboard estimate missed (4.6 m): the onboard GPOS follows the fixes at
+    # their receipt time; re-stamped by the stated GNSS delay it is within 2.1 m of ours
+    assert _rms(e["horizontal"]) < 5.5
+    assert hor2 < 2.6
+
+
+def test_px4_yaw_vs_magnetometer(px4_graph):
+    """An independent heading: the log's magnetometer (offset-corrected, levelled with the
+    estimate's roll / pitch). Our yaw follows it (slope 1.01, 4 deg RMS after removing the
+    median offset: declination and residual hard iron); the onboard ATT yaw turns only 0.93-0.94
+    times as far (9 deg RMS), which is most of its 12 deg RMS difference from ours."""
+    from fusion.attitude import euler_to_dcm
+    flight, cfg, traj = px4_graph
+    m = flight.meta["aux"]["mag"]
+    tm, mb = np.asarray(m["t"]), np.asarray(m["value"])
+    k = (tm > 45.0) & (tm < traj.t[-1])                 # in flight
+    tm, mb = tm[k], mb[k]
+    out = {}
+    for name, tr in (("ours", traj), ("ATT", flight.truth)):
+        e = np.stack([np.interp(tm, tr.t, np.unwrap(tr.euler[:, i])) for i in range(3)], -1)
+        mh = np.einsum("nij,nj->ni", euler_to_dcm(e[:, 0], e[:, 1], np.zeros(len(tm))), mb)
+        hm = np.unwrap(np.arctan2(-mh[:, 1], mh[:, 0]))
+        d = e[:, 2] - hm
+        d -= np.median(d)
+        slope = np.polyfit(hm, e[:, 2], 1)[0]
+        out[name] = (_rms(d) / DEG, slope)
+    print("PX4 yaw vs magnetometer heading: " + ", ".join(f"{n} RMS {r:.1f} deg slope {s:.3f}"
+                                                          for n, (r, s) in out.items()))
+    assert out["ours"][0] < 6.0 and abs(out["ours"][1] - 1.0) < 0.03
+    assert out["ATT"][0] > out["ours"][0] + 2.0 and out["ATT"][1] < 0.96
 
 
 def test_graph_batch_f450_glitch_downweighted():

@@ -80,6 +80,10 @@ class ImuModel:
     acc_bias_psd: np.ndarray
     gyro_bias_psd: np.ndarray
     integration_psd: float = INTEGRATION_PSD
+    #: scale-factor sigmas [-] (3,) the graph has no states for, counted as noise per segment
+    #: (:func:`scale_noise_mats`); None: none
+    acc_scale_std: np.ndarray | None = None
+    gyro_scale_std: np.ndarray | None = None
 
     @classmethod
     def from_noise(cls, noise) -> "ImuModel":
@@ -89,6 +93,12 @@ class ImuModel:
         qa = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.ab_std, (3,)), noise.corr_time), BIAS_RW_FLOOR)
         qg = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.gb_std, (3,)), noise.corr_time), BIAS_RW_FLOOR)
         return cls(vrw ** 2, arw ** 2, qa, qg)
+
+    def with_scale_noise(self, noise) -> "ImuModel":
+        """This model with the scale-factor sigmas of ``noise`` (``as_std``, ``gs_std``)."""
+        import dataclasses
+        return dataclasses.replace(self, acc_scale_std=np.broadcast_to(np.asarray(noise.as_std, float), (3,)).copy(),
+                                   gyro_scale_std=np.broadcast_to(np.asarray(noise.gs_std, float), (3,)).copy())
 
     def bias_sigmas(self, T: float) -> np.ndarray:
         """(6,) sigmas of the bias change over ``T`` seconds: accelerometer, then gyro."""
@@ -222,6 +232,30 @@ def _noise_mats(model: ImuModel):
     return np.diag(model.acc_psd), np.diag(model.gyro_psd), np.eye(3) * model.integration_psd
 
 
+def scale_noise_mats(model: ImuModel, acc, gyr, dt):
+    """Noise matrices of one segment with the unmodelled scale factors counted as noise.
+
+    A scale error ``s`` (sigma ``gs`` per body axis) turns the segment's rotation into
+    ``(1 + s) dtheta``: an error up to ``gs * sum |dtheta|`` per axis over the segment,
+    which becomes white noise of density ``(gs * sum |dtheta|)^2 / T`` added to ``ARW^2``
+    (the same for the accelerometer with ``sum |dv|``, gravity included). At rest it adds
+    little (gyros) or the scale error of the 1 g the accelerometers read. The errors are
+    correlated from segment to segment (a constant scale), which white noise does not
+    capture: it keeps the IMU factors from being stiffer than the sensor model warrants.
+    """
+    acov, wcov, icov = _noise_mats(model)
+    T = float(np.sum(dt))
+    if T <= 0:
+        return acov, wcov, icov
+    if model.gyro_scale_std is not None:
+        dth = np.abs(np.asarray(gyr) * np.asarray(dt)[:, None]).sum(0)
+        wcov = wcov + np.diag((model.gyro_scale_std * dth) ** 2 / T)
+    if model.acc_scale_std is not None:
+        dv = np.abs(np.asarray(acc) * np.asarray(dt)[:, None]).sum(0)
+        acov = acov + np.diag((model.acc_scale_std * dv) ** 2 / T)
+    return acov, wcov, icov
+
+
 def bias_of(b) -> gtsam.imuBias.ConstantBias:
     """``ConstantBias`` from a (6,) array (accelerometer, gyro) or a ``ConstantBias``."""
     if isinstance(b, gtsam.imuBias.ConstantBias):
@@ -313,14 +347,18 @@ class Preintegrator:
 
     def preintegrate(self, s: int, bias_hat, n_gravity):
         """The PIM of segment ``s`` with a fresh params object (kept in ``self.params[s]``)."""
-        params = make_params(self.model, n_gravity, self.earth_rotation, self._mats)
-        self.params[s] = params
         i0, i1 = self.kf_index[s], self.kf_index[s + 1]
+        mats = self._mats
+        if self.model.gyro_scale_std is not None or self.model.acc_scale_std is not None:
+            st = self.stream
+            mats = scale_noise_mats(self.model, st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1])
+        params = make_params(self.model, n_gravity, self.earth_rotation, mats)
+        self.params[s] = params
         b = bias_of(bias_hat)
         if self.method == "numba":
             st = self.stream
             T, z, Ha, Hw, P = _kernels.tangent_preintegrate(
-                st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1], b.accelerometer(), b.gyroscope(), *self._mats)
+                st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1], b.accelerometer(), b.gyroscope(), *mats)
             return pim_from_arrays(params, b, T, z, Ha, Hw, P)
         pim = gtsam.PreintegratedImuMeasurements(params, b)
         st = self.stream

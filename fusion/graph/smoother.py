@@ -88,6 +88,9 @@ class GraphOptions:
     marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
     preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
     compensate: bool = True               #: coning / sculling compensation of the increments
+    #: the graph has no scale-factor states: count the config's scale sigmas (``noise.gs_std``,
+    #: ``noise.as_std``) as extra white noise per segment (:func:`~fusion.graph.preintegration.scale_noise_mats`)
+    scale_noise: bool = False
     max_recoveries: int = 20
 
 
@@ -168,6 +171,8 @@ class GraphProblem:
         self.stream, self.kf_index, self.kf_t = build_stream(imu, kf, compensate=opt.compensate)
         self.K = len(self.kf_t)
         self.model = ImuModel.from_noise(config.noise)
+        if opt.scale_noise:
+            self.model = self.model.with_scale_noise(config.noise)
         self._init_state(config)
         method = opt.preint_method
         if method == "auto":
