@@ -241,3 +241,30 @@ def test_set_gravity_reaches_the_factor():
     # the velocity residual moves by T * 1e-3 along z (body = ECEF axes here; the Earth
     # rotation during T turns it by ~1e-4 rad)
     assert abs(abs((e1 - e0)[8]) - T * 1e-3) < 1e-7, e1 - e0
+
+
+def test_scale_noise_covers_a_one_sigma_scale_error():
+    """Counting an unmodelled gyro scale factor (sigma gs) as white noise over a segment
+    must give the preintegrated rotation the variance of a 1-sigma scale error,
+    ``(gs * omega * T)^2``, about the turning axis, and nothing about the others."""
+    from fusion.graph.preintegration import scale_noise_mats
+    noise = ImuNoise(arw=np.full(3, 1e-4), vrw=np.full(3, 1e-3), gb_std=np.full(3, 1e-5),
+                     ab_std=np.full(3, 1e-3), gs_std=np.full(3, 0.01), as_std=np.full(3, 0.0),
+                     corr_time=3600.0)
+    base = ImuModel.from_noise(noise)
+    scaled = base.with_scale_noise(noise)
+    n, T, omega = 200, 1.0, np.deg2rad(60.0)
+    dt = np.full(n, T / n)
+    gyr = np.tile([0.0, 0.0, omega], (n, 1))
+    acc = np.tile([0.0, 0.0, -9.8], (n, 1))
+
+    def rot_cov(mats):
+        pim = gtsam.PreintegratedImuMeasurements(make_params(base, [0, 0, -9.8], False, _mats=mats),
+                                                 gtsam.imuBias.ConstantBias())
+        for k in range(n):
+            pim.integrateMeasurement(acc[k], gyr[k], dt[k])
+        return np.asarray(pim.preintMeasCov())[:3, :3]
+
+    d = rot_cov(scale_noise_mats(scaled, acc, gyr, dt)) - rot_cov(scale_noise_mats(base, acc, gyr, dt))
+    assert d[2, 2] == pytest.approx((0.01 * omega * T) ** 2, rel=0.02)
+    assert abs(d[0, 0]) < 1e-3 * d[2, 2] and abs(d[1, 1]) < 1e-3 * d[2, 2]
