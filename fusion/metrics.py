@@ -150,6 +150,8 @@ def outage_mask(t_gnss, t0: float, length: float, period: float, eps: float = 1e
     1 Hz, the epochs ``T0 + kP ... T0 + kP + L - 1``, k = 0, 1, ...
     """
     rel = np.asarray(t_gnss, float) - t0
+    if period <= 0 or length <= 0:
+        return np.zeros(rel.shape, bool)
     k = np.floor((rel + eps) / period)
     return (rel >= -eps) & (rel - k * period < length - eps)
 

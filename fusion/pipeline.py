@@ -23,6 +23,23 @@ def _compensate_imu(imu, cfg):
                    imu.odometer, imu.t0)
 
 
+def read_inputs(cfg):
+    """The IMU and GNSS files of a config, GNSS outages (OB_GINS keys) dropped.
+
+    Returns ``(imu, gnss or None, number of GNSS epochs dropped)``.
+    """
+    from fusion.io.i2nav import read_gnss, read_imu
+    from fusion.metrics import outage_mask
+    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
+    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    n_out = 0
+    if gnss is not None and cfg.use_outage:
+        drop = outage_mask(gnss.t, cfg.outage_time, cfg.outage_len, cfg.outage_period)
+        n_out = int(np.count_nonzero(drop))
+        gnss = gnss.select(~drop)
+    return imu, gnss, n_out
+
+
 def navigate(config_path, out_path, quiet: bool = False):
     """Free-inertial navigation over a KF-GINS-style config's time window.
 

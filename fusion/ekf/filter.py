@@ -228,14 +228,10 @@ def chi2_quantile(prob: float, dof: int) -> float:
 
 
 def outage_keep(t, t0: float, length: float, period: float) -> np.ndarray:
-    """OB_GINS outage semantics: False for the GNSS epochs in ``[t0 + k period, t0 + k period +
-    length)``, k = 0, 1, ... (so 1 Hz epochs T0+kP ... T0+kP+L-1 are dropped)."""
-    t = np.asarray(t, float)
-    if period <= 0 or length <= 0:
-        return np.ones(len(t), bool)
-    u = t - t0
-    phase = u - period * np.floor(u / period)
-    return ~((u >= -1e-6) & (phase < length - 1e-6))
+    """The GNSS epochs kept under OB_GINS's outage rule (complement of
+    :func:`fusion.metrics.outage_mask`: epochs T0+kP ... T0+kP+L-1 are dropped)."""
+    from fusion.metrics import outage_mask
+    return ~outage_mask(t, t0, length, period)
 
 
 @njit(cache=True, nogil=True)

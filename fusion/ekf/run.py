@@ -74,20 +74,15 @@ def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False,
     the :class:`~fusion.ekf.rts.SmoothedResult` when ``smooth``).
     """
     t_wall = time.perf_counter()
-    from fusion.io.i2nav import read_gnss, read_imu, write_nav
+    from fusion.io.i2nav import write_nav
     from fusion.io.kfgins_yaml import load_config
-    from fusion.ekf.filter import EkfOptions, InitialState, Measurements, outage_keep, run_ekf
+    from fusion.ekf.filter import EkfOptions, InitialState, Measurements, run_ekf
+    from fusion.pipeline import read_inputs
 
     cfg = load_config(config_path)
     opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}), gravity_model=cfg.gravity_model,
                                 earth_model=cfg.earth_model)
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
-    n_out = 0
-    if gnss is not None and cfg.use_outage:
-        keep = outage_keep(gnss.t, cfg.outage_time, cfg.outage_len, cfg.outage_period)
-        n_out = int(np.count_nonzero(~keep))
-        gnss = gnss.select(keep)
+    imu, gnss, n_out = read_inputs(cfg)
     meas = Measurements.build(gnss)
     init = InitialState.from_config(cfg)
     res = run_ekf(imu, init, cfg.noise, meas, lever=cfg.antlever, options=opts, t_end=cfg.end_time,

@@ -75,18 +75,11 @@ def latency_stats(update_ms) -> dict:
 
 def load_flight(cfg, standstill: StandstillOptions | None = None):
     """IMU, GNSS (outages dropped), standstill intervals of a config: (Flight, dropped epochs)."""
-    from fusion.ekf.filter import outage_keep
     from fusion.graph.standstill import standstill_intervals
-    from fusion.io.i2nav import read_gnss, read_imu
+    from fusion.pipeline import read_inputs
     from fusion.types import Flight
 
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
-    n_out = 0
-    if gnss is not None and cfg.use_outage:
-        keep = outage_keep(gnss.t, cfg.outage_time, cfg.outage_len, cfg.outage_period)
-        n_out = int(np.count_nonzero(~keep))
-        gnss = gnss.select(keep)
+    imu, gnss, n_out = read_inputs(cfg)
     t1 = cfg.end_time if np.isfinite(cfg.end_time) and cfg.end_time > 0 else np.inf
     zupt = standstill_intervals(imu, cfg.noise, gnss, standstill, t_start=cfg.start_time, t_end=t1,
                                 lat=float(np.asarray(cfg.init_pos, float)[0]),
