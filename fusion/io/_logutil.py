@@ -291,3 +291,23 @@ def horizontal_rms(traj, gnss, mask=None) -> float:
     if mask is not None:
         ok &= mask
     return float(np.sqrt(np.mean(np.sum(d[ok] ** 2, axis=1))))
+
+
+def attitude_reference(ta, eul, gnss, ref_position: str, kind: str, missing: list, source: str, week: int = 0):
+    """A reference :class:`~fusion.types.Trajectory` from an attitude-only onboard log.
+
+    Position and velocity are NaN (and named in ``missing``) unless ``ref_position`` is
+    ``"gnss"`` and fixes exist, in which case the fixes are interpolated to ``ta``.
+    """
+    from fusion.types import Trajectory
+    pos = np.full((len(ta), 3), np.nan)
+    vel = np.full((len(ta), 3), np.nan)
+    if ref_position == "gnss" and gnss is not None:
+        pos = np.column_stack([interp(gnss.t, gnss.lat, ta), interp(gnss.t, np.unwrap(gnss.lon), ta),
+                               interp(gnss.t, gnss.h, ta)])
+        vel = interp(gnss.t, gnss.vel_n, ta)
+        kind += "; position and velocity are the GNSS fixes interpolated"
+    else:
+        missing += ["reference position", "reference velocity"]
+    return Trajectory(ta, pos[:, 0], pos[:, 1], pos[:, 2], vel, eul, week=week,
+                      meta={"source": source, "kind": kind})

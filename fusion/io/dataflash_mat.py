@@ -39,7 +39,7 @@ import numpy as np
 
 from fusion.errors import InputError
 from fusion.io import _logutil as U
-from fusion.types import Flight, GnssData, Trajectory
+from fusion.types import Flight, GnssData
 
 DEG = np.pi / 180.0
 HDOP_UERE = 1.5      #: m of horizontal 1-sigma per unit HDOP
@@ -157,18 +157,8 @@ def read_dataflash_mat(path, *, gps_time: bool = True, ref_position: str = "nan"
         keep = U.strictly_increasing(ta)
         ta = ta[keep]
         eul = np.column_stack([a["Roll"], a["Pitch"], a["Yaw"]])[keep] * DEG
-        pos = np.full((len(ta), 3), np.nan)
-        vel = np.full((len(ta), 3), np.nan)
-        kind = "onboard DCM attitude (ATT) only"
-        if ref_position == "gnss" and gnss is not None:
-            pos = np.column_stack([U.interp(gnss.t, gnss.lat, ta), U.interp(gnss.t, np.unwrap(gnss.lon), ta),
-                                   U.interp(gnss.t, gnss.h, ta)])
-            vel = U.interp(gnss.t, gnss.vel_n, ta)
-            kind += "; position and velocity are the GNSS fixes interpolated"
-        else:
-            missing += ["reference position", "reference velocity"]
-        truth = Trajectory(ta, pos[:, 0], pos[:, 1], pos[:, 2], vel, U.interp_angles(ta, eul, ta), week=week,
-                           meta={"source": f"{mat.path}:ATT", "kind": kind})
+        truth = U.attitude_reference(ta, U.interp_angles(ta, eul, ta), gnss, ref_position,
+                                     "onboard DCM attitude (ATT) only", missing, f"{mat.path}:ATT", week)
     else:
         missing += ["reference attitude", "reference position", "reference velocity"]
 

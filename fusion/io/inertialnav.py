@@ -152,18 +152,8 @@ def _read(src, path, ref_position):
                 gmeta["reference_minus_gnss_height"] = float(np.nanmedian(dh))
     elif att is not None:
         ta, eul = att
-        pos = np.full((len(ta), 3), np.nan)
-        vel = np.full((len(ta), 3), np.nan)
-        kind = "onboard attitude (ATT) only"
-        if ref_position == "gnss" and gnss is not None:
-            pos = np.column_stack([U.interp(gnss.t, gnss.lat, ta), U.interp(gnss.t, np.unwrap(gnss.lon), ta),
-                                   U.interp(gnss.t, gnss.h, ta)])
-            vel = U.interp(gnss.t, gnss.vel_n, ta)
-            kind += "; position and velocity are the GNSS fixes interpolated"
-        else:
-            missing += ["reference position", "reference velocity"]
-        truth = Trajectory(ta, pos[:, 0], pos[:, 1], pos[:, 2], vel, eul,
-                           meta={"source": src.label("ATT.txt"), "kind": kind})
+        truth = U.attitude_reference(ta, eul, gnss, ref_position, "onboard attitude (ATT) only", missing,
+                                     src.label("ATT.txt"))
     else:
         missing += ["reference position", "reference velocity"]
 
