@@ -177,6 +177,17 @@ def confirm_by_gnss(iv: np.ndarray, gnss: GnssData, vmax: float, slack: float) -
     return iv[np.asarray(keep, bool)]
 
 
+def _window(imu: ImuData, t_start: float, t_end: float) -> ImuData:
+    """``imu.slice(t_start, t_end)``, as views (no copy) when the samples form one run."""
+    k = np.flatnonzero((imu.t > t_start) & (imu.t <= t_end))
+    if len(k) == 0 or k[-1] - k[0] + 1 != len(k):
+        return imu.slice(t_start, t_end)
+    a, b = int(k[0]), int(k[-1]) + 1
+    t0 = imu.t[a - 1] if a > 0 else imu.t0
+    odo = None if imu.odometer is None else imu.odometer[a:b]
+    return ImuData(imu.t[a:b], imu.dtheta[a:b], imu.dvel[a:b], odo, t0)
+
+
 def standstill_intervals(imu: ImuData, noise, gnss: GnssData | None = None,
                          options: StandstillOptions | None = None, t_start: float = -np.inf,
                          t_end: float = np.inf, lat: float = 0.0, gyro_bias_std=None) -> np.ndarray:
@@ -193,12 +204,13 @@ def standstill_intervals(imu: ImuData, noise, gnss: GnssData | None = None,
     o = options or StandstillOptions()
     if not o.standstill:
         return np.zeros((0, 2))
-    sel = imu.slice(t_start, t_end) if np.isfinite(t_start) or np.isfinite(t_end) else imu
+    sel = _window(imu, t_start, t_end) if np.isfinite(t_start) or np.isfinite(t_end) else imu
     if len(sel) < 2:
         return np.zeros((0, 2))
-    acc, gyr = thresholds(noise, sel.rate, o)
+    rate = sel.rate
+    acc, gyr = thresholds(noise, rate, o)
     flags = detect_standstill(sel, o.standstill_window, acc, gyr)
-    w = max(2, int(round(o.standstill_window * sel.rate)))
+    w = max(2, int(round(o.standstill_window * rate)))
     iv = flags_to_intervals(np.asarray(sel.t, float), np.asarray(sel.dt, float), flags, w)
     if len(iv):
         arw = float(np.sqrt(np.mean(np.broadcast_to(np.asarray(noise.arw, float), (3,)) ** 2)))

@@ -1,7 +1,7 @@
 """Fast whitespace-separated numeric tables: a numba byte parser, a numba printf-style
 formatter, and an atomic file writer.
 
-The parser reads ``np.fromfile(path, np.uint8)`` in one pass and returns the numbers, the
+The parser reads the file in blocks of whole lines (a small buffer) and returns the numbers, the
 per-line field count and the 1-based line number of each data row, or the position of
 the first field that is not a number. Blank lines and lines starting with ``#`` or ``%``
 are skipped (they still count as lines); a ``#`` after a field starts a trailing comment.
@@ -286,17 +286,12 @@ def _fast_number(buf, i, n, p_hi, p_lo):
 
 
 @njit(cache=True)
-def _parse_table(buf, maxcols, p_hi, p_lo, w_nan, w_inf, w_infinity):
+def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, w_infinity):
+    """Parse the lines of ``buf`` from index i into rows ``row``... of out/ncol/lineno,
+    ``line`` lines being before ``buf``. Returns (rows, lines, bad line, bad field, bad
+    index); bad line 0 if every field was a number."""
     n = len(buf)
-    nmax = _count_lines(buf)
-    out = np.empty((nmax, maxcols))
-    ncol = np.empty(nmax, np.int32)
-    lineno = np.empty(nmax, np.int64)
-    i = 0
-    if n >= 3 and buf[0] == 0xEF and buf[1] == 0xBB and buf[2] == 0xBF:  # UTF-8 BOM
-        i = 3
-    line = 0
-    row = 0
+    maxcols = out.shape[1]
     while i < n:
         line += 1
         while i < n and _is_sep(buf[i]):
@@ -318,7 +313,7 @@ def _parse_table(buf, maxcols, p_hi, p_lo, w_nan, w_inf, w_infinity):
             if not ok:
                 v, j, ok = _parse_number(buf, i, n, p_hi, p_lo, w_nan, w_inf, w_infinity)
                 if not ok:
-                    return out[:row], ncol[:row], lineno[:row], line, k + 1, i
+                    return row, line, line, k + 1, i
             if k < maxcols:
                 out[row, k] = v
             k += 1
@@ -337,7 +332,7 @@ def _parse_table(buf, maxcols, p_hi, p_lo, w_nan, w_inf, w_infinity):
         lineno[row] = line
         row += 1
         i += 1
-    return out[:row], ncol[:row], lineno[:row], 0, 0, 0
+    return row, line, 0, 0, 0
 
 
 class ParsedTable:
@@ -360,18 +355,77 @@ class ParsedTable:
         return len(self.lines)
 
 
+_READ = 1 << 23   # bytes read and parsed at a time
+
+
+def _fill(f, buf, start):
+    """Read into buf[start:] until it is full or the file ends; returns the end index."""
+    view = memoryview(buf)
+    end = start
+    while end < len(buf):
+        got = f.readinto(view[end:])
+        if not got:
+            break
+        end += got
+    return end
+
+
 def parse_table(path, maxcols: int) -> ParsedTable:
-    """Parse a whitespace-separated numeric text file (see the module docstring)."""
-    buf = np.fromfile(path, np.uint8)
-    vals, ncol, lines, bad_line, bad_field, pos = _parse_table(
-        buf, maxcols, POW10_HI, POW10_LO, _W_NAN, _W_INF, _W_INFINITY)
+    """Parse a whitespace-separated numeric text file (see the module docstring).
+
+    The file is read twice, ``_READ`` bytes at a time (count the lines, then parse whole
+    lines into the preallocated table): memory is the table plus one small buffer.
+    """
+    buf = np.empty(_READ, np.uint8)
+    nmax = 1
+    with open(path, "rb", buffering=0) as f:
+        while True:
+            end = _fill(f, buf, 0)
+            if not end:
+                break
+            nmax += _count_lines(buf[:end]) - 1
+    out = np.empty((nmax, maxcols))
+    ncol = np.empty(nmax, np.int32)
+    lineno = np.empty(nmax, np.int64)
+    row = line = bad_line = bad_field = 0
     text = ""
-    if bad_line:
-        end = pos
-        while end < len(buf) and buf[end] not in b" \t\r\n,":
-            end += 1
-        text = bytes(buf[pos:end]).decode("utf-8", "replace")
-    return ParsedTable(vals, ncol, lines, int(bad_line), int(bad_field), text)
+    with open(path, "rb", buffering=0) as f:
+        keep, first = 0, True
+        while True:
+            end = _fill(f, buf, keep)
+            eof = end < len(buf)
+            cut = end
+            if not eof:   # parse whole lines only; carry the partial last one
+                tail = 1 << 16
+                while True:
+                    nl = np.flatnonzero(buf[max(keep, end - tail):end] == 10)
+                    if len(nl) or end - tail <= keep:
+                        break
+                    tail *= 8
+                if len(nl):
+                    cut = max(keep, end - tail) + int(nl[-1]) + 1
+                else:        # a line longer than the buffer: grow it
+                    buf = np.concatenate([buf, np.empty(len(buf), np.uint8)])
+                    keep = end
+                    continue
+            i0 = 0
+            if first and cut >= 3 and buf[0] == 0xEF and buf[1] == 0xBB and buf[2] == 0xBF:  # UTF-8 BOM
+                i0 = 3
+            first = False
+            chunk = buf[:cut]
+            row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, out, ncol, lineno, row, line,
+                                                              POW10_HI, POW10_LO, _W_NAN, _W_INF, _W_INFINITY)
+            if bad_line:
+                stop = pos
+                while stop < cut and chunk[stop] not in b" \t\r\n,":
+                    stop += 1
+                text = bytes(chunk[pos:stop]).decode("utf-8", "replace")
+                break
+            if eof:
+                break
+            keep = end - cut
+            buf[:keep] = buf[cut:end]
+    return ParsedTable(out[:row], ncol[:row], lineno[:row], int(bad_line), int(bad_field), text)
 
 
 # --- formatting -----------------------------------------------------------------------
@@ -440,7 +494,7 @@ def _put_word(out, pos, neg, word):
     return pos
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _format_rows(cols, r0, r1, kinds, precs, p_hi, p_lo, w_nan, w_inf, out):
     """Format rows r0:r1 of the columns ``cols`` (C, N) into ``out``.
 
@@ -549,36 +603,106 @@ def format_table(data, fmt: str) -> bytes:
 
     Identical to ``"".join(fmt % tuple(row) + "\\n" for row in data)``.
     """
-    return b"".join(_format_chunks(np.asarray(data, float).T, fmt))
+    return b"".join(bytes(c) for c in _format_chunks(np.asarray(data, float).T, fmt))
+
+
+def _column_blocks(columns):
+    """(number of columns, iterator of (C, m) float64 blocks of at most ``_CHUNK`` rows).
+
+    A sequence of equally long 1-D arrays is converted block by block, so no (C, N) copy
+    of the whole table is ever made.
+    """
+    if not isinstance(columns, np.ndarray) and len(columns):
+        cols = [np.asarray(c) for c in columns]
+        n = len(cols[0]) if cols[0].ndim == 1 else -1
+        if all(c.ndim == 1 and len(c) == n for c in cols):
+            def gen():
+                for a in range(0, n, _CHUNK):
+                    blk = np.empty((len(cols), min(_CHUNK, n - a)))
+                    for k, c in enumerate(cols):
+                        blk[k] = c[a:a + _CHUNK]
+                    yield blk
+            return len(cols), gen()
+    arr = np.asarray(columns, dtype=np.float64)
+    if arr.ndim != 2:
+        raise ValueError("columns must form a 2-D array (C, N)")
+    return arr.shape[0], (arr[:, a:a + _CHUNK] for a in range(0, arr.shape[1], _CHUNK))
 
 
 def _format_chunks(columns, fmt):
-    """Yield the text of the rows of ``columns`` (C, N, or a sequence of C 1-D arrays)."""
-    cols = np.ascontiguousarray(np.asarray(columns, dtype=np.float64))
-    if cols.ndim != 2:
-        raise ValueError("columns must form a 2-D array (C, N)")
-    kinds, precs, pyfmt = _parse_fmt(fmt, cols.shape[0])
-    n = cols.shape[1]
+    """Yield the text (bytes-like, valid until the next item) of the rows of ``columns``
+    (C, N, or a sequence of C 1-D arrays)."""
+    ncols, blocks = _column_blocks(columns)
+    yield from _format_blocks(blocks, fmt, ncols)
+
+
+def _format_blocks(blocks, fmt, ncols):
+    """Yield the text of the rows of each (C, m) block (bytes-like, valid until the next item).
+
+    Two blocks are formatted at a time on two threads (the kernel releases the GIL)."""
+    kinds, precs, pyfmt = _parse_fmt(fmt, ncols)
     width = len(kinds) + int(sum(24 + p if k == _F else (12 + p if k == _E else 21) for k, p in zip(kinds, precs)))
-    buf = np.empty(min(_CHUNK, max(n, 1)) * (width + 1), np.uint8)
-    a = 0
-    while a < n:
-        b = min(a + _CHUNK, n)
-        m, done = _format_rows(cols, a, b, kinds, precs, POW10_HI, POW10_LO, _W_NAN, _W_INF, buf)
-        yield buf[:m].tobytes()
-        if done < b:  # a huge or tiny value: C formatting for that row
-            yield (pyfmt % tuple(cols[:, done].tolist()) + "\n").encode()
-            done += 1
-        a = done
+
+    def fmt_block(cols, a, buf):
+        n = cols.shape[1]
+        if len(buf) < (n - a) * (width + 1):
+            buf = np.empty((n - a) * (width + 1), np.uint8)
+        m, done = _format_rows(cols, a, n, kinds, precs, POW10_HI, POW10_LO, _W_NAN, _W_INF, buf)
+        return buf, m, done
+
+    def check(blk):
+        cols = np.ascontiguousarray(blk, dtype=np.float64)
+        if cols.ndim != 2 or cols.shape[0] != ncols:
+            raise ValueError("columns must form a 2-D array (C, N)")
+        return cols
+
+    bufs = [np.empty(0, np.uint8), np.empty(0, np.uint8)]
+    it = iter(blocks)
+    pending = None          # (future, cols) of the block being formatted on the other thread
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(2) as pool:
+        k = 0
+        while True:
+            blk = next(it, None)
+            cur = None
+            if blk is not None:
+                cols = check(blk)
+                cur = (pool.submit(fmt_block, cols, 0, bufs[k % 2]), cols)
+                k += 1
+            if pending is not None:
+                fut, cols = pending
+                buf, m, done = fut.result()
+                bufs[(k - (2 if cur else 1)) % 2] = buf
+                n = cols.shape[1]
+                while True:
+                    yield memoryview(buf[:m])
+                    if done >= n:
+                        break
+                    yield (pyfmt % tuple(cols[:, done].tolist()) + "\n").encode()   # a huge or tiny value
+                    if done + 1 >= n:
+                        break
+                    buf, m, done = fmt_block(cols, done + 1, np.empty(0, np.uint8))
+            if cur is None:
+                break
+            pending = cur
 
 
 def write_columns(path, columns, fmt: str, header: str | None = None) -> None:
     """Write the columns (C, N array or C 1-D arrays) as text rows, atomically.
 
     ``fmt`` has one ``%d``, ``%.Nf`` or ``%.Ne`` per column; ``header`` lines get a
-    ``# `` prefix.
+    ``# `` prefix. Rows are formatted and written ``_CHUNK`` at a time.
     """
-    chunks = _format_chunks(columns, fmt)
+    _write_chunks(path, _format_chunks(columns, fmt), header)
+
+
+def write_blocks(path, blocks, fmt: str, ncols: int, header: str | None = None) -> None:
+    """Like :func:`write_columns` for an iterable of (C, m) row blocks (e.g. computed
+    block by block by a writer, so no full-length temporaries exist)."""
+    _write_chunks(path, _format_blocks(blocks, fmt, ncols), header)
+
+
+def _write_chunks(path, chunks, header):
     with atomic_write(path) as f:
         if header:
             f.write("".join(f"# {h}\n" for h in header.splitlines()).encode())

@@ -26,7 +26,7 @@ import numpy as np
 
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError
-from fusion.io._textparse import parse_table, write_columns
+from fusion.io._textparse import _CHUNK, parse_table, write_blocks, write_columns
 from fusion.types import GnssData, ImuData, Trajectory
 
 SECONDS_PER_WEEK = 604800.0
@@ -232,13 +232,25 @@ def read_nav(path) -> Trajectory:
 
 
 def write_nav(path, traj: Trajectory) -> None:
-    """Write ``traj`` as a KF-GINS ``.nav`` file; times past the week end roll the week over."""
+    """Write ``traj`` as a KF-GINS ``.nav`` file; times past the week end roll the week over.
+
+    The columns are computed and formatted ``_CHUNK`` rows at a time (small temporaries).
+    """
     n = len(traj.t)
     t = np.asarray(traj.t, float)
-    dweek = np.floor(t / SECONDS_PER_WEEK)
-    euler = np.degrees(_col3(traj.euler, n, "euler"))
-    yaw = np.mod(euler[:, 2], 360.0)
-    yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
-    cols = [traj.week + dweek, t - dweek * SECONDS_PER_WEEK, np.degrees(traj.lat), np.degrees(traj.lon),
-            traj.h, *_col3(traj.vel_n, n, "vel_n").T, euler[:, 0], euler[:, 1], yaw]
-    write_columns(path, cols, NAV_FMT)
+    lat, lon, h = np.asarray(traj.lat, float), np.asarray(traj.lon, float), np.asarray(traj.h, float)
+    euler_all = _col3(traj.euler, n, "euler")
+    vel_all = _col3(traj.vel_n, n, "vel_n")
+
+    def blocks():
+        for a in range(0, n, _CHUNK):
+            s = slice(a, a + _CHUNK)
+            ts = t[s]
+            dweek = np.floor(ts / SECONDS_PER_WEEK)
+            euler = np.degrees(euler_all[s])
+            yaw = np.mod(euler[:, 2], 360.0)
+            yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
+            yield [traj.week + dweek, ts - dweek * SECONDS_PER_WEEK, np.degrees(lat[s]), np.degrees(lon[s]),
+                   h[s], *vel_all[s].T, euler[:, 0], euler[:, 1], yaw]
+
+    write_blocks(path, (np.array(b, dtype=np.float64) for b in blocks()), NAV_FMT, 11)
