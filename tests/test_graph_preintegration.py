@@ -207,6 +207,16 @@ def test_gauss_markov_random_walk_density():
     assert np.all(gm_random_walk_psd(np.ones(3), np.inf) == 0)
 
 
+def test_bias_random_walk_floor_below_navigation_grade():
+    # A15-like navigation-grade IMU: 0.027 deg/h, 15 mGal, tau 4 h; the floors must not bind
+    gb, ab, tau = np.radians(0.027) / 3600, 15e-5, 4 * 3600.0
+    noise = ImuNoise(np.full(3, 5e-5), np.full(3, 5e-4), np.full(3, gb), np.full(3, ab), np.zeros(3),
+                     np.zeros(3), tau)
+    m = ImuModel.from_noise(noise)
+    np.testing.assert_allclose(m.gyro_bias_psd, 2 * gb ** 2 / tau)
+    np.testing.assert_allclose(m.acc_bias_psd, 2 * ab ** 2 / tau)
+
+
 def test_stream_rates_kernel_equals_reference_compensation():
     rng = np.random.default_rng(5)
     n = 500

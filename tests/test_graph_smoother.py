@@ -163,3 +163,30 @@ def test_flight_profile_with_outages(estimator):
     rms = np.sqrt((d_ned ** 2).mean(0))
     limit = 1.0 if estimator == "fixed_lag" else 0.05       # fixed lag: no smoothing across a 60 s outage
     assert np.all(rms < limit), rms
+
+
+def test_causal_zupt_in_outages_only_at_rest():
+    # GNSS outages at rest (10-25 s) and cruising (60-90 s), no confirmed standstills: the
+    # online estimators put zero-velocity factors only where the vehicle really stands
+    f = simulate("car", grade="tactical", duration=120, seed=3, outages=[(10, 25), (60, 90)])
+    f.zupt = np.zeros((0, 2))
+    cfg = flight_config(f)
+    t0 = f.imu.t0
+    rest = f.truth.t[np.linalg.norm(f.truth.vel_n, axis=1) < 1e-3]
+    res = {}
+    for on in (False, True):
+        p = GraphProblem(f, cfg, GraphOptions(causal_zupt=on))
+        tr = smooth(f, cfg, p.options, "fixed_lag", problem=p)
+        _, dv, _ = _errors(tr, f)
+        i = np.searchsorted(tr.t, t0 + 25.0) - 1
+        res[on] = (tr.meta["stats"]["causal_zupts"], float(np.linalg.norm(dv[i])))
+        if on:
+            cand = p.kf_t[p.zupt_candidate]
+            at_rest = (cand > t0 + 10.0) & (cand < t0 + 26.0)
+            cruising = (cand > t0 + 60.0) & (cand < t0 + 91.0)
+            assert np.all(at_rest | cruising)
+            n_rest = int(at_rest.sum())
+    n_on, dv_on = res[True]
+    assert rest.max() > t0 + 25.0             # the vehicle is at rest through the first outage
+    assert res[False][0] == 0 and 10 <= n_on <= n_rest, (res, n_rest)   # none while cruising
+    assert dv_on <= res[False][1], res

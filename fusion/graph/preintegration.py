@@ -54,7 +54,14 @@ from fusion.graph import _kernels
 #: noise floors keeping GTSAM's covariances positive definite for perfect sensors
 ARW_FLOOR = 3e-7        # rad/sqrt(s)
 VRW_FLOOR = 1e-5        # m/s/sqrt(s)
-BIAS_RW_FLOOR = 1e-14   # (unit/s)^2 / s, density of the bias random walk
+#: floors on the bias random-walk densities, per sensor: (m/s^2)^2/s and (rad/s)^2/s. They
+#: must stay far below real sensors': a navigation-grade gyro (A15: 0.027 deg/h, tau 4 h)
+#: has 2.4e-18 (rad/s)^2/s; the former shared floor of 1e-14 let its bias wander 65 times
+#: faster than the model (0.16 instead of 0.0025 deg/h over 60 s): the causal gyro-bias
+#: errors reached 0.1-0.3 deg/h and the A15 outage end errors 0.40 / 0.80 m (0.29 / 0.77 now).
+BIAS_RW_FLOOR_ACC = 1e-16    # 1e-8 m/s^2 per sqrt(s) (1e-3 mGal)
+BIAS_RW_FLOOR_GYRO = 1e-22   # 1e-11 rad/s per sqrt(s) (2e-6 deg/h)
+BIAS_RW_FLOOR = BIAS_RW_FLOOR_ACC  # (back-compatible name)
 INTEGRATION_PSD = 1e-12  # m^2/s, GTSAM integrationCovariance
 
 
@@ -90,8 +97,8 @@ class ImuModel:
         """From :class:`fusion.config.ImuNoise` (ARW, VRW, Gauss-Markov bias sigma and tau)."""
         arw = np.maximum(np.broadcast_to(np.asarray(noise.arw, float), (3,)), ARW_FLOOR)
         vrw = np.maximum(np.broadcast_to(np.asarray(noise.vrw, float), (3,)), VRW_FLOOR)
-        qa = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.ab_std, (3,)), noise.corr_time), BIAS_RW_FLOOR)
-        qg = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.gb_std, (3,)), noise.corr_time), BIAS_RW_FLOOR)
+        qa = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.ab_std, (3,)), noise.corr_time), BIAS_RW_FLOOR_ACC)
+        qg = np.maximum(gm_random_walk_psd(np.broadcast_to(noise.gb_std, (3,)), noise.corr_time), BIAS_RW_FLOOR_GYRO)
         return cls(vrw ** 2, arw ** 2, qa, qg)
 
     def with_scale_noise(self, noise) -> "ImuModel":

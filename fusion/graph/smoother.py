@@ -89,8 +89,20 @@ class GraphOptions:
     preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
     compensate: bool = True               #: coning / sculling compensation of the increments
     #: the graph has no scale-factor states: count the config's scale sigmas (``noise.gs_std``,
-    #: ``noise.as_std``) as extra white noise per segment (:func:`~fusion.graph.preintegration.scale_noise_mats`)
+    #: ``noise.as_std``) as extra white noise per segment (:func:`~fusion.graph.preintegration.scale_noise_mats`).
+    #: A trade-off on the i2Nav drives: the online causal horizontal outage errors fall (end max
+    #: A15 0.77 -> 0.71 m, ADIS16465 10.3 -> 9.6 m) but the vertical ones grow (max |down| in
+    #: outages A15 0.27 -> 0.61 m, ADIS16465 1.07 -> 1.48 m: the accelerometer scale times gravity
+    #: is a slow error, not white noise) and the batch gets worse (A15 yaw RMS 0.0034 -> 0.0047 deg)
     scale_noise: bool = False
+    #: online estimators: zero-velocity factors on standstills that no GNSS can confirm (in
+    #: outages), as the EKF's ZUPT: IMU moving-variance detector (the EKF's thresholds), and,
+    #: since a vibration-free vehicle cruising straight is as quiet, only while the keyframe's
+    #: own prediction is slow (< ``causal_zupt_vmax``) and steady (velocity change since the
+    #: previous keyframe's estimate < ``causal_zupt_dvmax``): the EKF's zupt_vmax / zupt_dvmax
+    causal_zupt: bool = True
+    causal_zupt_vmax: float = 0.5         #: [m/s]
+    causal_zupt_dvmax: float = 0.02       #: [m/s]
     max_recoveries: int = 20
 
 
@@ -185,6 +197,7 @@ class GraphProblem:
         self.extra_factors: dict = {}
         self._gnss_tables()
         self._standstill_tables(flight.zupt)
+        self.zupt_candidate = self._unconfirmed_standstills() if opt.causal_zupt else np.zeros(self.K, bool)
 
     # --- set-up ---------------------------------------------------------------------
     def _init_state(self, c):
@@ -236,6 +249,29 @@ class GraphProblem:
             inside = (self.kf_t >= a) & (self.kf_t <= b)
             self.static |= inside
             self.seg_static |= inside[:-1] & inside[1:]
+
+    def _unconfirmed_standstills(self, slack: float = 1.0):
+        """(K,) keyframes that the IMU moving-variance detector (the EKF's thresholds) flags
+        as at rest, that are not already standstills, and that have no GNSS epoch within
+        ``slack`` [s] (outages): candidates of the online estimators' gated ZUPT."""
+        from fusion.ekf.filter import detect_standstill
+        from fusion.graph.standstill import StandstillOptions, thresholds
+        imu = self.flight.imu
+        if len(imu.t) < 2:
+            return np.zeros(self.K, bool)
+        o = StandstillOptions()
+        acc, gyr = thresholds(self.config.noise, imu.rate, o)
+        flags = detect_standstill(imu, o.standstill_window, acc, gyr)
+        i = np.clip(np.searchsorted(np.asarray(imu.t, float), self.kf_t - 1e-9), 0, len(flags) - 1)
+        cand = flags[i] & ~self.static
+        if self.gnss is not None:
+            g = np.asarray(self.gnss.t, float)
+            j = np.clip(np.searchsorted(g, self.kf_t), 1, len(g) - 1) if len(g) > 1 else np.zeros(self.K, int)
+            near = np.minimum(np.abs(g[j] - self.kf_t), np.abs(g[j - 1] - self.kf_t)) if len(g) > 1 \
+                else np.abs(g[0] - self.kf_t)
+            cand &= near > slack
+        cand[0] = False
+        return cand
 
     # --- pieces ------------------------------------------------------------------
     def make_pim(self, s: int, p_i, v_i, bias_hat):
@@ -517,12 +553,17 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
     window: list = []     # keyframes possibly still in the fixed-lag window
     t_update = []
     t_pre = 0.0
+    n_zupt = 0
     for k in range(K):
         if k > 0:
             t = time.perf_counter()
             _predict_next(problem, est, k)
             t_pre += time.perf_counter() - t
         fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[k])
+        if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
+                and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
+            fs.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
+            n_zupt += 1
         graph = gtsam.NonlinearFactorGraph()
         for f in fs:
             graph.add(f)
@@ -554,6 +595,7 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         if opt.marginals:
             _std_from_marginals(problem, est, smoother.marginalCovariance)
     stats["t_preintegrate"] = t_pre
+    stats["causal_zupts"] = n_zupt
     stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
     stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
     stats["update_ms"] = 1e3 * np.asarray(t_update, float)     #: per-keyframe update times [ms]
