@@ -605,66 +605,50 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
     return est
 
 
-def _update_isam2(isam, graph, values, problem, stats):
-    opt = problem.options
+def _recovering_update(update, retry, linearization_point, values, problem, stats, name):
+    """Run ``update()``; on an IndeterminantLinearSystemException put a weak prior on the
+    variable GTSAM names (at its linearization point), log it, ``retry(prior_graph)``, and
+    repeat up to ``options.max_recoveries`` times (the failed update kept its factors)."""
     try:
-        isam.update(graph, values)
+        update()
         return
     except RuntimeError as err:
         if not _is_indeterminant(err):
             raise
         err0 = err
-    # the failed update kept its factors and values: relinearize with weak priors
-    pending = gtsam.NonlinearFactorGraph()
-    for attempt in range(opt.max_recoveries):
+    for attempt in range(problem.options.max_recoveries):
         key = _offending_key(err0)
-        lin = isam.getLinearizationPoint()
+        lin = linearization_point()
         src = lin if (key is not None and lin.exists(key)) else values
         if key is None or not src.exists(key):
             raise err0
-        log.warning("iSAM2: indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
-        stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
-        pending.add(F.weak_prior(key, src))
-        try:
-            up = gtsam.ISAM2UpdateParams()
-            up.force_relinearize = True
-            isam.update(pending, gtsam.Values(), up)
-            return
-        except RuntimeError as err:
-            if not _is_indeterminant(err):
-                raise
-            err0 = err
-            pending = gtsam.NonlinearFactorGraph()
-    raise err0
-
-
-def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
-    opt = problem.options
-    try:
-        smoother.update(graph, values, stamps)
-        return
-    except RuntimeError as err:
-        if not _is_indeterminant(err):
-            raise
-        err0 = err
-    for attempt in range(opt.max_recoveries):
-        key = _offending_key(err0)
-        cur = smoother.getLinearizationPoint()
-        src = cur if (key is not None and cur.exists(key)) else values
-        if key is None or not src.exists(key):
-            raise err0
-        log.warning("fixed lag: indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
+        log.warning("%s: indeterminant system near %s: weak prior added", name, gtsam.DefaultKeyFormatter(key))
         stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
         g = gtsam.NonlinearFactorGraph()
         g.add(F.weak_prior(key, src))
         try:
-            smoother.update(g, gtsam.Values(), {})
+            retry(g)
             return
         except RuntimeError as err:
             if not _is_indeterminant(err):
                 raise
             err0 = err
     raise err0
+
+
+def _update_isam2(isam, graph, values, problem, stats):
+    def retry(g):
+        up = gtsam.ISAM2UpdateParams()
+        up.force_relinearize = True
+        isam.update(g, gtsam.Values(), up)
+    _recovering_update(lambda: isam.update(graph, values), retry, isam.getLinearizationPoint, values,
+                       problem, stats, "iSAM2")
+
+
+def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
+    _recovering_update(lambda: smoother.update(graph, values, stamps),
+                       lambda g: smoother.update(g, gtsam.Values(), {}), smoother.getLinearizationPoint, values,
+                       problem, stats, "fixed lag")
 
 
 # --- entry point -----------------------------------------------------------------------
