@@ -345,20 +345,9 @@ def kalman_update(P, H, z, Rm, m, gate, dx, work):
 
 
 @njit(**_JIT)
-def apply_correction(dx, p, v, q, bg, ba, sg, sa, lever):
-    """Closed-loop feedback: subtract the estimated errors from the nominal state.
-
-    ``p -= dp``, ``v -= dv``, ``R_eb <- exp([phi x]) R_eb`` (quaternion ``q(phi) q``),
-    sensor errors ``-=``, and with the lever-arm block (``dx`` of 24) ``lever -= dl`` (the
-    lever arm the GNSS measurement models use); then ``dx`` is zeroed."""
-    for i in range(3):
-        p[i] -= dx[IP + i]
-        v[i] -= dx[IV + i]
-        bg[i] -= dx[IBG + i]
-        ba[i] -= dx[IBA + i]
-        sg[i] -= dx[ISG + i]
-        sa[i] -= dx[ISA + i]
-    x, y, z = dx[IA], dx[IA + 1], dx[IA + 2]
+def correct_attitude(q, x, y, z, out):
+    """``out = q(phi) q`` normalized: the quaternion ``q_eb`` with the estimated attitude
+    error ``phi = (x, y, z)`` removed (``R_eb <- exp([phi x]) R_eb``); ``out`` may be ``q``."""
     a2 = x * x + y * y + z * z
     if a2 < 1e-8:
         c = 1.0 - a2 / 8.0
@@ -374,7 +363,24 @@ def apply_correction(dx, p, v, q, bg, ba, sg, sa, lever):
     n2 = r0 * q2 - r1 * q3 + r2 * q0 + r3 * q1
     n3 = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
     nn = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    q[0], q[1], q[2], q[3] = n0 * nn, n1 * nn, n2 * nn, n3 * nn
+    out[0], out[1], out[2], out[3] = n0 * nn, n1 * nn, n2 * nn, n3 * nn
+
+
+@njit(**_JIT)
+def apply_correction(dx, p, v, q, bg, ba, sg, sa, lever):
+    """Closed-loop feedback: subtract the estimated errors from the nominal state.
+
+    ``p -= dp``, ``v -= dv``, ``R_eb <- exp([phi x]) R_eb`` (quaternion ``q(phi) q``),
+    sensor errors ``-=``, and with the lever-arm block (``dx`` of 24) ``lever -= dl`` (the
+    lever arm the GNSS measurement models use); then ``dx`` is zeroed."""
+    for i in range(3):
+        p[i] -= dx[IP + i]
+        v[i] -= dx[IV + i]
+        bg[i] -= dx[IBG + i]
+        ba[i] -= dx[IBA + i]
+        sg[i] -= dx[ISG + i]
+        sa[i] -= dx[ISA + i]
+    correct_attitude(q, dx[IA], dx[IA + 1], dx[IA + 2], q)
     for i in range(dx.shape[0] - NX):
         lever[i] -= dx[IL + i]
     for i in range(dx.shape[0]):

@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fusion.ekf.model import IA, IL, IP, IV, NL, NX, ned_std, rot_ne
+from fusion.ekf.model import IA, IL, IP, IV, NL, NX, correct_attitude, ned_std, rot_ne
 from fusion.strapdown import _kernels as _k
 from fusion.types import Trajectory
 
@@ -95,23 +95,7 @@ def apply_smoothing(t, p, v, q, node_t, s, dx, tol, out_p, out_v, out_q):
         for a in range(3):
             out_p[j, a] = p[j, a] - e[IP + a]
             out_v[j, a] = v[j, a] - e[IV + a]
-        x, y, z = e[IA], e[IA + 1], e[IA + 2]
-        a2 = x * x + y * y + z * z
-        if a2 < 1e-8:
-            c = 1.0 - a2 / 8.0
-            sh = 0.5 - a2 / 48.0
-        else:
-            aa = math.sqrt(a2)
-            c = math.cos(0.5 * aa)
-            sh = math.sin(0.5 * aa) / aa
-        r0, r1, r2, r3 = c, sh * x, sh * y, sh * z
-        q0, q1, q2, q3 = q[j, 0], q[j, 1], q[j, 2], q[j, 3]
-        n0 = r0 * q0 - r1 * q1 - r2 * q2 - r3 * q3
-        n1 = r0 * q1 + r1 * q0 + r2 * q3 - r3 * q2
-        n2 = r0 * q2 - r1 * q3 + r2 * q0 + r3 * q1
-        n3 = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
-        nrm = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        out_q[j, 0], out_q[j, 1], out_q[j, 2], out_q[j, 3] = n0 * nrm, n1 * nrm, n2 * nrm, n3 * nrm
+        correct_attitude(q[j], e[IA], e[IA + 1], e[IA + 2], out_q[j])
 
 
 @njit(cache=True, nogil=True)
