@@ -161,5 +161,19 @@ def main(argv=None) -> int:
     return 0
 
 
+def console() -> None:
+    """The console-script entry: :func:`main`, then a direct exit.
+
+    Once the outputs are written and closed, the interpreter's own teardown (numba's LLVM
+    and GTSAM's C++ objects) would add ~0.3 s to every run; the streams are flushed and
+    the process leaves with ``os._exit``.
+    """
+    import os
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

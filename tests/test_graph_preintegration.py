@@ -43,9 +43,9 @@ def _model():
     return ImuModel(np.full(3, 1e-6), np.full(3, 1e-10), np.full(3, 1e-12), np.full(3, 1e-16))
 
 
-def _predict_segment(imu, p0, v0, R0, earth_rotation, T):
+def _predict_segment(imu, p0, v0, R0, earth_rotation, T, combine=1):
     stream, idx, kf = build_stream(imu, [imu.t0, imu.t0 + T])
-    pre = Preintegrator(stream, idx, _model(), earth_rotation=earth_rotation, p_start=p0)
+    pre = Preintegrator(stream, idx, _model(), earth_rotation=earth_rotation, p_start=p0, combine=combine)
     pim, _ = pre.segment(0, p0, v0, np.zeros(6))
     return pim.predict(gtsam.NavState(gtsam.Rot3(R0), p0, v0), gtsam.imuBias.ConstantBias())
 
@@ -58,8 +58,9 @@ def _errors(pred, truth):
     return dp, dv, dr
 
 
+@pytest.mark.parametrize("combine", [1, 2, 4])
 @pytest.mark.parametrize("w_eb_b", [(0.0, 0.0, 0.0), (0.02, -0.03, 0.05)])
-def test_rotating_earth_prediction_is_exact_at_250_mps(w_eb_b):
+def test_rotating_earth_prediction_is_exact_at_250_mps(w_eb_b, combine):
     # 1 s at 250 m/s, 45 deg N, 3 km: the rotating-Earth factor model to < 1e-4 m, 1e-5 m/s
     lat, lon = np.deg2rad(45.0), np.deg2rad(10.0)
     p0 = earth.geodetic_to_ecef(lat, lon, 3000.0)
@@ -67,12 +68,34 @@ def test_rotating_earth_prediction_is_exact_at_250_mps(w_eb_b):
     v_e = R_en @ np.array([200.0, 150.0, 0.0])                  # 250 m/s level
     R0 = R_en @ rotvec_to_dcm(np.array([0.05, -0.02, 0.6]))
     imu, truth = closed_form_imu(p0, v_e, R0, np.array(w_eb_b), 1.0)
-    dp, dv, dr = _errors(_predict_segment(imu, p0, v_e, R0, True, 1.0), truth)
+    # ``combine`` samples merged per GTSAM step (exact rotation/velocity composition)
+    dp, dv, dr = _errors(_predict_segment(imu, p0, v_e, R0, True, 1.0, combine), truth)
     assert dp < 1e-4 and dv < 1e-5 and dr < 1e-7, (dp, dv, dr)
     # the rough model (no Earth rate, constant normal gravity) misses by the Coriolis term
     dp_r, dv_r, _ = _errors(_predict_segment(imu, p0, v_e, R0, False, 1.0), truth)
     assert dp_r > 1e-3, dp_r
     assert dp_r > 100 * dp
+
+
+@pytest.mark.parametrize("combine", [2, 4])
+def test_merged_steps_keep_the_prediction_under_fast_rotation(combine):
+    # 0.7 rad/s about a skew axis: merging samples into one GTSAM step composes rotation
+    # and velocity exactly; what is left is GTSAM's own first-order tangent update of the
+    # rotation (error linear in the step) and the position shape inside a step
+    lat, lon = np.deg2rad(30.0), np.deg2rad(-60.0)
+    p0 = earth.geodetic_to_ecef(lat, lon, 500.0)
+    R_en = earth.rot_ne(lat, lon).T
+    v_e = R_en @ np.array([60.0, -40.0, 5.0])
+    R0 = R_en @ rotvec_to_dcm(np.array([0.3, 0.1, -1.0]))
+    imu, truth = closed_form_imu(p0, v_e, R0, np.array([0.5, -0.3, 0.4]), 1.0)
+    ref = _predict_segment(imu, p0, v_e, R0, True, 1.0, 1)
+    got = _predict_segment(imu, p0, v_e, R0, True, 1.0, combine)
+    assert np.linalg.norm(got.position() - ref.position()) < 1e-6
+    assert np.linalg.norm(got.velocity() - ref.velocity()) < 1e-6
+    dr = np.linalg.norm(gtsam.Rot3.Logmap(ref.attitude().between(got.attitude())))
+    assert 0 < dr < 1e-8 * combine, dr
+    dp, dv, _ = _errors(got, truth)
+    assert dp < 1e-4 and dv < 1e-4, (dp, dv)
 
 
 def test_normal_gravity_would_count_the_centrifugal_term_twice():

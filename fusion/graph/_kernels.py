@@ -605,21 +605,45 @@ def _geodetic_fast(x, y, z):
     return lat, lon, h
 
 
-@njit(cache=True)
-def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis):
+def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
+                     threads: int = 2):
     """Every output epoch (``is_end``) predicted from its keyframe, converted on the fly to
-    geodetic position, NED velocity and roll/pitch/yaw; also the keyframe index of each."""
-    M = acc.shape[0]
-    n_out = 0
-    for k in range(M):
-        if is_end[k]:
-            n_out += 1
-    lat = np.empty(n_out)
-    lon = np.empty(n_out)
-    hgt = np.empty(n_out)
-    v_n = np.empty((n_out, 3))
-    eul = np.empty((n_out, 3))
-    seg = np.empty(n_out, np.int64)
+    geodetic position, NED velocity and roll/pitch/yaw; also the keyframe index of each.
+
+    Segments are independent given their keyframe states: ``threads`` Python threads run
+    the (GIL-free) kernel on contiguous runs of segments, each writing its own rows.
+    """
+    import threading
+    kf_index = np.asarray(kf_index, np.int64)
+    S = kf_index.shape[0] - 1
+    ends = np.concatenate([[0], np.cumsum(is_end, dtype=np.int64)])
+    o_seg = ends[kf_index]                       # first output row of each segment
+    n_out = int(o_seg[-1] - o_seg[0]) if S > 0 else 0
+    o_seg = o_seg - o_seg[0]
+    lat, lon, hgt = np.empty(n_out), np.empty(n_out), np.empty(n_out)
+    v_n, eul, seg = np.empty((n_out, 3)), np.empty((n_out, 3)), np.empty(n_out, np.int64)
+    args = (kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, np.asarray(w_ie, float),
+            bool(coriolis), lat, lon, hgt, v_n, eul, seg)
+    # split where the output rows are halved
+    cuts = np.searchsorted(o_seg[:-1], np.linspace(0, n_out, max(int(threads), 1) + 1)[1:-1]) if S else []
+    bounds = [0, *[int(c) for c in cuts], S]
+    runs = [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    if len(runs) <= 1:
+        _output_segments(0, S, 0, *args)
+    else:
+        ts = [threading.Thread(target=_output_segments, args=(a, b, int(o_seg[a]), *args)) for a, b in runs[1:]]
+        for t in ts:
+            t.start()
+        _output_segments(runs[0][0], runs[0][1], 0, *args)
+        for t in ts:
+            t.join()
+    return lat, lon, hgt, v_n, eul, seg
+
+
+@njit(cache=True, nogil=True)
+def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
+                     lat, lon, hgt, v_n, eul, seg):
+    """Rows of segments ``s0..s1-1`` (first row ``o0``) of :func:`full_rate_output`."""
     th = np.empty(3)
     pp = np.empty(3)
     vv = np.empty(3)
@@ -630,8 +654,8 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
     vj = np.empty(3)
     vI0 = np.empty(3)
     W = w_ie[2]
-    o = 0
-    for s in range(kf_index.shape[0] - 1):
+    o = o0
+    for s in range(s0, s1):
         R0 = kf_R[s]
         p0 = kf_p[s]
         v0 = kf_v[s]
@@ -673,4 +697,74 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
             eul[o, 2] = math.atan2(r10, r00)
             seg[o] = s
             o += 1
-    return lat, lon, hgt, v_n, eul, seg
+
+
+@njit(cache=True)
+def combine_pieces(acc, gyr, dt, kf_index, n):
+    """Merge the stream pieces of each segment in groups of ``n`` for GTSAM.
+
+    Each group becomes one constant-rate step: rotation ``Log(Exp(th_1) ... Exp(th_m))``
+    and velocity increment ``sum_j R_{j-1} dv_j`` (``R_{j-1}`` the rotation from the group
+    start to piece ``j``'s start), both exact compositions of the (already coning/sculling
+    compensated) piece increments, so GTSAM's step ``v += R a dt`` keeps the velocity
+    exact. Only the position inside a group is approximated: GTSAM takes the group's
+    velocity increment as linear in time, an error ``~ h^2 da / 4`` per segment for a
+    specific-force change ``da`` over it (h the sample interval; 6e-5 m for 10 m/s^2 at
+    200 Hz, n = 2). Groups never cross a keyframe.
+
+    Returns ``acc, gyr, dt`` of the merged steps and their keyframe index.
+    """
+    K = kf_index.shape[0]
+    m = 0
+    for s in range(K - 1):
+        L = kf_index[s + 1] - kf_index[s]
+        m += (L + n - 1) // n
+    oa = np.empty((m, 3))
+    og = np.empty((m, 3))
+    od = np.empty(m)
+    oki = np.empty(K, np.int64)
+    R = np.empty((3, 3))
+    Rs = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    th = np.empty(3)
+    trig = np.empty(3)
+    o = 0
+    for s in range(K - 1):
+        oki[s] = o
+        i = kf_index[s]
+        i1 = kf_index[s + 1]
+        while i < i1:
+            j1 = min(i + n, i1)
+            for a in range(3):
+                for b in range(3):
+                    R[a, b] = 1.0 if a == b else 0.0
+            dv0 = dv1 = dv2 = 0.0
+            T = 0.0
+            for j in range(i, j1):
+                h = dt[j]
+                x0, x1, x2 = acc[j, 0] * h, acc[j, 1] * h, acc[j, 2] * h
+                dv0 += R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
+                dv1 += R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2
+                dv2 += R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2
+                th[0], th[1], th[2] = gyr[j, 0] * h, gyr[j, 1] * h, gyr[j, 2] * h
+                _set_exp(th, Rs, trig)
+                _mm3(R, Rs, Rn)
+                R[:, :] = Rn
+                T += h
+            # Log(R): angle from atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2), well conditioned
+            # for small angles (the group rotation is never near pi)
+            u0 = 0.5 * (R[2, 1] - R[1, 2])
+            u1 = 0.5 * (R[0, 2] - R[2, 0])
+            u2 = 0.5 * (R[1, 0] - R[0, 1])
+            sa = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            ang = math.atan2(sa, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0))
+            f = 1.0 + ang * ang / 6.0 if sa < 1e-6 else ang / sa
+            w0, w1, w2 = f * u0, f * u1, f * u2
+            r = 1.0 / T
+            oa[o, 0], oa[o, 1], oa[o, 2] = dv0 * r, dv1 * r, dv2 * r
+            og[o, 0], og[o, 1], og[o, 2] = w0 * r, w1 * r, w2 * r
+            od[o] = T
+            o += 1
+            i = j1
+    oki[K - 1] = o
+    return oa, og, od, oki

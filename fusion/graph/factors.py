@@ -100,7 +100,7 @@ def zero_velocity_factor(key_v, sigma: float = 0.01):
 def standstill_pose_factor(key_i, key_j, sigma_rot: float = 1e-5, sigma_pos: float = 1e-3):
     """A body at rest on the Earth keeps its ECEF pose: ``X(i)^-1 X(j) = I``."""
     sig = np.r_[np.full(3, sigma_rot), np.full(3, sigma_pos)]
-    return gtsam.BetweenFactorPose3(key_i, key_j, gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig))
+    return gtsam.BetweenFactorPose3(key_i, key_j, gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig, False))
 
 
 def zero_rate_factor(key_b, mean_gyro, R_eb, sigma: float, accel_sigma: float = 10.0):
@@ -112,7 +112,7 @@ def zero_rate_factor(key_b, mean_gyro, R_eb, sigma: float, accel_sigma: float = 
     bg = np.asarray(mean_gyro, float) - np.asarray(R_eb, float).T @ earth.W_IE_E
     prior = gtsam.imuBias.ConstantBias(np.zeros(3), bg)
     sig = np.r_[np.full(3, accel_sigma), np.full(3, sigma)]
-    return gtsam.PriorFactorConstantBias(key_b, prior, gtsam.noiseModel.Diagonal.Sigmas(sig))
+    return gtsam.PriorFactorConstantBias(key_b, prior, gtsam.noiseModel.Diagonal.Sigmas(sig, False))
 
 
 def _skew(a):
@@ -182,13 +182,13 @@ def bias_prior(key, bias6, std6):
     """Prior on ``B``: (accelerometer, gyro) values and sigmas."""
     b = np.asarray(bias6, float)
     return gtsam.PriorFactorConstantBias(key, gtsam.imuBias.ConstantBias(b[:3], b[3:]),
-                                         gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std6, float)))
+                                         gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std6, float), False))
 
 
 def bias_between(key_i, key_j, sigmas6):
     """Bias random walk between keyframes (sigmas of the change, accelerometer then gyro)."""
     return gtsam.BetweenFactorConstantBias(key_i, key_j, gtsam.imuBias.ConstantBias(),
-                                           gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas6, float)))
+                                           gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas6, float), False))
 
 
 def imu_factor(k_from: int, k_to: int, pim):

@@ -309,12 +309,14 @@ class Preintegrator:
     earth_rotation : rotating-Earth model (default) or the rough one.
     gravity_model : ``earth`` gravity model name for the gravitation.
     p_start : ECEF start point, whose normal gravity the rough model uses throughout.
-    method : "loop" (GTSAM ``integrateMeasurement`` per sample) or "numba" (replica +
+    method : "loop" (GTSAM ``integrateMeasurement`` per step) or "numba" (replica +
         archive; only without Earth rotation).
+    combine : stream pieces merged into one GTSAM step (:func:`_kernels.combine_pieces`:
+        exact rotation and velocity, position to ``~h^2 da / 4``); 1 feeds every sample.
     """
 
     def __init__(self, stream: ImuStream, kf_index, model: ImuModel, earth_rotation: bool = True,
-                 gravity_model: str = "wgs84", p_start=None, method: str = "loop"):
+                 gravity_model: str = "wgs84", p_start=None, method: str = "loop", combine: int = 1):
         self.stream = stream
         self.kf_index = np.asarray(kf_index, np.int64)
         self.model = model
@@ -335,6 +337,19 @@ class Preintegrator:
         c = np.concatenate([[0.0], np.cumsum(stream.dt)])
         self.T = c[self.kf_index[1:]] - c[self.kf_index[:-1]]   # segment lengths [s]
         self.params: list = [None] * self.n_segments
+        if int(combine) < 1:
+            raise ValueError(f"combine must be >= 1, got {combine}")
+        self.combine = int(combine)
+        if self.combine == 1:
+            self._steps = (stream.acc, stream.gyr, stream.dt, self.kf_index)
+        else:
+            self._steps = _kernels.combine_pieces(stream.acc, stream.gyr, stream.dt, self.kf_index, self.combine)
+
+    def release_steps(self):
+        """Free merged steps (batch, once every PIM is made); later calls preintegrate
+        from the stream again."""
+        if self.combine > 1:
+            self._steps = None
 
     @property
     def n_segments(self) -> int:
@@ -362,16 +377,19 @@ class Preintegrator:
         params = make_params(self.model, n_gravity, self.earth_rotation, mats)
         self.params[s] = params
         b = bias_of(bias_hat)
+        if self._steps is None:
+            self._steps = _kernels.combine_pieces(self.stream.acc, self.stream.gyr, self.stream.dt, self.kf_index,
+                                                  self.combine)
+        acc, gyr, dt, ki = self._steps
+        j0, j1 = ki[s], ki[s + 1]
         if self.method == "numba":
-            st = self.stream
             T, z, Ha, Hw, P = _kernels.tangent_preintegrate(
-                st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1], b.accelerometer(), b.gyroscope(), *mats)
+                acc[j0:j1], gyr[j0:j1], dt[j0:j1], b.accelerometer(), b.gyroscope(), *mats)
             return pim_from_arrays(params, b, T, z, Ha, Hw, P)
         pim = gtsam.PreintegratedImuMeasurements(params, b)
-        st = self.stream
         f = pim.integrateMeasurement
         # row views made per segment (a list of all rows held ~170 MB on a 1 h 200 Hz run)
-        for a, w, h in zip(st.acc[i0:i1], st.gyr[i0:i1], st.dt[i0:i1].tolist()):
+        for a, w, h in zip(acc[j0:j1], gyr[j0:j1], dt[j0:j1].tolist()):
             f(a, w, h)
         return pim
 

@@ -116,7 +116,7 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
     if estimator != "batch":
         go.output = "causal"
     flight, n_out = load_flight(cfg, so)
-    traj = smooth(flight, cfg, go, estimator)
+    traj = smooth(flight, cfg, go, estimator, consume=True)
     st = traj.meta["stats"]
     st["gnss_outage_epochs"] = n_out
     st["standstills"] = zs = flight.zupt

@@ -70,6 +70,7 @@ class GraphOptions:
     zero_rate_pose_sigma: float = 1e-6    #: [rad/s] attitude wobble allowed at rest (the EKF's zaru_std)
     standstill_sigmas: tuple = (1e-5, 1e-3)  #: pose-between sigmas at rest (rad, m); None: off
     lm_max_iterations: int = 100
+    batch_method: str = "lm"              #: batch optimizer: Levenberg-Marquardt ("lm") or Gauss-Newton ("gn")
     #: batch linear solver: "MULTIFRONTAL_QR", "MULTIFRONTAL_CHOLESKY" or "auto" (QR when the
     #: graph has standstill pose factors, else Cholesky). Standstill factors make heading a
     #: direction of small curvature next to stiff ones; Cholesky of the normal equations
@@ -78,15 +79,29 @@ class GraphOptions:
     #: reports indeterminant systems (QR solves through them), so it stays the default
     #: without standstills.
     linear_solver: str = "auto"
-    lm_relative_tol: float = 1e-4         #: stop when chi2 falls by less (A15: 4 iterations, the 5th moves chi2 by 3e-3)
+    lm_relative_tol: float = 1e-4         #: stop when the cost falls by less, relatively ...
+    #: ... or absolutely (GTSAM's cost is chi2 / 2: 0.5 is a chi2 change of 1). The batch is
+    #: nearly linear and Gauss-Newton-like steps converge linearly (A15: cost falls by 360,
+    #: 0.48, 0.04, 0.005 after the first step), so the estimate is then within a fraction of
+    #: a sigma of the optimum
+    lm_absolute_tol: float = 0.5
     refine_gravity: bool = True           #: batch: re-centre gravity on the solution, resume LM ...
     refine_gravity_tol: float = 1e-6      #: ... when it moved by more than this [m/s^2] (1e-6: 5e-7 m in 1 s)
+    refine_method: str = "gn"             #: ... with Gauss-Newton ("gn") or LM ("lm") ...
+    refine_iterations: int | None = 1     #: ... for at most this many iterations (None: to convergence)
     relinearize_threshold: float = 0.01   #: iSAM2 / fixed lag
     relinearize_skip: int = 1
     lag: float = 10.0                     #: fixed-lag window [s]
     output: str = "final"                 #: online estimators: "final" or "causal" trajectory
     marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
     preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
+    #: IMU samples merged into one GTSAM integration step (exact rotation and velocity
+    #: composition; :func:`~fusion.graph._kernels.combine_pieces`): the per-call pybind cost
+    #: (~1 us) is what the preintegration spends. 1: every sample; None: as many as fit in
+    #: ``preint_step`` (200 Hz: 4; below 75 Hz: 1). On the i2Nav drives 4 changes the batch
+    #: errors by < 1e-5 m (tests/test_graph_preintegration.py bounds the merge at 0.7 rad/s)
+    preint_combine: int | None = None
+    preint_step: float = 0.02             #: [s] longest merged step of ``preint_combine=None``
     compensate: bool = True               #: coning / sculling compensation of the increments
     #: the graph has no scale-factor states: count the config's scale sigmas (``noise.gs_std``,
     #: ``noise.as_std``) as extra white noise per segment (:func:`~fusion.graph.preintegration.scale_noise_mats`).
@@ -190,7 +205,7 @@ class GraphProblem:
         if method == "auto":
             method = "loop" if self.earth_rotation else "numba"
         self.pre = Preintegrator(self.stream, self.kf_index, self.model, self.earth_rotation, self.gravity_model,
-                                 p_start=self.p0, method=method)
+                                 p_start=self.p0, method=method, combine=self._combine(opt))
         self.pims: list = [None] * (self.K - 1)
         #: extra factors per keyframe index (e.g. :func:`fusion.graph.factors.height_factor`),
         #: added with the keyframe's own factors
@@ -200,6 +215,12 @@ class GraphProblem:
         self.zupt_candidate = self._unconfirmed_standstills() if opt.causal_zupt else np.zeros(self.K, bool)
 
     # --- set-up ---------------------------------------------------------------------
+    def _combine(self, opt) -> int:
+        if opt.preint_combine is not None:
+            return int(opt.preint_combine)
+        h = float(np.median(self.stream.dt)) if len(self.stream) else 1.0
+        return max(1, int(np.floor(opt.preint_step / h + 1e-6)))
+
     def _init_state(self, c):
         lat, lon, h = (float(x) for x in np.asarray(c.init_pos, float))
         R_ne = earth.rot_ne(lat, lon)
@@ -434,7 +455,7 @@ def _std_from_marginals(problem, est, cov_of):
 
 
 # --- batch -------------------------------------------------------------------------
-def _lm(graph, values, problem, stats, method: str = "lm"):
+def _lm(graph, values, problem, stats, method: str = "lm", max_iterations: int | None = None):
     """Levenberg-Marquardt (or Gauss-Newton, ``method="gn"``) with the weak-prior recovery."""
     opt = problem.options
     if method == "lm":
@@ -448,9 +469,9 @@ def _lm(graph, values, problem, stats, method: str = "lm"):
     if solver:
         params.setLinearSolverType(solver)
     stats["linear_solver"] = solver
-    params.setMaxIterations(opt.lm_max_iterations)
+    params.setMaxIterations(opt.lm_max_iterations if max_iterations is None else int(max_iterations))
     params.setRelativeErrorTol(opt.lm_relative_tol)
-    params.setAbsoluteErrorTol(0.0)
+    params.setAbsoluteErrorTol(opt.lm_absolute_tol)
     for attempt in range(opt.max_recoveries + 1):
         try:
             lm = cls(graph, values, params)
@@ -486,7 +507,7 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
     stats["factors"] = graph.size()
     t = time.perf_counter()
     stats["error_initial"] = graph.error(values)
-    result = _lm(graph, values, problem, stats)
+    result = _lm(graph, values, problem, stats, method=problem.options.batch_method)
     est = _read_states(problem, result, est)
     opt_refine_tol = problem.options.refine_gravity_tol
     if problem.options.refine_gravity and problem.earth_rotation and problem.K > 1:
@@ -496,10 +517,13 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
         if stats["gravity_change_max"] > opt_refine_tol:
             for s in range(problem.K - 1):
                 problem.pre.set_gravity(s, g_new[s])
-            result = _lm(graph, result, problem, stats)
+            # the shift is small and smooth: Gauss-Newton steps from the LM solution
+            result = _lm(graph, result, problem, stats, method=problem.options.refine_method,
+                         max_iterations=problem.options.refine_iterations)
             est = _read_states(problem, result, est)
     stats["error_final"] = graph.error(result)
     stats["t_solve"] = time.perf_counter() - t
+    problem.pre.release_steps()
     if problem.options.marginals:
         t = time.perf_counter()
         try:
@@ -667,7 +691,7 @@ def release_heap():
 
 
 def smooth(flight, config, options: GraphOptions | None = None, estimator: str = "batch",
-           problem: GraphProblem | None = None) -> Trajectory:
+           problem: GraphProblem | None = None, consume: bool = False) -> Trajectory:
     """Estimate the trajectory of ``flight`` with a GTSAM factor graph.
 
     Parameters
@@ -675,7 +699,9 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
     flight : :class:`~fusion.types.Flight`; config : :class:`~fusion.config.Config`-like
         (initial state, IMU noise, lever arm, window); options : :class:`GraphOptions`;
     estimator : "batch", "isam2" or "fixed_lag"; problem : a prepared
-        :class:`GraphProblem` (e.g. with ``extra_factors``) instead of building one.
+        :class:`GraphProblem` (e.g. with ``extra_factors``) instead of building one;
+    consume : drop ``flight.imu`` once the problem holds its own copy of the samples (the
+        IMU stream): lower peak memory, and the caller's ``flight`` loses its IMU.
 
     Returns
     -------
@@ -691,6 +717,8 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
     t = time.perf_counter()
     if problem is None:
         problem = GraphProblem(flight, config, options)
+    if consume:
+        flight.imu = None
     stats["t_setup"] = time.perf_counter() - t
     stats["keyframes"] = problem.K
     stats["imu_samples"] = len(problem.stream)
