@@ -166,10 +166,13 @@ def console() -> None:
 
     Once the outputs are written and closed, the interpreter's own teardown (numba's LLVM
     and GTSAM's C++ objects) would add ~0.3 s to every run; the streams are flushed and
-    the process leaves with ``os._exit``.
+    the process leaves with ``os._exit`` (not under a profiler or tracer, which write
+    their results at the normal exit).
     """
     import os
     rc = main()
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(rc)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)

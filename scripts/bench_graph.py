@@ -91,6 +91,8 @@ def main():
             cfg_r.write_text(cfg_o.read_text() + "graph:\n  earth_rotation: false\n")
             out = work / f"{name}_rough_o.nav"
             runs["rough_o"] = run_cli(["smooth", str(cfg_r)], out) + (out,)
+            out = work / f"{name}_rough_lag_o.nav"
+            runs["rough_lag_o"] = run_cli(["online", str(cfg_r), *lagargs], out) + (out,)
             cfg_ra = work / f"{name}_gnss_rough.yaml"
             cfg_ra.write_text(cfg_a.read_text() + "graph:\n  earth_rotation: false\n")
             out = work / f"{name}_rough_a.nav"
@@ -118,7 +120,8 @@ def main():
               f"{'':22s} {peer['out_down']:.3f}   {peer['out_yaw']:.3f}")
         for lab, k in (("fusion EKF forward", "ekf_o"), ("graph batch", "batch_o"),
                        (f"graph online lag {a.lag:g} causal", "lag_o"), ("graph online iSAM2 causal", "isam_o"),
-                       ("graph batch rough model", "rough_o")):
+                       ("graph batch rough model", "rough_o"),
+                       (f"graph online lag {a.lag:g} rough", "rough_lag_o")):
             if k not in S:
                 continue
             s_ = S[k]
@@ -137,6 +140,10 @@ def main():
             print(f"    rough / rotating (batch, in-outage mean, max): "
                   f"{S['rough_o']['in_mean'] / S['batch_o']['in_mean']:.2f}, "
                   f"{S['rough_o']['in_max'] / S['batch_o']['in_max']:.2f} (target >= 2)")
+            print(f"    rough / rotating (online lag causal, outage end mean, max): "
+                  f"{S['rough_lag_o']['out_mean'] / S['lag_o']['out_mean']:.2f}, "
+                  f"{S['rough_lag_o']['out_max'] / S['lag_o']['out_max']:.2f} (target >= 2; Tang et al. compare "
+                  f"causal outputs, ours within 10 % of the EKF forward filter: see lag_o above)")
         nsamp = sum(1 for _ in open(runs["batch_a"][3]))
         print(f"    speed, whole process ({nsamp} samples; /usr/bin/time -v):")
         for k in ("batch_a", "batch_o", "lag_a", "lag_o", "isam_o", "ekf_a"):

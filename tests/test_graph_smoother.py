@@ -190,3 +190,18 @@ def test_causal_zupt_in_outages_only_at_rest():
     assert rest.max() > t0 + 25.0             # the vehicle is at rest through the first outage
     assert res[False][0] == 0 and 10 <= n_on <= n_rest, (res, n_rest)   # none while cruising
     assert dv_on <= res[False][1], res
+
+
+def test_relinearize_threshold_per_quantity(perfect_car):
+    # a per-quantity threshold becomes GTSAM's per-symbol map and the online run is the
+    # same as with the equal single number; unknown quantities are refused
+    from fusion.graph.smoother import relinearize_thresholds
+    assert relinearize_thresholds(0.02) == 0.02
+    assert relinearize_thresholds({"rotation": 1e-3}).size() == 4
+    with pytest.raises(ValueError, match="unknown relinearize_threshold keys"):
+        relinearize_thresholds({"heading": 1.0})
+    flight, cfg = perfect_car
+    a = smooth(flight, cfg, GraphOptions(relinearize_threshold=0.01), "isam2")
+    b = smooth(flight, cfg, GraphOptions(relinearize_threshold={k: 0.01 for k in
+                                                                ("rotation", "position", "velocity")}), "isam2")
+    assert np.max(np.abs(a.lat - b.lat)) * 6.4e6 < 1e-6

@@ -191,6 +191,32 @@ def test_inertialnav_course_unit_and_velocity():
     assert {"reference position", "reference velocity"} <= set(q.meta["missing"])
 
 
+def test_inertialnav_att_layouts():
+    """ATT.txt holds roll / pitch / yaw [deg] in PX4 flow and quad106, but (qw, qx, qy) x 180/pi
+    in the F450 log (the first fields of sdlog2's ATT message; it read "56 deg roll" at rest).
+    The rotation over 0.3 s of each reading against the gyros' integral tells them apart."""
+    from fusion.alignment import coarse_level
+    for name, layout, best in (("px4_flow", "euler_deg", 0.12), ("quad106", "euler_deg", 0.08),
+                               ("f450", "quat_wxy_deg", 0.12)):
+        f = flight(name)
+        chk = f.meta["att_layout_check"]
+        assert f.meta["att_layout"] == layout, (name, chk)
+        assert chk["gyro_mismatch_" + ("euler" if layout == "euler_deg" else "quat")] < best, (name, chk)
+    f = flight("f450")
+    chk = f.meta["att_layout_check"]
+    assert chk["gyro_mismatch_euler"] > 0.7                 # as roll/pitch/yaw it does not turn with the gyros
+    assert any("qw, qx, qy" in n for n in f.meta["notes"])
+    # at rest (first 9 s): the reconstructed roll / pitch agree with accelerometer leveling
+    # (measured 0.83 / 0.74 deg vs 0.83 / 0.87 deg), yaw 24 deg (not 0.45)
+    _, fb = _rates(f.imu)
+    k = f.imu.t - f.imu.t[0] < 9.0
+    r, p = coarse_level(fb[k].mean(axis=0))
+    kt = f.truth.t < f.imu.t[0] + 9.0
+    assert abs(np.mean(f.truth.euler[kt, 0]) - r) < 0.5 * np.pi / 180
+    assert abs(np.mean(f.truth.euler[kt, 1]) - p) < 0.5 * np.pi / 180
+    assert 20.0 < np.degrees(np.mean(f.truth.euler[kt, 2])) < 28.0
+
+
 def test_bundled_copy_reads_like_the_shared_one():
     if not BUNDLED.exists():
         pytest.skip("no bundled copy")
@@ -304,3 +330,51 @@ def test_dispatch_kfgins_config_and_i2nav_imu(tmp_path):
     assert f.meta["missing"] == [] and len(f.truth) > 0
     with pytest.raises(InputError, match="GNSS file"):
         read_log(IO_DATA / "GNSS-RTK_head.txt")
+
+
+def _att_case(tmp_path, layout, garble=False):
+    """A 20 s log turning about all axes (yaw through 600 deg) with its ATT.txt in ``layout``."""
+    from fusion.attitude import dcm_to_euler, dcm_to_quat, rotvec_to_dcm
+    dt, n = 0.01, 2001
+    t = np.arange(n) * dt
+    w = lambda tt: np.stack([0.6 * np.sin(0.7 * tt), 0.4 * np.cos(0.45 * tt), 0.52 + 0 * tt], -1)  # noqa: E731
+    R = [np.eye(3)]
+    for i in range(n - 1):                                   # fine sub-steps: exact enough
+        Ri = R[-1]
+        for j in range(10):
+            Ri = Ri @ rotvec_to_dcm(w(t[i] + (j + 0.5) * dt / 10) * dt / 10)
+        R.append(Ri)
+    R = np.array(R)
+    imu = "\n".join("{0:.3f} {0:.3f} {1:.9e} {2:.9e} {3:.9e} 0 0 -9.80665".format(1e3 * ti, *wi)
+                     for ti, wi in zip(t, w(t)))
+    if layout == "euler_deg":
+        cols = np.degrees(np.column_stack(dcm_to_euler(R)))
+    else:
+        cols = np.degrees(dcm_to_quat(R)[:, :3])
+    if garble:
+        cols = np.random.default_rng(1).uniform(-40, 40, cols.shape)
+    att = "\n".join("{0:.3f} {0:.3f} {1:.8e} {2:.8e} {3:.8e} 0 0".format(1e3 * ti, *c) for ti, c in zip(t, cols))
+    return _zip(tmp_path, {"IMU.txt": imu, "ATT.txt": att}), R
+
+
+@pytest.mark.parametrize("layout", ["euler_deg", "quat_wxy_deg"])
+def test_att_layout_detected_and_qz_sign_recovered(tmp_path, layout):
+    from fusion.attitude import dcm_to_rotvec, euler_to_dcm
+    p, R = _att_case(tmp_path, layout)
+    f = read_log(p)
+    assert f.meta["att_layout"] == layout, f.meta["att_layout_check"]
+    Rr = euler_to_dcm(*f.truth.euler.T)
+    err = np.linalg.norm(dcm_to_rotvec(np.einsum("nji,njk->nik", R, Rr)), axis=1)
+    # qz's sign right everywhere (quaternion case); where qz changes sign its size is ~0 and
+    # the sample at the split may take either sign (0.24 deg measured there)
+    assert np.percentile(np.degrees(err), 99) < 0.01 and np.degrees(err).max() < 0.5
+
+
+def test_att_layout_not_understood_names_file_and_line(tmp_path):
+    p, _ = _att_case(tmp_path, "euler_deg", garble=True)
+    with pytest.raises(InputError, match=r"log\.zip!ATT\.txt:\d+: fields 3-5 are neither roll/pitch/yaw"):
+        read_log(p)
+    lines = ["{0} {0} 1.0 2.0 {1} 0 0".format(10 * i, 400.0 if i == 3 else 5.0) for i in range(20)]
+    p = _zip(tmp_path, {"IMU.txt": "\n".join(IMU_LINES), "ATT.txt": "\n".join(lines)})
+    with pytest.raises(InputError, match=r"ATT\.txt:4: roll/pitch/yaw .* out of range"):
+        read_log(p)

@@ -10,14 +10,25 @@ estimate:
 =========================== =================== =================== =========================
 log                         EKF + RTS r/p/y     graph batch r/p/y   horizontal vs onboard
 =========================== =================== =================== =========================
-PX4 fixed wing (150 s)      3.2 / 2.0 / 12.9    3.2 / 2.0 / 11.8    EKF 5.0, graph 4.6 (2.4 / 2.1
+PX4 fixed wing (150 s)      3.2 / 2.0 / 12.9    3.2 / 2.0 / 11.8    EKF 5.0, graph 4.6 (1.4
                                                                     with the onboard re-stamped
-                                                                    by the 0.21 s GNSS delay)
-F450 (170 s, glitch)        (reference ATT not roll/pitch/yaw)      EKF 4.1 outside 118-140 s
+                                                                    by its 0.30 s lag)
+F450 (170 s, glitch),       0.8 / 0.5 / 12.5    0.7 / 0.6 / 12.4    EKF 1.3, graph 0.9 before
+before the onboard reset    (yaw: -12 offset,   (-12 offset, 2.9    the glitch (118 s); 4.1 /
+at 124 s                    2.9 deg spread)     spread)             4.0 outside 118-140 s
 TestLog2 after the static   2.7 / 2.6 / 4.7     2.7 / 2.7 / 4.7     (attitude-only reference)
 quad106 (multirotor, 670 s) 0.7 / 0.8 / 3.1                         (attitude-only reference)
 =========================== =================== =================== =========================
 
+F450: ATT.txt holds (qw, qx, qy) x 180/pi, not roll / pitch / yaw (read as such since the
+reader tells the layouts apart); whole log 4.3 / 6.8 / 20.9 deg: the onboard filter was
+re-initialised in the glitch (124 s) and its yaw came back 45 deg off (against the gyros and
+the magnetometer, test_f450_onboard_attitude_reset_in_glitch / test_f450_attitude_vs_onboard).
+PX4 against ATT (test_px4_att_reference_explained): no time offset, no mounting offset, ZYX;
+ATT turns 2-11 % less than the gyros and its yaw has a 9.7 deg heading-dependent error
+against the magnetometer (ours 2.8). GPOSonboard lags the fixes' time of validity by 0.30 s
+(test_px4_onboard_position_lag). F450 after 160 s: the GNSS positions glitch again (55 m
+against 1 m of integrated GNSS velocity); GPOSonboard follows them, ours does not.
 TestLog2 at the end of its 170 s standstill: roll -0.25, pitch -0.05 deg vs ATT (GNSS
 latency 0.20 s estimated from the log itself, :func:`fusion.logsetup.estimate_gnss_latency`). F450 glitch:
 EKF gating rejects GNSS (110 position / 205 velocity epochs over the log), the graph's Huber
@@ -136,22 +147,100 @@ def test_f450_horizontal_vs_onboard(f450):
     # 44 m off ours a second later): compare outside 118 .. 140 s
     out = (e["t"] < 118.0) | (e["t"] > 140.0)
     hor = _rms(e["horizontal"][out])
-    print(f"F450: horizontal {hor:.2f} m RMS vs onboard outside the glitch, {_rms(e['horizontal']):.2f} m overall")
-    assert hor < 5.0
+    pre = _rms(e["horizontal"][e["t"] < 118.0])
+    print(f"F450: horizontal {hor:.2f} m RMS vs onboard outside the glitch, {pre:.2f} m before it, "
+          f"{_rms(e['horizontal']):.2f} m overall")
+    assert pre < 2.0                   # the 3 m target, met before the glitch (1.3 m)
+    assert hor < 5.0                   # missed after it (4.1 m): see below
+    # after 160 s the GNSS positions glitch again (no speed jump this time): over 160-172 s they
+    # move 55 m while their own velocities integrate to 1 m. Ours stays with the
+    # velocities (and the IMU), GPOSonboard follows the positions: 12 m RMS apart there.
+    from fusion.io import _logutil as U
+    g = flight.gnss
+    k = np.nonzero((g.t >= 160.0) & (g.t <= 172.0))[0]
+    dpos = U.ned_offset(g.lat[k[0]], g.lon[k[0]], g.h[k[0]], g.lat[k[-1]], g.lon[k[-1]], g.h[k[-1]])[:2]
+    dvel = np.sum(0.5 * (g.vel_n[k[1:], :2] + g.vel_n[k[:-1], :2]) * np.diff(g.t[k])[:, None], axis=0)
+    lat, lon = (np.interp(g.t[[k[0], k[-1]]], traj.t, x) for x in (traj.lat, traj.lon))
+    dour = U.ned_offset(lat[0], lon[0], 0.0, lat[1], lon[1], 0.0)[:2]
+    late = _rms(e["horizontal"][e["t"] > 160.0])
+    print(f"F450 160-172 s: GNSS position moves {np.linalg.norm(dpos):.1f} m, its velocity integrates to "
+          f"{np.linalg.norm(dvel):.1f} m, ours moves {np.linalg.norm(dour):.1f} m; "
+          f"vs onboard after 160 s {late:.1f} m RMS")
+    assert np.linalg.norm(dpos) > 20.0 and np.linalg.norm(dvel) < 5.0 and np.linalg.norm(dour) < 8.0
 
 
-def test_f450_level_at_rest(f450):
-    """The onboard ATT.txt of this log reads roll 56 deg at rest while the accelerometers read
-    level within 1 deg, and its yaw stays near 0 while the gyros turn through 180 deg: its
-    attitude columns are not roll / pitch / yaw, so attitude is checked against leveling."""
-    from fusion.alignment import coarse_level, mean_rates
+RESET = 124.0     # the onboard filter re-initialised: its stored quaternion changes sign at 124.05 s
+
+
+def _mag_heading_offsets(flight, traj, windows, fit=(55.0, RESET)):
+    """Median and RMS-about-it of (yaw - magnetometer heading) [deg] per time window, the
+    magnetometer levelled with the trajectory's own roll / pitch and its hard iron fitted as
+    a sphere over ``fit`` (the F450's MAG.txt offsets are zero). Independent of our estimate:
+    the magnetometer is not used by it."""
+    from fusion.attitude import euler_to_dcm
+    m = flight.meta["aux"]["mag"]
+    tm, mb = np.asarray(m["t"]), np.asarray(m["value"])
+    k = (tm > fit[0]) & (tm < fit[1])
+    sol = np.linalg.lstsq(np.column_stack([2 * mb[k], np.ones(k.sum())]), np.sum(mb[k] ** 2, 1), rcond=None)[0]
+    mb = mb - sol[:3]
+    out = []
+    for a, b in windows:
+        k = (tm > a) & (tm < b) & (tm > traj.t[0]) & (tm < traj.t[-1])
+        e = np.stack([np.interp(tm[k], traj.t, np.unwrap(traj.euler[:, i])) for i in range(3)], -1)
+        mh = np.einsum("nij,nj->ni", euler_to_dcm(e[:, 0], e[:, 1], np.zeros(k.sum())), mb[k])
+        d = np.angle(np.exp(1j * (e[:, 2] - np.arctan2(-mh[:, 1], mh[:, 0]))))
+        med = np.median(d)
+        out.append((np.degrees(med), _rms(np.angle(np.exp(1j * (d - med)))) / DEG))
+    return out
+
+
+def test_f450_attitude_vs_onboard(f450):
+    """Against ATT.txt read as the quaternion it is (fusion.io.inertialnav, ``quat_wxy_deg``).
+    Before the onboard filter's reset in the glitch (124 s) roll / pitch meet the 2 deg target
+    (0.8 / 0.5 deg RMS at the time of writing); yaw has a constant -12 deg offset (2.9 deg
+    spread) that is the reference's: the magnetometer (hard iron fitted, not used by us) puts
+    ours 6 deg from it before and after the glitch (the local declination is ~8 deg E), ATT
+    17 deg before and -30 deg after."""
+    from fusion.metrics import nav_errors
     flight, cfg, res, traj = f450
-    a, b = flight.meta["setup"]["static_start"]
-    r, p = coarse_level(mean_rates(flight.imu, a, b)[0])
-    k = (traj.t > a) & (traj.t < b)
-    assert np.all(np.abs(traj.euler[k, 0] - r) < 2 * DEG)
-    assert np.all(np.abs(traj.euler[k, 1] - p) < 2 * DEG)
-    assert abs(np.degrees(flight.truth.euler[0, 0])) > 45      # the reference's oddity, documented
+    assert flight.meta["att_layout"] == "quat_wxy_deg"
+    e = nav_errors(traj, flight.truth)
+    pre = e["t"] < RESET
+    a = e["att"][pre] / DEG
+    roll, pitch, yaw = (_rms(a[:, i]) for i in range(3))
+    ym, ys = float(np.mean(a[:, 2])), float(np.std(a[:, 2]))
+    allr = [_rms(e["att"][:, i]) / DEG for i in range(3)]
+    print(f"F450 vs ATT before the onboard reset: RMS roll {roll:.2f} pitch {pitch:.2f} yaw {yaw:.2f} deg "
+          f"(yaw mean {ym:+.1f}, std {ys:.1f}); whole log {allr[0]:.2f} / {allr[1]:.2f} / {allr[2]:.2f}")
+    assert roll < 1.5 and pitch < 1.5                  # the 2 deg target, met before the reset
+    assert ys < 4.0 and 8.0 < -ym < 16.0               # yaw: a constant offset (target 5 deg missed)
+    assert allr[2] > 15.0                              # after the reset ATT's yaw is 30-40 deg away
+    (o1, s1), (o2, s2) = _mag_heading_offsets(flight, traj, [(55.0, RESET), (140.0, 170.0)])
+    (a1, _), (a2, _) = _mag_heading_offsets(flight, flight.truth, [(55.0, RESET), (140.0, 170.0)])
+    print(f"F450 yaw - magnetometer heading (median): ours {o1:+.1f} / {o2:+.1f} deg before / after the glitch "
+          f"(RMS about it {s1:.1f} / {s2:.1f}), ATT {a1:+.1f} / {a2:+.1f}")
+    assert abs(o1 - o2) < 4.0 and abs(o1) < 10.0 and s1 < 9.0
+    assert a1 - o1 > 8.0 and abs(a2 - a1) > 30.0       # ATT: off before, moved ~45 deg by the reset
+
+
+def test_f450_onboard_attitude_reset_in_glitch():
+    """The reference's own behaviour, from the log alone: its stored quaternion changes sign
+    at 124.05 s (a re-initialisation; an EKF does not do that) and over 124-131 s its yaw turns
+    tens of degrees unlike the gyros (by |qz| alone: |yaw| reaches 3 deg at 126-127 s while
+    the gyros keep it near 40 deg)."""
+    from fusion.attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+    from fusion.io.detect import read_log
+    flight = read_log(_need("f450_glitch_log.zip"))
+    imu, ref = flight.imu, flight.truth
+    bias = np.mean(imu.dtheta[imu.t < 50.0] / imu.dt[imu.t < 50.0, None], axis=0)
+    def drift(t0, t1):
+        R0, R1 = (euler_to_dcm(*[np.interp(t, ref.t, np.unwrap(ref.euler[:, i])) for i in range(3)]) for t in (t0, t1))
+        for i in np.nonzero((imu.t > t0) & (imu.t <= t1))[0]:
+            R0 = R0 @ rotvec_to_dcm(imu.dtheta[i] - bias * imu.dt[i])
+        return np.degrees(np.angle(np.exp(1j * (dcm_to_euler(R1)[2] - dcm_to_euler(R0)[2]))))
+    before, across = drift(90.0, 120.0), drift(120.0, 131.0)
+    print(f"F450 ATT yaw minus its gyro propagation: {before:+.1f} deg over 90-120 s, {across:+.1f} over 120-131 s")
+    assert abs(before) < 5.0 and abs(across) > 30.0
 
 
 # --- TestLog2: 170 s static, then loops and rolls ------------------------------------------
@@ -249,11 +338,12 @@ def test_graph_batch_px4(px4_graph):
           f"horizontal {_rms(e['horizontal']):.2f} m vs onboard ({hor2:.2f} m re-stamped by {dp} s); "
           f"to the GNSS fixes RMS {_rms(d):.2f} m, max {d.max():.1f} m")
     assert _rms(d) < 1.5 and d.max() < 6.0
-    # roll / yaw miss the 2 / 5 deg targets against ATT: ATT itself turns 4-7 % less than the
-    # magnetometer and the wind triangle say (test_px4_yaw_vs_magnetometer)
+    # roll / yaw miss the 2 / 5 deg targets against ATT: ATT itself turns 2-11 % less than the
+    # gyros and has a heading-dependent yaw error (test_px4_att_reference_explained,
+    # test_px4_yaw_vs_magnetometer)
     assert roll < 4.0 and pitch < 2.6 and yaw < 14.0
-    # 3 m target vs the onboard estimate missed (4.6 m): the onboard GPOS follows the fixes at
-    # their receipt time; re-stamped by the stated GNSS delay it is within 2.1 m of ours
+    # 3 m target vs the onboard estimate missed (4.6 m): the onboard GPOS lags (0.21 s GNSS delay
+    # + 0.09 s, test_px4_onboard_position_lag); re-stamped by the GNSS delay alone it is 2.2 m
     assert _rms(e["horizontal"]) < 5.5
     assert hor2 < 2.6
 
@@ -282,6 +372,112 @@ def test_px4_yaw_vs_magnetometer(px4_graph):
                                                           for n, (r, s) in out.items()))
     assert out["ours"][0] < 6.0 and abs(out["ours"][1] - 1.0) < 0.03
     assert out["ATT"][0] > out["ours"][0] + 2.0 and out["ATT"][1] < 0.96
+
+
+def _att_gyro_mismatch(t_att, R, imu, lag=0.3, t_min=45.0):
+    """Median |rotation over ``lag`` s - the gyros' integral| / median rotation (moving spans
+    in flight) and the per-axis slopes rotation / gyro integral."""
+    from fusion.attitude import dcm_to_rotvec
+    from fusion.io.inertialnav import _gyro_pairs
+    k, j, G, _ = _gyro_pairs(t_att, imu.t, imu.dtheta / imu.dt[:, None], lag)
+    mv = (np.linalg.norm(G, axis=1) > 3 * DEG) & (t_att[k] > t_min)
+    A = dcm_to_rotvec(np.einsum("nji,njk->nik", R[k[mv]], R[j[mv]]))
+    G = G[mv]
+    return (float(np.median(np.linalg.norm(A - G, axis=1)) / np.median(np.linalg.norm(G, axis=1))),
+            np.sum(A * G, 0) / np.sum(G * G, 0))
+
+
+def test_px4_att_reference_explained(px4_graph):
+    """Why roll (3.2) and yaw (11.8 deg RMS) miss the 2 / 5 deg targets against ATT, with numbers
+    at the time of writing (graph batch):
+
+    * not a time offset: ATT turns with the gyros best at 0 s shift (mismatch 0.067, 0.15 at
+      +-0.03 s); re-stamping ATT by +-0.1 s raises the RMS to 4.2-4.4 / 12.1-12.4 deg;
+    * not a mounting offset: mean errors -0.6 / 0.2 / -3.0 deg against RMS 3.2 / 2.0 / 11.8;
+    * not the convention: ZYX (yaw from north) fits the gyros (0.067); XYZ / YXZ / ZXY 0.18-0.94;
+    * ATT itself: over 0.3 s it turns 0.98 / 0.89 / 0.96 times what the gyros turn about x / y / z
+      (ours 1.00 / 1.00 / 1.00), and its yaw minus the magnetometer heading has a heading-
+      dependent (first harmonic) part of 9.7 deg (ours 2.8 deg); its roll error goes with its
+      yaw error (correlation -0.6): the signature of a magnetometer error in the onboard filter.
+    """
+    import dataclasses
+    from fusion.attitude import euler_to_dcm
+    from fusion.metrics import nav_errors
+    flight, cfg, traj = px4_graph
+    ref, imu = flight.truth, flight.imu
+    R_att = euler_to_dcm(*ref.euler.T)
+    mis = {sh: _att_gyro_mismatch(ref.t + sh, R_att, imu)[0] for sh in (-0.06, -0.03, 0.0, 0.03, 0.06)}
+    print("PX4 ATT vs gyro mismatch by ATT time shift: " + ", ".join(f"{k:+.2f} s {v:.3f}" for k, v in mis.items()))
+    assert min(mis, key=mis.get) == 0.0 and mis[0.0] < 0.1
+    e = nav_errors(traj, ref)
+    a = e["att"] / DEG
+    rms = np.array([_rms(a[:, i]) for i in range(3)])
+    mean = a.mean(axis=0)
+    shifted = [np.array([_rms(x) for x in nav_errors(traj, dataclasses.replace(ref, t=ref.t + sh))["att"].T]) / DEG
+               for sh in (-0.1, 0.1)]
+    print(f"PX4 vs ATT: RMS {np.round(rms, 2)}, mean {np.round(mean, 2)} deg; re-stamped -0.1 / +0.1 s: "
+          f"{np.round(shifted[0], 2)} / {np.round(shifted[1], 2)}")
+    assert np.all(shifted[0] > rms) and np.all(shifted[1] > rms)
+    assert abs(mean[2]) < 0.35 * rms[2] and abs(mean[0]) < 0.35 * rms[0]
+    # rotation orders: R = R_a(.) R_b(.) R_c(.) of the stored angles (roll about x, pitch y, yaw z)
+    def rt(axis, ang):
+        c, s_ = np.cos(ang), np.sin(ang)
+        o, z = np.ones_like(c), np.zeros_like(c)
+        i, j = [(1, 2), (2, 0), (0, 1)]["xyz".index(axis)]
+        M = np.zeros(ang.shape + (3, 3))
+        M[..., "xyz".index(axis), "xyz".index(axis)] = o
+        M[..., i, i], M[..., j, j], M[..., i, j], M[..., j, i] = c, c, -s_, s_
+        return M + 0 * z[..., None, None]
+    ang = dict(zip("xyz", ref.euler.T))
+    orders = {o: _att_gyro_mismatch(ref.t, rt(o[0], ang[o[0]]) @ rt(o[1], ang[o[1]]) @ rt(o[2], ang[o[2]]), imu)[0]
+              for o in ("zyx", "xyz", "zxy", "yxz")}
+    print("PX4 ATT rotation order vs gyros: " + ", ".join(f"R{o} {v:.3f}" for o, v in orders.items()))
+    assert abs(orders["zyx"] - mis[0.0]) < 1e-6 and min(orders, key=orders.get) == "zyx"
+    assert all(v > 2 * orders["zyx"] for o, v in orders.items() if o != "zyx")
+    _, sl_att = _att_gyro_mismatch(ref.t, R_att, imu)
+    _, sl_our = _att_gyro_mismatch(traj.t, euler_to_dcm(*traj.euler.T), imu)
+    print(f"PX4 rotation over 0.3 s / gyro integral, x y z: ATT {np.round(sl_att, 3)}, ours {np.round(sl_our, 3)}")
+    assert np.all(np.abs(sl_our - 1.0) < 0.01)
+    assert sl_att[1] < 0.92 and np.all(sl_att < 0.99)
+    # yaw minus the magnetometer heading: heading-dependent part (first harmonic)
+    m = flight.meta["aux"]["mag"]
+    tm, mb = np.asarray(m["t"]), np.asarray(m["value"])
+    k = (tm > 45.0) & (tm < traj.t[-1])
+    amp = {}
+    for name, tr in (("ours", traj), ("ATT", ref)):
+        eu = np.stack([np.interp(tm[k], tr.t, np.unwrap(tr.euler[:, i])) for i in range(3)], -1)
+        mh = np.einsum("nij,nj->ni", euler_to_dcm(eu[:, 0], eu[:, 1], np.zeros(k.sum())), mb[k])
+        hm = np.arctan2(-mh[:, 1], mh[:, 0])
+        d = np.angle(np.exp(1j * (eu[:, 2] - hm)))
+        c = np.linalg.lstsq(np.column_stack([np.ones(k.sum()), np.cos(hm), np.sin(hm)]), d, rcond=None)[0]
+        amp[name] = float(np.hypot(c[1], c[2])) / DEG
+    corr = float(np.corrcoef(a[:, 0], a[:, 2])[0, 1])
+    print(f"PX4 yaw - magnetometer heading, first-harmonic amplitude: ours {amp['ours']:.1f}, "
+          f"ATT {amp['ATT']:.1f} deg; "
+          f"corr(roll error, yaw error) {corr:+.2f}")
+    assert amp["ours"] < 4.0 and amp["ATT"] > 7.0 and corr < -0.4
+
+
+def test_px4_onboard_position_lag(px4_graph):
+    """GPOSonboard lags: against the GNSS fixes at their time of validity (the set-up moves them
+    0.21 s earlier than GPS.txt stamps them, per timing.txt) it is closest (1.06 m RMS, 4.3 m as
+    stamped) when re-stamped 0.30 s earlier, i.e. 0.1 s behind the fixes' receipt; re-stamped by
+    that it is 1.4 m from ours (the 3 m target), 4.6 m as stamped."""
+    import dataclasses
+    from fusion.io import _logutil as U
+    from fusion.metrics import nav_errors
+    flight, cfg, traj = px4_graph
+    ref, g = flight.truth, flight.gnss
+    shifts = np.round(np.arange(0.0, 0.46, 0.05), 2)
+    to_fix = np.array([U.horizontal_rms(dataclasses.replace(ref, t=ref.t - s), g) for s in shifts])
+    lag = float(shifts[np.argmin(to_fix)])
+    dp = flight.meta["setup"]["gnss_delay"]["pos"]
+    hor = _rms(nav_errors(traj, dataclasses.replace(ref, t=ref.t - lag))["horizontal"])
+    print(f"PX4 GPOSonboard vs GNSS fixes (time of validity) by re-stamp {shifts.tolist()} s: "
+          f"{np.round(to_fix, 2).tolist()} m; lag {lag} s ({lag - dp:+.2f} s beyond the GNSS delay {dp} s); "
+          f"vs ours re-stamped by it: {hor:.2f} m")
+    assert 0.05 <= lag - dp <= 0.15 and to_fix.min() < 0.4 * to_fix[0]
+    assert hor < 2.0
 
 
 def test_graph_batch_f450_glitch_downweighted():

@@ -89,7 +89,10 @@ class GraphOptions:
     refine_gravity_tol: float = 1e-6      #: ... when it moved by more than this [m/s^2] (1e-6: 5e-7 m in 1 s)
     refine_method: str = "gn"             #: ... with Gauss-Newton ("gn") or LM ("lm") ...
     refine_iterations: int | None = 1     #: ... for at most this many iterations (None: to convergence)
-    relinearize_threshold: float = 0.01   #: iSAM2 / fixed lag
+    #: iSAM2 / fixed lag: relinearize a variable when its update exceeds this, one number for
+    #: every component, or per quantity ``{"rotation": rad, "position": m, "velocity": m/s,
+    #: "accel_bias": m/s^2, "gyro_bias": rad/s}`` (missing ones: 0.01)
+    relinearize_threshold: float | dict = 0.01
     relinearize_skip: int = 1
     lag: float = 10.0                     #: fixed-lag window [s]
     output: str = "final"                 #: online estimators: "final" or "causal" trajectory
@@ -542,10 +545,31 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
 
 
 # --- online: iSAM2 and fixed lag ---------------------------------------------------------
+_THRESHOLD_KEYS = ("rotation", "position", "velocity", "accel_bias", "gyro_bias")
+
+
+def relinearize_thresholds(th):
+    """iSAM2's relinearization threshold: a float as it is, a per-quantity dict (see
+    :attr:`GraphOptions.relinearize_threshold`) as GTSAM's per-symbol map (X: rotation then
+    position, V, B: accelerometer then gyro, C: clock)."""
+    if not isinstance(th, dict):
+        return float(th)
+    bad = set(th) - set(_THRESHOLD_KEYS)
+    if bad:
+        raise ValueError(f"unknown relinearize_threshold keys {sorted(bad)}; use {list(_THRESHOLD_KEYS)}")
+    g = {k: float(th.get(k, 0.01)) for k in _THRESHOLD_KEYS}
+    m = gtsam.ISAM2ThresholdMap()
+    m.insert(("x", np.r_[np.full(3, g["rotation"]), np.full(3, g["position"])]))
+    m.insert(("v", np.full(3, g["velocity"])))
+    m.insert(("b", np.r_[np.full(3, g["accel_bias"]), np.full(3, g["gyro_bias"])]))
+    m.insert(("c", np.full(1, 0.01)))     # the Doppler factors' (fixed) clock-drift scalars
+    return m
+
+
 def _isam2_params(opt: GraphOptions) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setFactorization("QR")
-    p.setRelinearizeThreshold(opt.relinearize_threshold)
+    p.setRelinearizeThreshold(relinearize_thresholds(opt.relinearize_threshold))
     p.relinearizeSkip = opt.relinearize_skip
     return p
 
