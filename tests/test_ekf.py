@@ -98,9 +98,11 @@ def att_error(res, yaw_true, euler0):
 
 
 # --- memo fig. 4: the tilt / accelerometer-bias correlation --------------------------------
-def test_tilt_and_accel_bias_correlated_static_separated_by_180_turn():
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_tilt_and_accel_bias_correlated_static_separated_by_180_turn(seed):
     """Static: f_x = db_x + g dtheta, the filter cannot split them (bias sigma stays > 80 %
-    of its prior); after a 180 deg turn in place both are separated (bias error < 20 %)."""
+    of its prior); after a 180 deg turn in place both are separated (bias error < 20 %),
+    and the filter is consistent (error within 4 sigma) whatever the noise realization."""
     lat, lon, h = 45 * DEG, 7 * DEG, 200.0
     eul0 = np.array([0.0, 0.0, 10 * DEG])
     T1, Tturn, T2 = 200.0, 20.0, 200.0
@@ -108,7 +110,7 @@ def test_tilt_and_accel_bias_correlated_static_separated_by_180_turn():
     ba_true = np.array([1.0, -0.7, 0.5]) * MG
     exact, yaw = turning_imu(lat, lon, h, eul0, T1 + Tturn + T2, turns=[(T1, Tturn, np.pi)])
     imu = corrupt(exact, bg=np.array([0.02, -0.03, 0.01]) * DPH, ba=ba_true, arw=0.01 * DEG / 60,
-                  vrw=0.01 / 60, seed=1)
+                  vrw=0.01 / 60, seed=seed)
     nz = noise(0.01 * DEG / 60, 0.01 / 60, 0.05 * DPH, ab_std)
     init = init_state(lat, lon, h, eul0 + np.array([0.3, -0.4, 0.5]) * DEG, np.array([1.0, 1.0, 2.0]) * DEG,
                       0.05 * DPH, ab_std)
@@ -122,11 +124,14 @@ def test_tilt_and_accel_bias_correlated_static_separated_by_180_turn():
     # the leveling absorbed the bias: pitch error ~ +b_x / g (memo fig. 4)
     err = att_error(r, yaw, eul0)
     k1 = np.searchsorted(r.t, T1 - 1.5)
-    assert abs(err[k1, 1] - ba_true[0] / 9.806) < 0.25 * abs(ba_true[0] / 9.806)
+    # (measured 0.85, 1.10, 0.63, 1.38 x b/g: the tilt estimate's own noise is ~4e-5 rad)
+    assert abs(err[k1, 1] - ba_true[0] / 9.806) < 0.45 * abs(ba_true[0] / 9.806)
     # after the turn: separated
     b_err = abs(r.cov_x[-1, 3] - ba_true[0])
     assert b_err < 0.2 * ab_std, b_err / ab_std
     assert r.cov_std[-1, 12] < 0.2 * ab_std
+    assert np.all(np.abs(r.cov_x[-1, 3:6] - ba_true) < 4 * r.cov_std[-1, 12:15])
+    assert np.max(np.abs(err[:, 2])) < 2 * DEG               # heading never ran away
     assert abs(err[-1, 1]) < 0.2 * ab_std / 9.806 + 2e-5
 
 

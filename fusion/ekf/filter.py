@@ -90,13 +90,22 @@ class EkfOptions:
         consecutive rejections of one kind the next one is accepted (0: never).
     gravity_model, earth_model, omega_e : the mechanization (see fusion.strapdown).
     corrections : the strapdown algorithm level (fusion.strapdown.CORRECTIONS).
-    standstill_fej, fej_angle : at a standstill, linearize F at the standstill-mean rate and
-        specific force and hold its attitude (first-estimates Jacobian) until the nominal has
-        moved more than ``fej_angle`` [rad] from it. Without this a static alignment learns
+    standstill_fej, fej_angle, fej_sigmas : at a standstill, linearize F at the
+        standstill-mean rate and specific force and hold its attitude (first-estimates
+        Jacobian) until the nominal has moved more than ``max(fej_angle [rad], fej_sigmas x
+        the heading sigma)`` from it. Without this a static alignment learns
         heading from the jitter of its own corrections (they act like physical rotations)
         and its heading sigma falls below the gyrocompass limit. Start a static alignment
         from the analytic gyrocompass (:func:`fusion.alignment.gyrocompass`) so the held
-        linearization stays close.
+        linearization stays close. The hold must stay short of the estimate's real moves:
+        held while the nominal heading wanders 10 deg, F and the nominal disagree enough to
+        feed the heading corrections back (a static tactical IMU ran from 0.5 to -9 deg in
+        30 s, its accelerometer bias sigma collapsed to 0.13 of its prior with a 6-sigma
+        error, and after a 180 deg turn the filter diverged, 7 seeds of 8); 1 deg keeps the
+        jitter held (static bias sigma 0.93-0.98 of its prior) and every seed consistent
+        (tests/test_ekf.py), 0.5 deg lets the jitter through again (0.76). Where gyrocompassing
+        itself is weak (70 deg latitude, tactical gyro: a 11 deg limit) the converging
+        estimate moves by degrees: half its sigma is then the threshold.
     estimate_lever : add 3 states for the GNSS antenna lever arm (body frame, a random
         constant; 24 states) starting from ``run_ekf``'s ``lever``, with initial std
         ``lever_std`` [m] (a float for every axis, or 3 values) and random-walk density
@@ -126,7 +135,8 @@ class EkfOptions:
     omega_e: float = earth.OMEGA_E
     corrections: str = "savage"
     standstill_fej: bool = True
-    fej_angle: float = 0.1745
+    fej_angle: float = 0.01745
+    fej_sigmas: float = 0.5
     estimate_lever: bool = False
     lever_std: Union[float, Sequence[float]] = 0.1
     lever_rw: float = 0.0
@@ -454,6 +464,7 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     fprm[_L.F_ARW_ZARU] = float(np.mean(arw2))
     fprm[_L.F_ZUPT_DVMAX] = o.zupt_dvmax
     fprm[_L.F_FEJ_ANGLE] = o.fej_angle
+    fprm[_L.F_FEJ_SIGMAS] = o.fej_sigmas
     fprm[_L.F_ROT_GATE] = chi2_quantile(o.zupt_rot_prob, 3)
     iprm = np.zeros(_L.NI, np.int64)
     iprm[_L.I_NCOV] = cov_every

@@ -29,8 +29,8 @@ from fusion.ekf.model import (IA, IBG, IL, IP, ISG, IV, NX, accumulate_phi, appl
 
 # float parameters
 F_OMEGA, F_NODE_DT, F_ZUPT_VMAX, F_ZUPT_STD, F_ZUPT_DT, F_ZARU_STD, F_GATE1, F_GATE2, F_GATE3, F_TOL, \
-    F_ARW_ZARU, F_ZUPT_DVMAX, F_FEJ_ANGLE, F_ROT_GATE = range(14)
-NF = 14
+    F_ARW_ZARU, F_ZUPT_DVMAX, F_FEJ_ANGLE, F_ROT_GATE, F_FEJ_SIGMAS = range(15)
+NF = 15
 # int parameters
 I_NCOV, I_ZUPT, I_ZARU, I_NODES, I_MAXREJ, I_LEVEL, I_GK, I_HK, I_GRAD, I_ZWIN, I_FEJ = range(11)
 NI = 11
@@ -292,8 +292,16 @@ def filter_loop(t, dt, dth, dvl, static, t_start,
             for a in range(3):
                 for b in range(3):
                     tr += C_seg[a, b] * C[a, b]
-            # re-linearize only when the nominal has moved further than F_FEJ_ANGLE from C_seg
-            if not seg_frozen or tr < 1.0 + 2.0 * math.cos(fprm[F_FEJ_ANGLE]):
+            # re-linearize only when the nominal has moved further from C_seg than
+            # max(F_FEJ_ANGLE, F_FEJ_SIGMAS x the heading sigma): a real move of the estimate
+            # (heading variance about the geocentric down, enough for a threshold)
+            rn = math.sqrt(p0x * p0x + p0y * p0y + p0z * p0z)
+            ux, uy, uz = p0x / rn, p0y / rn, p0z / rn
+            vpsi = (ux * (ux * P[IA, IA] + uy * P[IA, IA + 1] + uz * P[IA, IA + 2])
+                    + uy * (ux * P[IA + 1, IA] + uy * P[IA + 1, IA + 1] + uz * P[IA + 1, IA + 2])
+                    + uz * (ux * P[IA + 2, IA] + uy * P[IA + 2, IA + 1] + uz * P[IA + 2, IA + 2]))
+            thr = max(fprm[F_FEJ_ANGLE], fprm[F_FEJ_SIGMAS] * math.sqrt(max(vpsi, 0.0)))
+            if not seg_frozen or tr < 1.0 + 2.0 * math.cos(min(thr, math.pi)):
                 C_seg[:, :] = C
                 seg_frozen = True
             C[:, :] = C_seg
