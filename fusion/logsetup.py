@@ -34,8 +34,9 @@ these receivers' heights wander by tens of metres). Standstills (still IMU and s
 go to ``flight.zupt`` for the graph and drive the EKF's zero-velocity updates.
 
 Graph options for every log (:data:`GRAPH_DEFAULTS`, merged under a ``"graph"`` override):
-``scale_noise`` -- the graph has no scale-factor states, so the grade's scale sigmas count as
-IMU noise per keyframe segment (:func:`fusion.graph.preintegration.scale_noise_mats`). With
+``scale_noise`` -- without scale-factor states (``scale_states`` off for logs, see
+:data:`GRAPH_DEFAULTS`) the grade's scale sigmas count as IMU noise per keyframe segment
+(:func:`fusion.graph.preintegration.scale_noise_mats`). With
 the consumer preset's datasheet ARW / VRW alone the IMU factors were far stiffer than these
 sensors are (on the PX4 fixed-wing log the batch left the GNSS fixes by up to 11 m in turns,
 5.6 m RMS; with it 1.1 m RMS, the EKF + RTS with its scale states 1.5 m).
@@ -95,7 +96,11 @@ SETUP_DEFAULTS = dict(
 #: scale errors of a few per cent over turns of 60 deg/s are 100 x the preset's ARW over a
 #: 0.2 s keyframe interval; without it the IMU factors outweigh the GNSS and the Huber
 #: loss then down-weights the fixes the track departs from)
-GRAPH_DEFAULTS = dict(scale_noise=True)
+#: Scale-factor states stay off for logs: on the PX4 fixed-wing log (fixed lag 10 s) they
+#: alone left the fixes by 1.67 m RMS (6.7 m max; the consumer preset's white noise then no
+#: longer covers the misalignments: scale estimates of 2-4 %), with ``scale_noise`` as well
+#: 1.26 / 4.5 m against 1.31 / 5.2 m without, at 5 x the update p99 (38 ms vs 7 ms).
+GRAPH_DEFAULTS = dict(scale_noise=True, scale_states=False)
 
 
 def _warn(msgs: list, text: str, quiet: bool = False):

@@ -606,9 +606,13 @@ def _geodetic_fast(x, y, z):
 
 
 @njit(cache=True)
-def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis):
+def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis):
     """Every output epoch (``is_end``) predicted from its keyframe, converted on the fly to
-    geodetic position, NED velocity and roll/pitch/yaw; also the keyframe index of each."""
+    geodetic position, NED velocity and roll/pitch/yaw; also the keyframe index of each.
+
+    Each sample of segment ``s`` is compensated as ``y (1 - s_s) - b_s`` with the keyframe's
+    bias ``kf_bias[s]`` and scale errors ``kf_scale[s]`` (K, 6; accelerometer then gyro;
+    zeros: bias only), the first-order inverse of ``y = (1 + s) x + b``."""
     M = acc.shape[0]
     n_out = 0
     for k in range(M):
@@ -637,6 +641,8 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
         v0 = kf_v[s]
         ba = kf_bias[s, :3]
         bw = kf_bias[s, 3:]
+        ka0, ka1, ka2 = 1.0 - kf_scale[s, 0], 1.0 - kf_scale[s, 1], 1.0 - kf_scale[s, 2]
+        kw0, kw1, kw2 = 1.0 - kf_scale[s, 3], 1.0 - kf_scale[s, 4], 1.0 - kf_scale[s, 5]
         g = grav[s]
         vI0[0] = v0[0] - W * p0[1]
         vI0[1] = v0[1] + W * p0[0]
@@ -649,8 +655,8 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
         T = 0.0
         for k in range(kf_index[s], kf_index[s + 1]):
             h = dt[k]
-            _mean_step(th, pp, vv, acc[k, 0] - ba[0], acc[k, 1] - ba[1], acc[k, 2] - ba[2],
-                       gyr[k, 0] - bw[0], gyr[k, 1] - bw[1], gyr[k, 2] - bw[2], h, R, trig)
+            _mean_step(th, pp, vv, ka0 * acc[k, 0] - ba[0], ka1 * acc[k, 1] - ba[1], ka2 * acc[k, 2] - ba[2],
+                       kw0 * gyr[k, 0] - bw[0], kw1 * gyr[k, 1] - bw[1], kw2 * gyr[k, 2] - bw[2], h, R, trig)
             T += h
             if not is_end[k]:
                 continue

@@ -2,7 +2,9 @@
 
 Variables per keyframe: ``X(k)`` Pose3 ``(R_eb, p_e)`` of the IMU in ECEF, ``V(k)`` ECEF
 velocity, ``B(k)`` IMU bias (accelerometer, gyro). GNSS velocity factors add two scalar
-``C`` variables per epoch (see :func:`gnss_velocity_factors`).
+``C`` variables per epoch (see :func:`gnss_velocity_factors`). With scale-factor states
+``S(k)`` (Vector6: accelerometer, gyro scale errors [-]) ``B(k)`` is the *effective* bias
+of segment ``k`` (see :func:`effective_bias_between`).
 
 * GNSS position with lever arm: ``GPSFactorArm``: ``p_e + R_eb l_b`` = antenna.
 * GNSS velocity with lever arm: GTSAM 4.3 has no velocity factor, but its
@@ -22,6 +24,15 @@ velocity, ``B(k)`` IMU bias (accelerometer, gyro). GNSS velocity factors add two
   (1e4 m) horizontally.
 * Priors on pose, velocity, bias with NED sigmas rotated into GTSAM's tangent spaces;
   bias random walk as ``BetweenFactorConstantBias``.
+* Scale factors: the sensor reads ``y = (1 + s) x + b`` per axis (:mod:`fusion.sensors`),
+  so over a segment with mean measured rates ``d`` (specific force, angular rate) the
+  scale error acts as the bias change ``diag(d) s``. The IMU factor's bias is then the
+  effective bias ``E = b + D s`` (``D = diag(d)``); the random walk of the bias proper
+  ``b = E - D s`` is a linear factor on ``E_i, E_j, S_i, S_j``
+  (:func:`effective_bias_between`), its prior one on ``E_0, S_0``
+  (:func:`effective_bias_prior`), both exact ``JacobianFactor`` s held by a
+  ``LinearContainerFactor`` (the variables are vector spaces); the scales themselves are a
+  random walk ``BetweenFactorVector`` (:func:`scale_between`).
 
 :func:`robust` wraps a base noise model in an M-estimator (Huber by default).
 """
@@ -29,13 +40,14 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, C, V, X
+from gtsam.symbol_shorthand import B, C, S, V, X
 
 from fusion import earth
 
-__all__ = ["X", "V", "B", "C", "robust", "ned_cov_to_ecef", "gnss_position_factor", "gnss_velocity_factors",
+__all__ = ["X", "V", "B", "C", "S", "robust", "ned_cov_to_ecef", "gnss_position_factor", "gnss_velocity_factors",
            "zero_velocity_factor", "standstill_pose_factor", "zero_rate_factor", "zero_rate_attitude_factor", "height_factor", "pose_prior",
-           "velocity_prior", "bias_prior", "bias_between", "imu_factor", "weak_prior"]
+           "velocity_prior", "bias_prior", "bias_between", "imu_factor", "weak_prior", "scale_prior", "scale_between",
+           "effective_bias_prior", "effective_bias_between", "linear_factor"]
 
 GNSS_OMEGA = 7.2921151467e-5      # gnss::OMGE in GTSAM's GnssCommon
 GNSS_C = 299792458.0              # gnss::C_LIGHT
@@ -206,6 +218,83 @@ def weak_prior(key, values: gtsam.Values, sigma: float = 1e3):
         return gtsam.PriorFactorVector(key, values.atVector(key), gtsam.noiseModel.Isotropic.Sigma(3, sigma))
     if ch == "b":
         return gtsam.PriorFactorConstantBias(key, values.atConstantBias(key), gtsam.noiseModel.Isotropic.Sigma(6, sigma))
+    if ch == "s":
+        v = values.atVector(key)
+        return gtsam.PriorFactorVector(key, v, gtsam.noiseModel.Isotropic.Sigma(len(v), sigma))
     if ch == "c":
         return gtsam.PriorFactorDouble(key, values.atDouble(key), gtsam.noiseModel.Isotropic.Sigma(1, sigma))
     raise KeyError(f"no weak prior for key {gtsam.DefaultKeyFormatter(key)}")
+
+
+# --- scale-factor states ------------------------------------------------------------------
+def _diag_sigmas(std):
+    """A diagonal model kept diagonal however small or mixed the sigmas (``smart=False``:
+    GTSAM's default turns tiny sigmas into a ``Constrained`` model)."""
+    return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std, float), False)
+
+
+def scale_prior(key_s, scale6, std6):
+    """Prior on the scale errors ``S`` (accelerometer, gyro) [-]."""
+    return gtsam.PriorFactorVector(key_s, np.asarray(scale6, float), _diag_sigmas(std6))
+
+
+def scale_between(key_i, key_j, sigmas6):
+    """Scale-factor random walk ``S_j - S_i ~ N(0, diag(sigmas6^2))``."""
+    return gtsam.BetweenFactorVector(key_i, key_j, np.zeros(6), _diag_sigmas(sigmas6))
+
+
+def _zero_point(keys) -> gtsam.Values:
+    """Zero values of bias (``b``) and scale (``s``) keys: the linearization point of the
+    linear factors below, so that their ``A x - b`` is in absolute values."""
+    vals = gtsam.Values()
+    for key in keys:
+        if chr(gtsam.Symbol(key).chr()) == "b":
+            vals.insert(key, gtsam.imuBias.ConstantBias())
+        else:
+            vals.insert(key, np.zeros(6))
+    return vals
+
+
+def linear_factor(jacobian: gtsam.JacobianFactor):
+    """A ``JacobianFactor`` in absolute coordinates of vector-space variables as a nonlinear
+    factor: ``LinearContainerFactor`` linearized at zero. GTSAM evaluates it at ``x`` as
+    ``A (x - 0) - b`` (``linearize`` recomputes ``b`` from the offset to the linearization
+    point), so it is exact at any values."""
+    return gtsam.LinearContainerFactor(jacobian, _zero_point(jacobian.keys()))
+
+
+def effective_bias_prior(key_b, key_s, D6, bias6, std6):
+    """Prior on the bias proper ``E_0 - diag(D6) S_0 = bias6`` (sigmas ``std6``), with
+    ``E_0`` the effective bias ``B(0)`` and ``D6`` segment 0's mean measured specific force
+    and angular rate."""
+    w = 1.0 / np.asarray(std6, float)
+    jac = gtsam.JacobianFactor(key_b, np.diag(w), key_s, -np.diag(w * np.asarray(D6, float)),
+                               w * np.asarray(bias6, float), gtsam.noiseModel.Unit.Create(6))
+    return linear_factor(jac)
+
+
+def effective_bias_between(kb_i, kb_j, ks_i, ks_j, D6_i, D6_j, sigmas6):
+    """Random walk of the bias proper between keyframes, in effective biases and scales.
+
+    Residual ``[(E_j - D_j S_j) - (E_i - D_i S_i)] / sigma`` on ``B(i), B(j), S(i), S(j)``
+    (``D = diag`` of the segment's mean measured specific force and angular rate), the
+    ``BetweenFactorConstantBias`` of the bias ``b = E - D S``. The wrapper builds
+    ``JacobianFactor`` s of at most three keys: the four-key one is made exactly by
+    eliminating an auxiliary variable ``W`` held by a hard constraint
+    ``W = D_j S_j - D_i S_i`` (GTSAM's constrained QR), then whitened.
+    """
+    W = np.diag(1.0 / np.asarray(sigmas6, float))
+    g = gtsam.GaussianFactorGraph()
+    g.add(gtsam.JacobianFactor(kb_i, -W, kb_j, W, _KW, -W, _ZERO6, _UNIT6))
+    g.add(gtsam.JacobianFactor(_KW, _EYE6, ks_i, np.diag(np.asarray(D6_i, float)), ks_j,
+                               -np.diag(np.asarray(D6_j, float)), _ZERO6, _HARD6))
+    _, rest = g.eliminatePartialSequential(_ORDER_W, gtsam.EliminateQR)
+    return linear_factor(gtsam.JacobianFactor(rest.at(0)).whiten())
+
+
+_KW = gtsam.symbol("w", 0)          # the auxiliary variable of effective_bias_between
+_ORDER_W = gtsam.Ordering()
+_ORDER_W.push_back(_KW)
+_EYE6, _ZERO6 = np.eye(6), np.zeros(6)
+_UNIT6 = gtsam.noiseModel.Unit.Create(6)
+_HARD6 = gtsam.noiseModel.Constrained.All(6)

@@ -24,6 +24,9 @@ Estimators and output
     causal and are not written).
 
 For the online estimators the per-update times are printed (mean, p50, p99, max [ms]).
+With scale-factor states (``graph: scale_states``, by default on for the online estimators
+when the config has scale sigmas) the last scale estimates are printed too; the trajectory
+has them at every epoch (``gyro_scale``, ``accel_scale``).
 
 Optional ``graph:`` section in the YAML: any :class:`~fusion.graph.GraphOptions` field
 (e.g. ``keyframe_dt: 0.5``, ``robust: cauchy``, ``lag: 20``) and the standstill detector's
@@ -139,5 +142,9 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
             la = st["latency"]
             msg += (f"\n  update latency [ms]: mean {la['mean']:.3f}, p50 {la['p50']:.3f}, p99 {la['p99']:.3f}, "
                     f"max {la['max']:.3f}")
+        if traj.gyro_scale is not None and len(traj.t):
+            f = lambda a: " ".join(f"{x * 1e6:.0f}" for x in a)  # noqa: E731
+            msg += (f"\n  scale factors at the end [ppm]: accel {f(traj.accel_scale[-1])}, "
+                    f"gyro {f(traj.gyro_scale[-1])}")
         print(msg + f" -> {out_path}")
     return traj

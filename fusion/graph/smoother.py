@@ -20,6 +20,16 @@ Estimators
 ``fixed_lag``  ``IncrementalFixedLagSmoother`` (lag ``options.lag`` s, QR); each keyframe's
                last estimate inside the window is its fixed-lag smoothed value.
 
+Scale factors
+-------------
+With ``options.scale_states`` each keyframe also has ``S(k)``, the accelerometer and gyro
+scale-factor errors (the 21 states of the EKF, :mod:`fusion.ekf.model`), and the IMU
+factor's bias ``B(k)`` is the *effective* bias ``E_k = b_k + D_k S_k`` of segment ``k``
+(``D_k`` = diag of its mean measured specific force and angular rate;
+:func:`fusion.graph.factors.effective_bias_between`). ``KeyframeStates.bias`` holds ``E``,
+``KeyframeStates.scale`` the scales; the full-rate output compensates every sample with the
+bias proper ``b_k = E_k - D_k S_k`` and its own rate times ``S_k``.
+
 An ``IndeterminantLinearSystemException`` (a ``RuntimeError`` naming the variable) is
 caught: a weak prior is put on that variable, the system relinearized, the event logged
 in ``meta["recoveries"]``, and the run goes on.
@@ -38,13 +48,19 @@ from fusion import earth
 from fusion.attitude import euler_to_dcm
 from fusion.graph import _kernels
 from fusion.graph import factors as F
-from fusion.graph.factors import B, V, X
-from fusion.graph.preintegration import ImuModel, Preintegrator, bias_of, build_stream, keyframe_times
+from fusion.graph.factors import B, S, V, X
+from fusion.graph.preintegration import (ImuModel, Preintegrator, bias_of, build_stream, gm_random_walk_psd,
+                                         keyframe_times)
 from fusion.types import Trajectory
 
 log = logging.getLogger(__name__)
 
 ESTIMATORS = ("batch", "isam2", "fixed_lag")
+#: floor on the scale-factor random-walk density [1/s] (a Gauss-Markov time of infinity
+#: would make the scale chain rigid: 1e-18 is 1e-9 per sqrt(s), 0.06 ppm per hour)
+SCALE_RW_FLOOR = 1e-18
+#: floor on the initial scale-factor sigma [-] (a zero sigma would be a hard constraint)
+SCALE_STD_FLOOR = 1e-9
 
 
 @dataclass
@@ -88,13 +104,29 @@ class GraphOptions:
     marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
     preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
     compensate: bool = True               #: coning / sculling compensation of the increments
-    #: the graph has no scale-factor states: count the config's scale sigmas (``noise.gs_std``,
-    #: ``noise.as_std``) as extra white noise per segment (:func:`~fusion.graph.preintegration.scale_noise_mats`).
+    #: without scale-factor states (``scale_states`` off): count the config's scale sigmas
+    #: (``noise.gs_std``, ``noise.as_std``) as extra white noise per segment
+    #: (:func:`~fusion.graph.preintegration.scale_noise_mats`).
     #: A trade-off on the i2Nav drives: the online causal horizontal outage errors fall (end max
     #: A15 0.77 -> 0.71 m, ADIS16465 10.3 -> 9.6 m) but the vertical ones grow (max |down| in
     #: outages A15 0.27 -> 0.61 m, ADIS16465 1.07 -> 1.48 m: the accelerometer scale times gravity
     #: is a slow error, not white noise) and the batch gets worse (A15 yaw RMS 0.0034 -> 0.0047 deg)
     scale_noise: bool = False
+    #: accelerometer and gyro scale-factor states ``S(k)`` (see the module docstring): prior
+    #: from the config's ``init_accel_scale``/``init_gyro_scale`` and their std, random walk
+    #: ``2 sigma^2 / tau`` from ``noise.as_std``/``noise.gs_std`` and ``noise.corr_time`` (the
+    #: EKF's Gauss-Markov model). None: on for the online estimators (isam2, fixed_lag) when
+    #: the config has nonzero scale sigmas, off for the batch (which meets its targets
+    #: without, at a lower cost). On the i2Nav drives (outages 60 s every 150 s, fixed lag
+    #: 10 s) the causal outage-end horizontal error mean / max falls from 0.266 / 0.767 m to
+    #: 0.238 / 0.669 m (A15; EKF 0.233 / 0.650) and from 3.94 / 10.28 m to 3.67 / 9.33 m
+    #: (ADIS16465; EKF 3.67 / 9.66), the max |down| in outages grows as the EKF's (the
+    #: accelerometer z scale times gravity competes with the z bias: A15 0.27 -> 0.36 m, EKF
+    #: 0.33; ADIS16465 1.07 -> 2.12 m, EKF 2.04), and the updates cost ~2-2.5 x (21 instead
+    #: of 15 dimensions per keyframe: fixed-lag mean 0.5 -> 1.1 ms, p99 1.3 -> 2.7 ms on A15).
+    #: Independent of ``scale_noise`` (both on: the white noise also covers what the scale
+    #: states do not model, e.g. misalignment; :data:`fusion.logsetup.GRAPH_DEFAULTS`).
+    scale_states: bool | None = None
     #: online estimators: zero-velocity factors on standstills that no GNSS can confirm (in
     #: outages), as the EKF's ZUPT: IMU moving-variance detector (the EKF's thresholds), and,
     #: since a vibration-free vehicle cruising straight is as quiet, only while the keyframe's
@@ -109,8 +141,10 @@ class GraphOptions:
 @dataclass
 class KeyframeStates:
     """Estimates at the keyframes: ``t`` (K,), ``R_eb`` (K,3,3), ``p_e``, ``v_e`` (K,3),
-    ``bias`` (K,6) accelerometer then gyro; optional NED std ``pos_std``, ``vel_std``,
-    ``att_std`` (K,3)."""
+    ``bias`` (K,6) accelerometer then gyro (with scale states the effective bias of the
+    keyframe's segment, the one its IMU factor uses); optional ``scale`` (K,6) scale-factor
+    errors [-] (accelerometer, gyro), NED std ``pos_std``, ``vel_std``, ``att_std`` (K,3)
+    and ``scale_std`` (K,6) (``options.marginals``)."""
     t: np.ndarray
     R_eb: np.ndarray
     p_e: np.ndarray
@@ -119,18 +153,28 @@ class KeyframeStates:
     pos_std: np.ndarray | None = None
     vel_std: np.ndarray | None = None
     att_std: np.ndarray | None = None
+    scale: np.ndarray | None = None
+    scale_std: np.ndarray | None = None
 
     @classmethod
-    def empty(cls, t):
+    def empty(cls, t, scale: bool = False):
         K = len(t)
         return cls(np.asarray(t, float), np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3)), np.zeros((K, 3)),
-                   np.zeros((K, 6)))
+                   np.zeros((K, 6)), scale=np.zeros((K, 6)) if scale else None)
 
-    def set_from(self, k: int, pose: gtsam.Pose3, vel, bias: gtsam.imuBias.ConstantBias):
+    def set_from(self, k: int, pose: gtsam.Pose3, vel, bias: gtsam.imuBias.ConstantBias, scale=None):
         self.R_eb[k] = pose.rotation().matrix()
         self.p_e[k] = pose.translation()
         self.v_e[k] = vel
         self.bias[k] = bias.vector()
+        if scale is not None:
+            self.scale[k] = scale
+
+    def copy_from(self, other: "KeyframeStates", k: int):
+        """Keyframe ``k``'s pose, velocity, bias (and scale) from ``other``."""
+        self.R_eb[k], self.p_e[k], self.v_e[k], self.bias[k] = other.R_eb[k], other.p_e[k], other.v_e[k], other.bias[k]
+        if self.scale is not None:
+            self.scale[k] = other.scale[k]
 
     def pose(self, k):
         return gtsam.Pose3(gtsam.Rot3(self.R_eb[k]), self.p_e[k])
@@ -152,9 +196,11 @@ class GraphProblem:
         (:class:`~fusion.config.ImuNoise`), ``antlever``, ``start_time``, ``end_time``,
         ``gravity_model``, ``earth_model``.
     options : :class:`GraphOptions`.
+    estimator : the estimator the problem is for ("batch", "isam2", "fixed_lag"): it picks
+        the default of ``options.scale_states``.
     """
 
-    def __init__(self, flight, config, options: GraphOptions | None = None):
+    def __init__(self, flight, config, options: GraphOptions | None = None, estimator: str = "batch"):
         self.options = opt = options or GraphOptions()
         self.flight, self.config = flight, config
         imu = flight.imu
@@ -183,6 +229,7 @@ class GraphProblem:
         self.stream, self.kf_index, self.kf_t = build_stream(imu, kf, compensate=opt.compensate)
         self.K = len(self.kf_t)
         self.model = ImuModel.from_noise(config.noise)
+        self.scale_states = self._use_scale_states(config, estimator)
         if opt.scale_noise:
             self.model = self.model.with_scale_noise(config.noise)
         self._init_state(config)
@@ -198,6 +245,49 @@ class GraphProblem:
         self._gnss_tables()
         self._standstill_tables(flight.zupt)
         self.zupt_candidate = self._unconfirmed_standstills() if opt.causal_zupt else np.zeros(self.K, bool)
+        if self.scale_states:
+            self._scale_tables(config)
+
+    def _use_scale_states(self, config, estimator) -> bool:
+        """``options.scale_states``, or when None: an online ``estimator`` and a config with
+        a nonzero scale sigma (``noise.gs_std``, ``noise.as_std`` or the initial ones)."""
+        flag = self.options.scale_states
+        if flag is not None:
+            return bool(flag)
+        if estimator == "batch":
+            return False
+        n = config.noise
+        sig = [n.gs_std, n.as_std, _cfg(config, "init_gyro_scale_std", 0.0), _cfg(config, "init_accel_scale_std", 0.0)]
+        return bool(any(np.any(np.asarray(x, float) > 0) for x in sig))
+
+    def _scale_tables(self, c):
+        """Scale-factor prior, random-walk density and the per-keyframe mean measured rates
+        ``D`` (K, 6): specific force then angular rate, averaged (dt-weighted) over the
+        keyframe's segment; the last keyframe takes its predecessor's."""
+        n = c.noise
+        self.scale0 = np.r_[np.broadcast_to(np.asarray(_cfg(c, "init_accel_scale", 0.0), float), (3,)),
+                            np.broadcast_to(np.asarray(_cfg(c, "init_gyro_scale", 0.0), float), (3,))]
+        std0 = np.r_[np.broadcast_to(np.asarray(_cfg(c, "init_accel_scale_std", n.as_std), float), (3,)),
+                     np.broadcast_to(np.asarray(_cfg(c, "init_gyro_scale_std", n.gs_std), float), (3,))]
+        self.scale_std0 = np.maximum(std0, SCALE_STD_FLOOR)
+        q = gm_random_walk_psd(np.r_[np.broadcast_to(n.as_std, (3,)), np.broadcast_to(n.gs_std, (3,))],
+                               float(n.corr_time))
+        self.scale_psd = np.maximum(q, SCALE_RW_FLOOR)
+        st = self.stream
+        D = np.zeros((self.K, 6))
+        if self.K > 1:
+            i0 = np.asarray(self.kf_index[:-1], np.int64)
+            n = int(self.kf_index[-1])          # the samples of the segments (reduceat sums to the end)
+            T = np.maximum(self.pre.T, 1e-12)[:, None]
+            for j, rate in ((0, st.acc), (3, st.gyr)):
+                D[:-1, j:j + 3] = np.add.reduceat(rate[:n] * st.dt[:n, None], i0, axis=0) / T
+            D[-1] = D[-2]
+        self.D = D
+
+    def effective_bias(self, k: int, bias, scale) -> np.ndarray:
+        """``E_k = b + D_k s``: the bias of segment ``k``'s IMU factor for the bias proper
+        ``b`` and the scale errors ``s`` (both (6,), accelerometer then gyro)."""
+        return np.asarray(bias, float) + self.D[k] * np.asarray(scale, float)
 
     # --- set-up ---------------------------------------------------------------------
     def _init_state(self, c):
@@ -301,12 +391,21 @@ class GraphProblem:
             pose0 = gtsam.Pose3(gtsam.Rot3(self.R0), self.p0)
             out.append(F.pose_prior(X(0), pose0, self.lat0, self.lon0, self.att_std0, self.pos_std0))
             out.append(F.velocity_prior(V(0), self.v0, self.lat0, self.lon0, self.vel_std0))
-            out.append(F.bias_prior(B(0), self.bias0, self.bias_std0))
+            if self.scale_states:
+                out.append(F.effective_bias_prior(B(0), S(0), self.D[0], self.bias0, self.bias_std0))
+                out.append(F.scale_prior(S(0), self.scale0, self.scale_std0))
+            else:
+                out.append(F.bias_prior(B(0), self.bias0, self.bias_std0))
         else:
             s = k - 1
             T = self.pre.T[s]
             out.append(F.imu_factor(s, k, self.pims[s]))
-            out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
+            if self.scale_states:
+                out.append(F.effective_bias_between(B(s), B(k), S(s), S(k), self.D[s], self.D[k],
+                                                    self.model.bias_sigmas(T)))
+                out.append(F.scale_between(S(s), S(k), np.sqrt(self.scale_psd * T)))
+            else:
+                out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
             if self.seg_static[s]:
                 i0, i1 = self.kf_index[s], self.kf_index[k]
                 mode = opt.zero_rate
@@ -367,6 +466,9 @@ class GraphProblem:
                                               st.dt, earth.W_IE_E, self.earth_rotation, g0, reset_p, reset_v,
                                               self.lever, _kernels.GRAVITY_CODES[self.gravity_model])
         est = KeyframeStates(self.kf_t.copy(), Rs, ps, vs, np.tile(self.bias0, (K, 1)))
+        if self.scale_states:
+            est.scale = np.tile(self.scale0, (K, 1))
+            est.bias = est.bias + self.D * est.scale
         return est
 
     def values_at(self, k: int, est: KeyframeStates, extra=None, into: gtsam.Values | None = None) -> gtsam.Values:
@@ -375,6 +477,8 @@ class GraphProblem:
         vals.insert(X(k), est.pose(k))
         vals.insert(V(k), est.v_e[k])
         vals.insert(B(k), bias_of(est.bias[k]))
+        if self.scale_states:
+            vals.insert(S(k), np.asarray(est.scale[k], float))
         for key, val in (extra or {}).items():
             vals.insert(key, val)
         return vals
@@ -384,14 +488,22 @@ class GraphProblem:
         """Full-rate trajectory predicted from the keyframe estimates (one fused numba pass:
         prediction, geodetic position, NED velocity, Euler angles)."""
         st = self.stream
-        S = self.K - 1
-        grav = np.array([self.gravity_of(s) for s in range(S)]) if S else np.zeros((0, 3))
+        nseg = self.K - 1
+        grav = np.array([self.gravity_of(s) for s in range(nseg)]) if nseg else np.zeros((0, 3))
+        if self.scale_states and est.scale is not None:
+            # each sample compensated with the bias proper and its own rate times the scale
+            scale = np.ascontiguousarray(est.scale, float)
+            bias = est.bias - self.D * scale
+        else:
+            scale, bias = np.zeros_like(est.bias), est.bias
         lat, lon, h, v_n, eul, seg = _kernels.full_rate_output(
-            est.R_eb, est.p_e, est.v_e, est.bias, self.kf_index, grav, st.acc, st.gyr, st.dt, st.is_end,
-            earth.W_IE_E, self.earth_rotation)
-        bias = est.bias[seg]
+            est.R_eb, est.p_e, est.v_e, np.ascontiguousarray(bias), scale, self.kf_index, grav, st.acc, st.gyr,
+            st.dt, st.is_end, earth.W_IE_E, self.earth_rotation)
+        b = bias[seg]
         traj = Trajectory(st.t[st.is_end], lat, lon, h, v_n, eul, week=int(self.flight.meta.get("week", 0)),
-                          gyro_bias=bias[:, 3:], accel_bias=bias[:, :3], meta=dict(meta or {}))
+                          gyro_bias=b[:, 3:], accel_bias=b[:, :3], meta=dict(meta or {}))
+        if self.scale_states and est.scale is not None:
+            traj.gyro_scale, traj.accel_scale = est.scale[seg, 3:], est.scale[seg, :3]
         if est.pos_std is not None:
             traj.pos_std, traj.vel_std, traj.att_std = est.pos_std[seg], est.vel_std[seg], est.att_std[seg]
         traj.meta["keyframes"] = est
@@ -412,8 +524,10 @@ def _is_indeterminant(err: Exception) -> bool:
 
 
 def _read_states(problem: GraphProblem, values, est: KeyframeStates, ks=None):
+    sc = problem.scale_states
     for k in (range(problem.K) if ks is None else ks):
-        est.set_from(k, values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k)))
+        est.set_from(k, values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k)),
+                     values.atVector(S(k)) if sc else None)
     return est
 
 
@@ -431,6 +545,8 @@ def _std_from_marginals(problem, est, cov_of):
         est.att_std[k] = np.sqrt(np.diag(R_nb @ Px[:3, :3] @ R_nb.T))
         est.pos_std[k] = np.sqrt(np.diag(R_nb @ Px[3:, 3:] @ R_nb.T))
         est.vel_std[k] = np.sqrt(np.diag(R_ne @ Pv @ R_ne.T))
+    if problem.scale_states:
+        est.scale_std = np.array([np.sqrt(np.diag(cov_of(S(k)))) for k in range(K)])
 
 
 # --- batch -------------------------------------------------------------------------
@@ -527,7 +643,12 @@ def _isam2_params(opt: GraphOptions) -> gtsam.ISAM2Params:
 
 
 def _predict_next(problem: GraphProblem, est: KeyframeStates, k: int):
-    """Preintegrate segment ``k-1`` from the estimate at ``k-1`` and predict keyframe ``k``."""
+    """Preintegrate segment ``k-1`` from the estimate at ``k-1`` and predict keyframe ``k``.
+
+    The bias of the preintegration is the latest estimate of segment ``k-1``'s (effective)
+    bias; with scale states keyframe ``k`` starts from the same bias proper and scales,
+    ``E_k = E_{k-1} + (D_k - D_{k-1}) S_{k-1}``.
+    """
     s = k - 1
     pim = problem.make_pim(s, est.p_e[s], est.v_e[s], est.bias[s])
     b = bias_of(est.bias[s])
@@ -536,15 +657,23 @@ def _predict_next(problem: GraphProblem, est: KeyframeStates, k: int):
     est.R_eb[k] = y.attitude().matrix()
     est.p_e[k] = y.position()
     est.v_e[k] = y.velocity()
-    est.bias[k] = est.bias[s]
+    if problem.scale_states:
+        est.scale[k] = est.scale[s]
+        est.bias[k] = est.bias[s] + (problem.D[k] - problem.D[s]) * est.scale[s]
+    else:
+        est.bias[k] = est.bias[s]
 
 
 def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
     opt = problem.options
     K = problem.K
-    est = KeyframeStates.empty(problem.kf_t)
+    sc = problem.scale_states
+    est = KeyframeStates.empty(problem.kf_t, scale=sc)
     est.R_eb[0], est.p_e[0], est.v_e[0], est.bias[0] = problem.R0, problem.p0, problem.v0, problem.bias0
-    causal = KeyframeStates.empty(problem.kf_t)
+    if sc:
+        est.scale[0] = problem.scale0
+        est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
+    causal = KeyframeStates.empty(problem.kf_t, scale=sc)
     params = _isam2_params(opt)
     if fixed_lag:
         smoother = gtsam.IncrementalFixedLagSmoother(opt.lag, params)
@@ -559,7 +688,8 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
             t = time.perf_counter()
             _predict_next(problem, est, k)
             t_pre += time.perf_counter() - t
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[k])
+        # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
         if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
                 and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
             fs.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
@@ -582,13 +712,15 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
             keep = []
             for j in window:
                 if cur.exists(X(j)):
-                    est.set_from(j, cur.atPose3(X(j)), cur.atVector(V(j)), cur.atConstantBias(B(j)))
+                    est.set_from(j, cur.atPose3(X(j)), cur.atVector(V(j)), cur.atConstantBias(B(j)),
+                                 cur.atVector(S(j)) if sc else None)
                     keep.append(j)
             window = keep
         else:
             est.set_from(k, smoother.calculateEstimatePose3(X(k)), smoother.calculateEstimateVector(V(k)),
-                         smoother.calculateEstimateConstantBias(B(k)))
-        causal.R_eb[k], causal.p_e[k], causal.v_e[k], causal.bias[k] = est.R_eb[k], est.p_e[k], est.v_e[k], est.bias[k]
+                         smoother.calculateEstimateConstantBias(B(k)),
+                         smoother.calculateEstimateVector(S(k)) if sc else None)
+        causal.copy_from(est, k)
     if not fixed_lag:
         final = smoother.calculateEstimate()
         est = _read_states(problem, final, est)
@@ -675,13 +807,14 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
     flight : :class:`~fusion.types.Flight`; config : :class:`~fusion.config.Config`-like
         (initial state, IMU noise, lever arm, window); options : :class:`GraphOptions`;
     estimator : "batch", "isam2" or "fixed_lag"; problem : a prepared
-        :class:`GraphProblem` (e.g. with ``extra_factors``) instead of building one.
+        :class:`GraphProblem` (e.g. with ``extra_factors``) instead of building one (its
+        ``scale_states`` as resolved for the estimator it was built for).
 
     Returns
     -------
     Trajectory at every IMU epoch of the window (IMU position, NED velocity, Euler
-    angles, biases). ``meta``: ``estimator``, ``keyframes`` (:class:`KeyframeStates`),
-    ``stats`` (timings [s], iterations, factor count, recoveries), and for the online
+    angles, biases; scale factors with scale states). ``meta``: ``estimator``, ``keyframes``
+    (:class:`KeyframeStates`), ``stats`` (timings [s], iterations, factor count, recoveries), and for the online
     estimators ``causal`` (the estimate each keyframe had when it was newest).
     """
     if estimator not in ESTIMATORS:
@@ -690,7 +823,7 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
     stats: dict = {}
     t = time.perf_counter()
     if problem is None:
-        problem = GraphProblem(flight, config, options)
+        problem = GraphProblem(flight, config, options, estimator=estimator)
     stats["t_setup"] = time.perf_counter() - t
     stats["keyframes"] = problem.K
     stats["imu_samples"] = len(problem.stream)
