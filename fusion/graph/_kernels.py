@@ -605,10 +605,14 @@ def _geodetic_fast(x, y, z):
     return lat, lon, h
 
 
-def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
+def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
                      threads: int = 2):
     """Every output epoch (``is_end``) predicted from its keyframe, converted on the fly to
     geodetic position, NED velocity and roll/pitch/yaw; also the keyframe index of each.
+
+    Each sample of segment ``s`` is compensated as ``y (1 - s_s) - b_s`` with the keyframe's
+    bias ``kf_bias[s]`` and scale errors ``kf_scale[s]`` (K, 6; accelerometer then gyro;
+    zeros: bias only), the first-order inverse of ``y = (1 + s) x + b``.
 
     Segments are independent given their keyframe states: ``threads`` Python threads run
     the (GIL-free) kernel on contiguous runs of segments, each writing its own rows.
@@ -622,7 +626,7 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
     o_seg = o_seg - o_seg[0]
     lat, lon, hgt = np.empty(n_out), np.empty(n_out), np.empty(n_out)
     v_n, eul, seg = np.empty((n_out, 3)), np.empty((n_out, 3)), np.empty(n_out, np.int64)
-    args = (kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, np.asarray(w_ie, float),
+    args = (kf_R, kf_p, kf_v, kf_bias, np.ascontiguousarray(kf_scale, float), kf_index, grav, acc, gyr, dt, is_end, np.asarray(w_ie, float),
             bool(coriolis), lat, lon, hgt, v_n, eul, seg)
     # split where the output rows are halved
     cuts = np.searchsorted(o_seg[:-1], np.linspace(0, n_out, max(int(threads), 1) + 1)[1:-1]) if S else []
@@ -641,7 +645,7 @@ def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is
 
 
 @njit(cache=True, nogil=True)
-def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
+def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
                      lat, lon, hgt, v_n, eul, seg):
     """Rows of segments ``s0..s1-1`` (first row ``o0``) of :func:`full_rate_output`."""
     th = np.empty(3)
@@ -661,6 +665,8 @@ def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc,
         v0 = kf_v[s]
         ba = kf_bias[s, :3]
         bw = kf_bias[s, 3:]
+        ka0, ka1, ka2 = 1.0 - kf_scale[s, 0], 1.0 - kf_scale[s, 1], 1.0 - kf_scale[s, 2]
+        kw0, kw1, kw2 = 1.0 - kf_scale[s, 3], 1.0 - kf_scale[s, 4], 1.0 - kf_scale[s, 5]
         g = grav[s]
         vI0[0] = v0[0] - W * p0[1]
         vI0[1] = v0[1] + W * p0[0]
@@ -673,8 +679,8 @@ def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_index, grav, acc,
         T = 0.0
         for k in range(kf_index[s], kf_index[s + 1]):
             h = dt[k]
-            _mean_step(th, pp, vv, acc[k, 0] - ba[0], acc[k, 1] - ba[1], acc[k, 2] - ba[2],
-                       gyr[k, 0] - bw[0], gyr[k, 1] - bw[1], gyr[k, 2] - bw[2], h, R, trig)
+            _mean_step(th, pp, vv, ka0 * acc[k, 0] - ba[0], ka1 * acc[k, 1] - ba[1], ka2 * acc[k, 2] - ba[2],
+                       kw0 * gyr[k, 0] - bw[0], kw1 * gyr[k, 1] - bw[1], kw2 * gyr[k, 2] - bw[2], h, R, trig)
             T += h
             if not is_end[k]:
                 continue
