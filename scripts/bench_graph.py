@@ -68,6 +68,8 @@ def main():
     ap.add_argument("--drives", nargs="+", default=["A15", "ADIS16465"])
     ap.add_argument("--lag", type=float, default=10.0, help="fixed-lag window [s] of the online runs")
     ap.add_argument("--keep", default=None, help="folder for configs and outputs (default: temporary)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each batch / fixed-lag job; the fastest is reported (a shared VM's timings vary +-30 %%)")
     a = ap.parse_args()
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_graph_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -84,7 +86,8 @@ def main():
                               ("lag_a", cfg_a, ["online", *lagargs]), ("lag_o", cfg_o, ["online", *lagargs]),
                               ("isam_o", cfg_o, ["online"])):
             out = work / f"{name}_{key}.nav"
-            runs[key] = run_cli([cmd[0], str(cfg), *cmd[1:]], out) + (out,)
+            reps = [run_cli([cmd[0], str(cfg), *cmd[1:]], out) for _ in range(a.repeat if key != "isam_o" else 1)]
+            runs[key] = min(reps, key=lambda r: r[0]) + (out,)
         # rough model (no Earth rotation) and the EKF forward filter on the outage config
         if name.startswith("ADIS"):
             cfg_r = work / f"{name}_outage_rough.yaml"

@@ -157,5 +157,7 @@ def test_isam2_scale_states_and_continuity(scale_car):
     i = np.searchsorted(traj.t, kf.t[1:-1])
     ok = np.abs(traj.t[i] - kf.t[1:-1]) < 1e-9
     gap = np.linalg.norm(p[i[ok]] - kf.p_e[1:-1][ok], axis=1)
-    # measured median 0.12 mm, p99 1.5 mm; with the scales left out of the output 2.7 / 4.5 mm
-    assert np.median(gap) < 5e-4 and np.percentile(gap, 99) < 3e-3, np.percentile(gap, [50, 99, 100])
+    # measured median 0.13 mm, p99 3.2 mm (1.5 mm with a scale variable per keyframe; the
+    # worst keyframes sit next to the 60 s scale-block boundaries); with the scales left out
+    # of the output the median is 2.7 mm
+    assert np.median(gap) < 5e-4 and np.percentile(gap, 99) < 5e-3, np.percentile(gap, [50, 99, 100])

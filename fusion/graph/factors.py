@@ -243,16 +243,21 @@ def scale_between(key_i, key_j, sigmas6):
     return gtsam.BetweenFactorVector(key_i, key_j, np.zeros(6), _diag_sigmas(sigmas6))
 
 
+_ZERO_VALUES = gtsam.Values()      # zero biases / scales, shared: each factor copies its own keys
+
+
 def _zero_point(keys) -> gtsam.Values:
     """Zero values of bias (``b``) and scale (``s``) keys: the linearization point of the
-    linear factors below, so that their ``A x - b`` is in absolute values."""
-    vals = gtsam.Values()
+    linear factors below, so that their ``A x - b`` is in absolute values. One shared
+    ``Values`` grows by the keys not yet in it (``LinearContainerFactor`` copies only its
+    own keys; a ``ConstantBias`` insert costs ~25 us, twice per keyframe otherwise)."""
     for key in keys:
-        if chr(gtsam.Symbol(key).chr()) == "b":
-            vals.insert(key, gtsam.imuBias.ConstantBias())
-        else:
-            vals.insert(key, np.zeros(6))
-    return vals
+        if not _ZERO_VALUES.exists(key):
+            if chr(gtsam.Symbol(key).chr()) == "b":
+                _ZERO_VALUES.insert(key, gtsam.imuBias.ConstantBias())
+            else:
+                _ZERO_VALUES.insert(key, np.zeros(6))
+    return _ZERO_VALUES
 
 
 def linear_factor(jacobian: gtsam.JacobianFactor):
@@ -270,6 +275,15 @@ def effective_bias_prior(key_b, key_s, D6, bias6, std6):
     w = 1.0 / np.asarray(std6, float)
     jac = gtsam.JacobianFactor(key_b, np.diag(w), key_s, -np.diag(w * np.asarray(D6, float)),
                                w * np.asarray(bias6, float), gtsam.noiseModel.Unit.Create(6))
+    return linear_factor(jac)
+
+
+def effective_bias_between_same_scale(kb_i, kb_j, ks, D6_i, D6_j, sigmas6):
+    """:func:`effective_bias_between` when both keyframes share one scale variable ``S``:
+    residual ``[(E_j - E_i) - (D_j - D_i) S] / sigma`` on three keys, built directly."""
+    w = 1.0 / np.asarray(sigmas6, float)
+    jac = gtsam.JacobianFactor(kb_i, -np.diag(w), kb_j, np.diag(w), ks,
+                               -np.diag(w * (np.asarray(D6_j, float) - np.asarray(D6_i, float))), _ZERO6, _UNIT6)
     return linear_factor(jac)
 
 

@@ -145,6 +145,11 @@ class GraphOptions:
     #: Independent of ``scale_noise`` (both on: the white noise also covers what the scale
     #: states do not model, e.g. misalignment; :data:`fusion.logsetup.GRAPH_DEFAULTS`).
     scale_states: bool | None = None
+    #: one scale variable per block of this length [s] (piecewise constant, the random walk
+    #: between blocks): the scales move over hours, and a variable per keyframe made every
+    #: keyframe clique 21- instead of 15+6-dimensional (fixed lag 10 s on A15: update mean
+    #: 1.07 ms per keyframe, 0.6 ms with 60 s blocks). <= 0: one per keyframe
+    scale_block: float = 60.0
     #: online estimators: zero-velocity factors on standstills that no GNSS can confirm (in
     #: outages), as the EKF's ZUPT: IMU moving-variance detector (the EKF's thresholds), and,
     #: since a vibration-free vehicle cruising straight is as quiet, only while the keyframe's
@@ -301,6 +306,17 @@ class GraphProblem:
                 D[:-1, j:j + 3] = np.add.reduceat(rate[:n] * st.dt[:n, None], i0, axis=0) / T
             D[-1] = D[-2]
         self.D = D
+        blk = float(self.options.scale_block)
+        if blk > 0:
+            self.scale_of = np.floor((self.kf_t - self.kf_t[0]) / blk + 1e-9).astype(np.int64)
+        else:
+            self.scale_of = np.arange(self.K, dtype=np.int64)
+        #: the first keyframe of each scale block
+        self.scale_first = np.r_[True, np.diff(self.scale_of) > 0] if self.K else np.zeros(0, bool)
+
+    def scale_key(self, k: int):
+        """The scale variable of keyframe ``k`` (its block's)."""
+        return S(int(self.scale_of[k]))
 
     def effective_bias(self, k: int, bias, scale) -> np.ndarray:
         """``E_k = b + D_k s``: the bias of segment ``k``'s IMU factor for the bias proper
@@ -416,8 +432,8 @@ class GraphProblem:
             out.append(F.pose_prior(X(0), pose0, self.lat0, self.lon0, self.att_std0, self.pos_std0))
             out.append(F.velocity_prior(V(0), self.v0, self.lat0, self.lon0, self.vel_std0))
             if self.scale_states:
-                out.append(F.effective_bias_prior(B(0), S(0), self.D[0], self.bias0, self.bias_std0))
-                out.append(F.scale_prior(S(0), self.scale0, self.scale_std0))
+                out.append(F.effective_bias_prior(B(0), self.scale_key(0), self.D[0], self.bias0, self.bias_std0))
+                out.append(F.scale_prior(self.scale_key(0), self.scale0, self.scale_std0))
             else:
                 out.append(F.bias_prior(B(0), self.bias0, self.bias_std0))
         else:
@@ -425,9 +441,17 @@ class GraphProblem:
             T = self.pre.T[s]
             out.append(F.imu_factor(s, k, self.pims[s]))
             if self.scale_states:
-                out.append(F.effective_bias_between(B(s), B(k), S(s), S(k), self.D[s], self.D[k],
-                                                    self.model.bias_sigmas(T)))
-                out.append(F.scale_between(S(s), S(k), np.sqrt(self.scale_psd * T)))
+                ss, sk = self.scale_key(s), self.scale_key(k)
+                if ss == sk:
+                    out.append(F.effective_bias_between_same_scale(B(s), B(k), sk, self.D[s], self.D[k],
+                                                                   self.model.bias_sigmas(T)))
+                else:
+                    out.append(F.effective_bias_between(B(s), B(k), ss, sk, self.D[s], self.D[k],
+                                                        self.model.bias_sigmas(T)))
+                    # random walk from this block's first keyframe to the next one's
+                    j0 = int(np.searchsorted(self.scale_of, self.scale_of[s]))
+                    dt_blk = max(float(self.kf_t[k] - self.kf_t[j0]), T)
+                    out.append(F.scale_between(ss, sk, np.sqrt(self.scale_psd * dt_blk)))
             else:
                 out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
             if self.seg_static[s]:
@@ -501,8 +525,8 @@ class GraphProblem:
         vals.insert(X(k), est.pose(k))
         vals.insert(V(k), est.v_e[k])
         vals.insert(B(k), bias_of(est.bias[k]))
-        if self.scale_states:
-            vals.insert(S(k), np.asarray(est.scale[k], float))
+        if self.scale_states and self.scale_first[k]:
+            vals.insert(self.scale_key(k), np.asarray(est.scale[k], float))
         for key, val in (extra or {}).items():
             vals.insert(key, val)
         return vals
@@ -551,7 +575,7 @@ def _read_states(problem: GraphProblem, values, est: KeyframeStates, ks=None):
     sc = problem.scale_states
     for k in (range(problem.K) if ks is None else ks):
         est.set_from(k, values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k)),
-                     values.atVector(S(k)) if sc else None)
+                     values.atVector(problem.scale_key(k)) if sc else None)
     return est
 
 
@@ -570,7 +594,12 @@ def _std_from_marginals(problem, est, cov_of):
         est.pos_std[k] = np.sqrt(np.diag(R_nb @ Px[3:, 3:] @ R_nb.T))
         est.vel_std[k] = np.sqrt(np.diag(R_ne @ Pv @ R_ne.T))
     if problem.scale_states:
-        est.scale_std = np.array([np.sqrt(np.diag(cov_of(S(k)))) for k in range(K)])
+        blk = {}
+        for k in range(K):
+            key = problem.scale_key(k)
+            if key not in blk:
+                blk[key] = np.sqrt(np.diag(cov_of(key)))
+        est.scale_std = np.array([blk[problem.scale_key(k)] for k in range(K)])
 
 
 # --- batch -------------------------------------------------------------------------
@@ -749,25 +778,24 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         t = time.perf_counter()
         if fixed_lag:
             stamps = {key: float(problem.kf_t[k]) for key in values.keys()}
+            if sc:      # the block's scale lives as long as its newest keyframe
+                stamps[problem.scale_key(k)] = float(problem.kf_t[k])
             _update_fixed_lag(smoother, graph, values, stamps, problem, stats)
         else:
             _update_isam2(smoother, graph, values, problem, stats)
         t_update.append(time.perf_counter() - t)
-        # read back the newest keyframe (causal) and, for fixed lag, the window
+        # read back the newest keyframe (causal) and, for fixed lag, the keyframes that
+        # leave the window at the next update (their fixed-lag smoothed estimate)
+        read = [k]
         if fixed_lag:
             window.append(k)
-            cur = smoother.calculateEstimate()
-            keep = []
-            for j in window:
-                if cur.exists(X(j)):
-                    est.set_from(j, cur.atPose3(X(j)), cur.atVector(V(j)), cur.atConstantBias(B(j)),
-                                 cur.atVector(S(j)) if sc else None)
-                    keep.append(j)
-            window = keep
-        else:
-            est.set_from(k, smoother.calculateEstimatePose3(X(k)), smoother.calculateEstimateVector(V(k)),
-                         smoother.calculateEstimateConstantBias(B(k)),
-                         smoother.calculateEstimateVector(S(k)) if sc else None)
+            t_next = problem.kf_t[k + 1] - opt.lag + 1e-6 if k + 1 < K else np.inf
+            read = [j for j in window if problem.kf_t[j] <= t_next or j == k]
+            window = [j for j in window if problem.kf_t[j] > t_next]
+        for j in read:
+            est.set_from(j, smoother.calculateEstimatePose3(X(j)), smoother.calculateEstimateVector(V(j)),
+                         smoother.calculateEstimateConstantBias(B(j)),
+                         smoother.calculateEstimateVector(problem.scale_key(j)) if sc else None)
         causal.copy_from(est, k)
     if not fixed_lag:
         final = smoother.calculateEstimate()
