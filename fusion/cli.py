@@ -2,10 +2,17 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from fusion.errors import InputError
+# One BLAS thread (set before numpy loads): the estimators' numpy work is small vectors and
+# matrices, and idle OpenBLAS workers spinning on the second core stalled GTSAM updates
+# (fixed-lag 10 s on A15: largest update 35-45 ms with them, 6-12 ms without)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from fusion.errors import InputError  # noqa: E402
 
 GRADES = ["navigation", "tactical", "industrial", "consumer"]
 

@@ -52,6 +52,17 @@ def run_cli(args, out):
     return wall, rss, r.stdout.strip()
 
 
+def machine_jitter(n: int = 6000):
+    """Wall times [ms] of a fixed single-threaded job (~0.5 ms) repeated ``n`` times in a
+    fresh process: p50, p99, max. On a shared VM the maximum is the host's, not ours."""
+    code = ("import time\n"
+            "def w():\n    s = 0\n    for i in range(15000): s += i * i\n"
+            f"ts = []\nfor _ in range({n}):\n    t = time.perf_counter(); w(); ts.append(time.perf_counter() - t)\n"
+            "ts.sort(); print(1e3 * ts[len(ts) // 2], 1e3 * ts[int(0.99 * len(ts))], 1e3 * ts[-1])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    return tuple(float(x) for x in r.stdout.split())
+
+
 def latency(msg):
     m = re.search(r"mean ([\d.]+), p50 ([\d.]+), p99 ([\d.]+), max ([\d.]+)", msg)
     return tuple(float(x) for x in m.groups()) if m else None
@@ -73,6 +84,9 @@ def main():
     a = ap.parse_args()
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_graph_"))
     work.mkdir(parents=True, exist_ok=True)
+    jit = machine_jitter()
+    print(f"machine jitter: a fixed single-threaded job of {jit[0]:.2f} ms ran p99 {jit[1]:.2f} ms, "
+          f"max {jit[2]:.2f} ms (the floor under any update-latency maximum below)")
     for name in a.drives:
         d, peer = BE.DRIVES[name], BE.PEERS[name]
         folder = Path(a.data) / name

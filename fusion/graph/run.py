@@ -53,7 +53,7 @@ def options_from_dict(d: dict | None, **over):
         if not hasattr(o, k):
             raise ValueError(f"unknown graph option {k!r}")
         cur = getattr(o, k)
-        if v is None or cur is None:
+        if v is None or cur is None or isinstance(v, dict):
             val = v
         elif isinstance(cur, bool):
             val = bool(v)
