@@ -12,7 +12,7 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from fusion.errors import InputError  # noqa: E402
+from fusion.errors import InputError, OptionError  # noqa: E402
 
 GRADES = ["navigation", "tactical", "industrial", "consumer"]
 
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
-    except InputError as e:
+    except (InputError, OptionError) as e:
         print(f"fusion: error: {e}", file=sys.stderr)
         return 2
     return 0

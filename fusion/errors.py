@@ -12,3 +12,20 @@ class InputError(ValueError):
         self.problem, self.path, self.line = problem, None if path is None else str(path), line
         where = "" if self.path is None else (f"{self.path}:{line}: " if line is not None else f"{self.path}: ")
         super().__init__(where + problem)
+
+
+class OptionError(ValueError):
+    """A bad estimator option (``key``: the option name, ``problem``: what is wrong); the
+    config reader's callers turn it into an :class:`InputError` at the option's line."""
+
+    def __init__(self, key: str, problem: str):
+        self.key, self.problem = key, problem
+        super().__init__(f"{key}: {problem}")
+
+
+def section_error(err: OptionError, config, section: str) -> InputError:
+    """``err`` as an :class:`InputError` at ``section.key``'s line of ``config`` (a
+    :class:`~fusion.config.Config` read by :func:`fusion.io.kfgins_yaml.load_config`)."""
+    extra = getattr(config, "extra", None) or {}
+    line = extra.get("section_lines", {}).get(section, {}).get(err.key)
+    return InputError(f"{section}.{err.key}: {err.problem}", getattr(config, "source", None), line)

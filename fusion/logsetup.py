@@ -592,7 +592,7 @@ def run_log(path, estimator: str, out_path, grade: str = "consumer", overrides: 
         res, traj = run_ekf_on_log(flight, cfg, smooth=smooth)
         label = "filter" + (" + RTS" if smooth else "")
     else:
-        from fusion.graph.smoother import GraphOptions, smooth as graph_smooth
+        from fusion.graph.smoother import smooth as graph_smooth
         gopt = dict(cfg.extra.get("sections", {}).get("graph", {}))
         if estimator == "smooth":
             est = "batch"
@@ -603,7 +603,8 @@ def run_log(path, estimator: str, out_path, grade: str = "consumer", overrides: 
                 gopt["lag"] = float(lag)
         fl = copy.copy(flight)
         fl.gnss = _gnss_in_window(flight, cfg)
-        traj = graph_smooth(fl, cfg, GraphOptions(**gopt), estimator=est)
+        from fusion.graph.run import options_from_dict
+        traj = graph_smooth(fl, cfg, options_from_dict(gopt)[0], estimator=est)
         label = f"graph {est}"
     traj.week = int(flight.meta.get("gps_week", 0) or 0)
     traj.meta.update(warnings=list(flight.meta["warnings"]), setup=flight.meta["setup"])

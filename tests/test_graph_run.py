@@ -110,6 +110,37 @@ def test_graph_section_options(drive, tmp_path):
         options_from_dict({"no_such_option": 1})
 
 
+@pytest.mark.parametrize("section, text, message, estimator", [
+    ("graph", "  lag: 5\n  bogus_option: 3\n", "graph.bogus_option: unknown graph option", "fixed_lag"),
+    ("graph", "  lag: fast\n", "graph.lag: expected float like 10.0, got 'fast'", "batch"),
+    ("graph", "  scale_states: maybe\n", "graph.scale_states: expected", "batch"),
+    ("ekf", "  zupt_vmax: [1, 2]\n  zupt: maybe\n", "ekf.zupt: expected bool", "filter"),
+])
+def test_bad_section_options_name_file_and_line(drive, tmp_path, section, text, message, estimator):
+    # an estimator option a user got wrong: an InputError at the option's own line, and
+    # no output file written
+    from fusion.ekf.run import run_filter
+    from fusion.errors import InputError
+    _, paths = drive
+    base = Path(paths["config"]).read_text().replace('"./', f'"{Path(paths["config"]).parent}/')
+    lines = base.splitlines()
+    keep = [ln for ln in lines if not ln.startswith(("graph:", "ekf:")) and not ln.startswith("  ")] \
+        if any(ln.startswith(("graph:", "ekf:")) for ln in lines) else lines
+    cfg = "\n".join(keep) + f"\n{section}:\n" + text
+    p = tmp_path / "c.yaml"
+    p.write_text(cfg)
+    bad = cfg.splitlines().index(next(ln for ln in cfg.splitlines()[::-1] if message.split(".")[1].split(":")[0]
+                                      in ln)) + 1
+    out = tmp_path / "o.nav"
+    with pytest.raises(InputError) as e:
+        if estimator == "filter":
+            run_filter(p, out, quiet=True)
+        else:
+            run_graph(p, out, estimator=estimator, quiet=True)
+    assert message in str(e.value) and e.value.line == bad and e.value.path == str(p.resolve())
+    assert not out.exists()
+
+
 def test_latency_stats():
     s = latency_stats(np.arange(1, 101, dtype=float))
     assert s["max"] == 100 and s["mean"] == 50.5 and abs(s["p50"] - 50.5) < 1e-9 and s["p99"] > 98

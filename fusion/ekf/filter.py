@@ -143,16 +143,22 @@ class EkfOptions:
 
     @classmethod
     def from_dict(cls, d: Optional[dict], **over) -> "EkfOptions":
+        from fusion.errors import OptionError
         o = cls(**over)
         for k, v in (d or {}).items():
             if not hasattr(o, k):
-                raise ValueError(f"unknown EKF option {k!r}")
+                raise OptionError(k, "unknown EKF option")
             cur = getattr(o, k)
-            if isinstance(cur, float) and isinstance(v, (list, tuple)):       # lever_std per axis
-                setattr(o, k, tuple(float(a) for a in v))
-                continue
-            setattr(o, k, type(cur)(v) if cur is not None and v is not None and not isinstance(cur, bool)
-                    else (bool(v) if isinstance(cur, bool) else v))
+            try:
+                if isinstance(cur, float) and isinstance(v, (list, tuple)):       # lever_std per axis
+                    setattr(o, k, tuple(float(a) for a in v))
+                    continue
+                if isinstance(cur, bool) and v is not None and not isinstance(v, (bool, int)):
+                    raise ValueError
+                setattr(o, k, type(cur)(v) if cur is not None and v is not None and not isinstance(cur, bool)
+                        else (bool(v) if isinstance(cur, bool) else v))
+            except (TypeError, ValueError):
+                raise OptionError(k, f"expected {type(cur).__name__} like {cur!r}, got {v!r}") from None
         return o
 
 

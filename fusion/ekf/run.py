@@ -80,8 +80,12 @@ def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False,
     from fusion.pipeline import read_inputs
 
     cfg = load_config(config_path)
-    opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}), gravity_model=cfg.gravity_model,
-                                earth_model=cfg.earth_model)
+    from fusion.errors import OptionError, section_error
+    try:
+        opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}), gravity_model=cfg.gravity_model,
+                                    earth_model=cfg.earth_model)
+    except OptionError as err:
+        raise section_error(err, cfg, "ekf") from None
     imu, gnss, n_out = read_inputs(cfg)
     meas = Measurements.build(gnss)
     init = InitialState.from_config(cfg)

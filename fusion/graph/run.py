@@ -40,29 +40,44 @@ import time
 
 import numpy as np
 
+from fusion.errors import OptionError, section_error
+
 from fusion.graph.smoother import GraphOptions
 from fusion.graph.standstill import StandstillOptions
 
 
 def options_from_dict(d: dict | None, **over):
-    """(:class:`GraphOptions`, :class:`StandstillOptions`) from a ``graph:`` mapping."""
+    """(:class:`GraphOptions`, :class:`StandstillOptions`) from a ``graph:`` mapping; a bad
+    option raises :class:`~fusion.errors.OptionError` naming it."""
     go, so = GraphOptions(**over), StandstillOptions()
     sn = StandstillOptions.names()
     for k, v in (d or {}).items():
         o = so if k in sn else go
         if not hasattr(o, k):
-            raise ValueError(f"unknown graph option {k!r}")
+            raise OptionError(k, "unknown graph option")
         cur = getattr(o, k)
-        if v is None or cur is None or isinstance(v, dict):
-            val = v
-        elif isinstance(cur, bool):
-            val = bool(v)
-        elif isinstance(cur, tuple):
-            val = tuple(float(x) for x in v)
-        elif isinstance(cur, (int, float)):
-            val = type(cur)(v)
-        else:
-            val = v
+        try:
+            if cur is None and v is not None:       # an optional option: its annotated type
+                ann = str(type(o).__dataclass_fields__[k].type)
+                kind = next((t for t in ("bool", "int", "float") if ann.startswith(t)), None)
+                if kind == "bool" and not isinstance(v, (bool, int)):
+                    raise ValueError
+                val = {"bool": bool, "int": int, "float": float}.get(kind, lambda x: x)(v)
+            elif v is None or cur is None or isinstance(v, dict):
+                val = v
+            elif isinstance(cur, bool):
+                if not isinstance(v, (bool, int)):
+                    raise ValueError
+                val = bool(v)
+            elif isinstance(cur, tuple):
+                val = tuple(float(x) for x in v)
+            elif isinstance(cur, (int, float)):
+                val = type(cur)(v)
+            else:
+                val = v
+        except (TypeError, ValueError):
+            want = type(o).__dataclass_fields__[k].type if cur is None else f"{type(cur).__name__} like {cur!r}"
+            raise OptionError(k, f"expected {want}, got {v!r}") from None
         setattr(o, k, val)
     return go, so
 
@@ -110,7 +125,10 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
     cfg = load_config(config_path)
-    go, so = options_from_dict(cfg.extra.get("sections", {}).get("graph", {}))
+    try:
+        go, so = options_from_dict(cfg.extra.get("sections", {}).get("graph", {}))
+    except OptionError as err:
+        raise section_error(err, cfg, "graph") from None
     if options is not None:
         go = options
     go = dataclasses.replace(go)

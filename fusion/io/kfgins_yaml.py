@@ -304,16 +304,19 @@ def load_config(path) -> Config:
         raise top.error("earth_model", f"must be one of {', '.join(EARTH_MODELS)}, got {earth!r}", line)
 
     # fusion's estimator sections (options of fusion.ekf / fusion.graph), passed through raw
-    sections = {}
+    sections, section_lines = {}, {}
     for sec in ESTIMATOR_SECTIONS:
         v, line = top.value(sec, required=False)
         if v is not None:
             if not isinstance(v, dict):
                 raise top.error(sec, f"must be a mapping of options, got {v!r}", line)
             sections[sec] = v
+            node = top.entries[sec][0]
+            section_lines[sec] = {str(k.value): k.start_mark.line + 1 for k, _ in node.value
+                                  if isinstance(k, yaml.ScalarNode)}
 
     unknown = top.unknown() + nsec.unknown()
-    extra = {"sections": sections} if sections else {}
+    extra = {"sections": sections, "section_lines": section_lines} if sections else {}
     if unknown:
         extra["unknown_keys"] = [name for name, _ in unknown]
     for name, line in unknown:
