@@ -153,3 +153,21 @@ def test_help(cmd):
     assert "--out" in r.stdout and "--quiet" in r.stdout
     if cmd == "online":
         assert "--lag" in r.stdout and "causal" in r.stdout
+
+
+def test_console_exit_keeps_outputs_and_codes(drive, tmp_path):
+    # the console entry leaves with os._exit after the work: the .nav must be complete and
+    # the summary printed (streams flushed); a bad input exits 2 with the message
+    out, paths = drive
+    nav = tmp_path / "c.nav"
+    r = subprocess.run([sys.executable, "-m", "fusion.cli", "smooth", str(paths["config"]), "--out", str(nav)],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "samples/s" in r.stdout and str(nav) in r.stdout
+    text = nav.read_text()
+    assert text.endswith("\n") and len(text.splitlines()) == len(read_nav(paths["truth"]).t) - 1
+    bad = Path(paths["config"]).parent / "bad_lag.yaml"      # relative data paths resolve beside it
+    bad.write_text(Path(paths["config"]).read_text() + "graph:\n  lag: soon\n")
+    r = subprocess.run([sys.executable, "-m", "fusion.cli", "smooth", str(bad), "--out", str(tmp_path / "x.nav")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "graph.lag: expected float" in r.stderr and not (tmp_path / "x.nav").exists()
