@@ -110,6 +110,11 @@ class GraphOptions:
     #: "accel_bias": m/s^2, "gyro_bias": rad/s}`` (missing ones: 0.01)
     relinearize_threshold: float | dict = 0.01
     relinearize_skip: int = 1
+    #: iSAM2: look for variables to relinearize only in the cliques an update touches, not in
+    #: the whole tree (the full check grows with the graph: O(K^2) over a drive; A15 iSAM2
+    #: 9.1 -> 6.9 s, causal outage end errors 0.238/0.668 -> 0.239/0.665 m). None: on for
+    #: iSAM2, off for the fixed lag (its window is small: no gain)
+    partial_relinearization_check: bool | None = None
     lag: float = 10.0                     #: fixed-lag window [s]
     output: str = "final"                 #: online estimators: "final" or "causal" trajectory
     marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
@@ -711,11 +716,13 @@ def relinearize_thresholds(th):
     return m
 
 
-def _isam2_params(opt: GraphOptions) -> gtsam.ISAM2Params:
+def _isam2_params(opt: GraphOptions, fixed_lag: bool = False) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setFactorization("QR")
     p.setRelinearizeThreshold(relinearize_thresholds(opt.relinearize_threshold))
     p.relinearizeSkip = opt.relinearize_skip
+    partial = opt.partial_relinearization_check
+    p.enablePartialRelinearizationCheck = (not fixed_lag) if partial is None else bool(partial)
     return p
 
 
@@ -751,7 +758,7 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         est.scale[0] = problem.scale0
         est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
     causal = KeyframeStates.empty(problem.kf_t, scale=sc)
-    params = _isam2_params(opt)
+    params = _isam2_params(opt, fixed_lag)
     if fixed_lag:
         smoother = gtsam.IncrementalFixedLagSmoother(opt.lag, params)
     else:
