@@ -197,7 +197,7 @@ def test_relinearize_threshold_per_quantity(perfect_car):
     # same as with the equal single number; unknown quantities are refused
     from fusion.graph.smoother import relinearize_thresholds
     assert relinearize_thresholds(0.02) == 0.02
-    assert relinearize_thresholds({"rotation": 1e-3}).size() == 4
+    assert relinearize_thresholds({"rotation": 1e-3}).size() == 5        # x, v, b, s, c
     with pytest.raises(ValueError, match="unknown relinearize_threshold keys"):
         relinearize_thresholds({"heading": 1.0})
     flight, cfg = perfect_car

@@ -107,7 +107,7 @@ class GraphOptions:
     refine_iterations: int | None = 1     #: ... for at most this many iterations (None: to convergence)
     #: iSAM2 / fixed lag: relinearize a variable when its update exceeds this, one number for
     #: every component, or per quantity ``{"rotation": rad, "position": m, "velocity": m/s,
-    #: "accel_bias": m/s^2, "gyro_bias": rad/s}`` (missing ones: 0.01)
+    #: "accel_bias": m/s^2, "gyro_bias": rad/s, "scale": -}`` (missing ones: 0.01)
     relinearize_threshold: float | dict = 0.01
     relinearize_skip: int = 1
     #: iSAM2: look for variables to relinearize only in the cliques an update touches, not in
@@ -695,13 +695,13 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
 
 
 # --- online: iSAM2 and fixed lag ---------------------------------------------------------
-_THRESHOLD_KEYS = ("rotation", "position", "velocity", "accel_bias", "gyro_bias")
+_THRESHOLD_KEYS = ("rotation", "position", "velocity", "accel_bias", "gyro_bias", "scale")
 
 
 def relinearize_thresholds(th):
     """iSAM2's relinearization threshold: a float as it is, a per-quantity dict (see
     :attr:`GraphOptions.relinearize_threshold`) as GTSAM's per-symbol map (X: rotation then
-    position, V, B: accelerometer then gyro, C: clock)."""
+    position, V, B: accelerometer then gyro, S: scales, C: clock)."""
     if not isinstance(th, dict):
         return float(th)
     bad = set(th) - set(_THRESHOLD_KEYS)
@@ -712,6 +712,7 @@ def relinearize_thresholds(th):
     m.insert(("x", np.r_[np.full(3, g["rotation"]), np.full(3, g["position"])]))
     m.insert(("v", np.full(3, g["velocity"])))
     m.insert(("b", np.r_[np.full(3, g["accel_bias"]), np.full(3, g["gyro_bias"])]))
+    m.insert(("s", np.full(6, g["scale"])))
     m.insert(("c", np.full(1, 0.01)))     # the Doppler factors' (fixed) clock-drift scalars
     return m
 
