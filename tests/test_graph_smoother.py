@@ -205,3 +205,6 @@ def test_relinearize_threshold_per_quantity(perfect_car):
     b = smooth(flight, cfg, GraphOptions(relinearize_threshold={k: 0.01 for k in
                                                                 ("rotation", "position", "velocity")}), "isam2")
     assert np.max(np.abs(a.lat - b.lat)) * 6.4e6 < 1e-6
+    # with scale states the map covers their symbol too (GTSAM refuses a map missing one)
+    c = smooth(flight, cfg, GraphOptions(scale_states=True, relinearize_threshold={"scale": 1e-4}), "isam2")
+    assert np.max(np.abs(c.lat - a.lat)) * 6.4e6 < 1e-2
