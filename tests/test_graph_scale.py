@@ -128,11 +128,11 @@ def test_online_scale_estimates_and_outage(scale_car):
             # causal estimate before the outage (after two 90 deg turns, a U-turn, an S-turn)
             k = np.searchsorted(kf.t - kf.t[0], OUTAGE[0] - 1.0)
             s = kf.scale[k]
-            assert abs(s[5] - truth[5]) < 300e-6, (s * 1e6, truth * 1e6)     # gyro z: measured 106 ppm off
-            assert abs(s[0] - truth[0]) < 300e-6, (s * 1e6, truth * 1e6)     # accel x: measured 21 ppm off
+            assert abs(s[5] - truth[5]) < 300e-6, (s * 1e6, truth * 1e6)     # gyro z: measured 127 ppm off
+            assert abs(s[0] - truth[0]) < 300e-6, (s * 1e6, truth * 1e6)     # accel x: measured 28 ppm off
             # the prior sigma (3000 ppm) shrank: the estimate moved from 0 most of the way
             assert abs(s[5]) > 0.9 * abs(truth[5])
-    # measured 0.28 m with, 0.85 m without scale states
+    # measured 0.245 m with (60 s scale blocks; 0.28 with one per keyframe), 0.85 m without
     assert err[True] < 0.5 * err[False], err
     assert err[True] < 0.5, err
 
