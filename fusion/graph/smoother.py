@@ -22,11 +22,13 @@ Estimators
 
 Scale factors
 -------------
-With ``options.scale_states`` each keyframe also has ``S(k)``, the accelerometer and gyro
-scale-factor errors (the 21 states of the EKF, :mod:`fusion.ekf.model`), and the IMU
-factor's bias ``B(k)`` is the *effective* bias ``E_k = b_k + D_k S_k`` of segment ``k``
-(``D_k`` = diag of its mean measured specific force and angular rate;
-:func:`fusion.graph.factors.effective_bias_between`). ``KeyframeStates.bias`` holds ``E``,
+With ``options.scale_states`` the accelerometer and gyro scale-factor errors (the 21
+states of the EKF, :mod:`fusion.ekf.model`) are variables ``S(m)``, one per
+``options.scale_block`` seconds (piecewise constant, a random walk between blocks;
+:meth:`GraphProblem.scale_key`), and the IMU factor's bias ``B(k)`` is the *effective*
+bias ``E_k = b_k + D_k S`` of segment ``k`` (``D_k`` = diag of its mean measured specific
+force and angular rate; :func:`fusion.graph.factors.effective_bias_between` and its
+one-block form). ``KeyframeStates.bias`` holds ``E``,
 ``KeyframeStates.scale`` the scales; the full-rate output compensates every sample with the
 bias proper ``b_k = E_k - D_k S_k`` and its own rate times ``S_k``.
 
