@@ -208,3 +208,15 @@ def test_relinearize_threshold_per_quantity(perfect_car):
     # with scale states the map covers their symbol too (GTSAM refuses a map missing one)
     c = smooth(flight, cfg, GraphOptions(scale_states=True, relinearize_threshold={"scale": 1e-4}), "isam2")
     assert np.max(np.abs(c.lat - a.lat)) * 6.4e6 < 1e-2
+
+
+def test_auto_relinearize_threshold_follows_the_gnss_noise(tactical_car):
+    # "auto": positions relinearize from a tenth of the fixes' sigma (a linearization point
+    # within a fraction of the measurement noise), everything else from 0.01
+    f, cfg = tactical_car
+    p = GraphProblem(f, cfg, GraphOptions(), "fixed_lag")
+    sig = float(np.median(np.min(np.asarray(f.gnss.pos_std, float), axis=1)))
+    assert p.relinearize_threshold() == {"position": pytest.approx(0.1 * sig)}
+    assert GraphProblem(f, cfg, GraphOptions(relinearize_threshold=0.02), "batch").relinearize_threshold() == 0.02
+    with pytest.raises(ValueError, match="'auto'"):
+        GraphProblem(f, cfg, GraphOptions(relinearize_threshold="fast"), "batch").relinearize_threshold()

@@ -109,8 +109,13 @@ class GraphOptions:
     refine_iterations: int | None = 1     #: ... for at most this many iterations (None: to convergence)
     #: iSAM2 / fixed lag: relinearize a variable when its update exceeds this, one number for
     #: every component, or per quantity ``{"rotation": rad, "position": m, "velocity": m/s,
-    #: "accel_bias": m/s^2, "gyro_bias": rad/s, "scale": -}`` (missing ones: 0.01)
-    relinearize_threshold: float | dict = 0.01
+    #: "accel_bias": m/s^2, "gyro_bias": rad/s, "scale": -}`` (missing ones: 0.01), or "auto":
+    #: positions from a tenth of the median GNSS position sigma (at least 0.1 mm), the rest
+    #: 0.01 — a linearization point within a fraction of the measurement noise. With the RTK
+    #: fixes of the i2Nav drives (1 cm) that is 1 mm instead of 0.01 m: fixed-lag outage end
+    #: errors A15 0.239/0.670 -> 0.239/0.649 m, ADIS16465 3.721/9.530 -> 3.586/9.310 m, at
+    #: ~+30 % update time; consumer fixes (metres) relinearize less than with 0.01
+    relinearize_threshold: float | dict | str = "auto"
     relinearize_skip: int = 1
     #: iSAM2: look for variables to relinearize only in the cliques an update touches, not in
     #: the whole tree (the full check grows with the graph: O(K^2) over a drive; A15 iSAM2
@@ -320,6 +325,21 @@ class GraphProblem:
             self.scale_of = np.arange(self.K, dtype=np.int64)
         #: the first keyframe of each scale block
         self.scale_first = np.r_[True, np.diff(self.scale_of) > 0] if self.K else np.zeros(0, bool)
+
+    def relinearize_threshold(self):
+        """``options.relinearize_threshold`` with "auto" resolved (see :class:`GraphOptions`)."""
+        th = self.options.relinearize_threshold
+        if isinstance(th, str):
+            if th != "auto":
+                raise ValueError(f"relinearize_threshold must be a number, a mapping or 'auto', got {th!r}")
+            pos = 0.01
+            if self.gnss is not None and len(self.gnss):
+                ps = np.asarray(self.gnss.pos_std, float)
+                ps = ps[np.all(np.isfinite(ps), axis=1)]
+                if len(ps):
+                    pos = max(0.1 * float(np.median(np.min(ps, axis=1))), 1e-4)
+            return {"position": pos}
+        return th
 
     def scale_key(self, k: int):
         """The scale variable of keyframe ``k`` (its block's)."""
@@ -687,7 +707,7 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
             if not _is_indeterminant(err):
                 raise
             # tight standstill sigmas can defeat Cholesky: QR through a one-shot iSAM2
-            isam = gtsam.ISAM2(_isam2_params(problem.options))
+            isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
             isam.update(graph, result)
             cov_of = isam.marginalCovariance
             stats["marginals_qr"] = True
@@ -704,6 +724,8 @@ def relinearize_thresholds(th):
     """iSAM2's relinearization threshold: a float as it is, a per-quantity dict (see
     :attr:`GraphOptions.relinearize_threshold`) as GTSAM's per-symbol map (X: rotation then
     position, V, B: accelerometer then gyro, S: scales, C: clock)."""
+    if isinstance(th, str):
+        raise ValueError(f"relinearize_threshold {th!r}: resolve 'auto' with GraphProblem.relinearize_threshold()")
     if not isinstance(th, dict):
         return float(th)
     bad = set(th) - set(_THRESHOLD_KEYS)
@@ -719,10 +741,10 @@ def relinearize_thresholds(th):
     return m
 
 
-def _isam2_params(opt: GraphOptions, fixed_lag: bool = False) -> gtsam.ISAM2Params:
+def _isam2_params(opt: GraphOptions, fixed_lag: bool = False, threshold=None) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setFactorization("QR")
-    p.setRelinearizeThreshold(relinearize_thresholds(opt.relinearize_threshold))
+    p.setRelinearizeThreshold(relinearize_thresholds(opt.relinearize_threshold if threshold is None else threshold))
     p.relinearizeSkip = opt.relinearize_skip
     partial = opt.partial_relinearization_check
     p.enablePartialRelinearizationCheck = (not fixed_lag) if partial is None else bool(partial)
@@ -761,7 +783,7 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         est.scale[0] = problem.scale0
         est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
     causal = KeyframeStates.empty(problem.kf_t, scale=sc)
-    params = _isam2_params(opt, fixed_lag)
+    params = _isam2_params(opt, fixed_lag, problem.relinearize_threshold())
     if fixed_lag:
         smoother = gtsam.IncrementalFixedLagSmoother(opt.lag, params)
     else:
