@@ -532,3 +532,23 @@ def test_quad106_multirotor_attitude():
           f"{np.degrees(e['att'][0, 2]):+.1f} deg ({flight.meta['setup']['heading']})")
     assert abs(np.degrees(e["att"][0, 2])) < 10
     assert roll < 2.0 and pitch < 2.0 and yaw < 5.0
+
+
+def test_graph_batch_comma2k19_recovers_and_tracks(tmp_path):
+    """comma2k19 (phone-grade IMU, no standstill): the batch's one-step Gauss-Newton gravity
+    refinement meets an indeterminant system (near x578) and falls back to damped steps
+    instead of failing; the smoothed car stays at the GNSS level of the post-processed
+    reference (1.47 m horizontal, 1.8 deg yaw RMS at the time of writing; the reference
+    itself is 1.5 m RMS from the u-blox fixes)."""
+    from fusion.logsetup import run_log, setup_from_log
+    from fusion.metrics import nav_errors
+    p = DATA.parent / "comma2k19_example1" / "segment"
+    if not p.exists():
+        pytest.skip("comma2k19 segment not available")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        flight, _ = setup_from_log(p, grade="consumer", quiet=True)
+        traj = run_log(p, "smooth", tmp_path / "c.nav", quiet=True)
+    e = nav_errors(traj, flight.truth)
+    assert _rms(e["horizontal"]) < 2.0 and e["horizontal"].max() < 3.0
+    assert _rms(e["att"][:, 2]) / DEG < 3.0

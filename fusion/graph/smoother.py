@@ -647,6 +647,7 @@ def _lm(graph, values, problem, stats, method: str = "lm", max_iterations: int |
     params.setMaxIterations(opt.lm_max_iterations if max_iterations is None else int(max_iterations))
     params.setRelativeErrorTol(opt.lm_relative_tol)
     params.setAbsoluteErrorTol(opt.lm_absolute_tol)
+    last = None
     for attempt in range(opt.max_recoveries + 1):
         try:
             lm = cls(graph, values, params)
@@ -657,9 +658,24 @@ def _lm(graph, values, problem, stats, method: str = "lm", max_iterations: int |
             if not _is_indeterminant(err) or attempt == opt.max_recoveries:
                 raise
             key = _offending_key(err)
-            log.warning("indeterminant system near %s: weak prior added", gtsam.DefaultKeyFormatter(key))
-            stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
+            name = gtsam.DefaultKeyFormatter(key) if key is not None else "?"
+            stats.setdefault("recoveries", []).append(name)
+            if method != "lm":
+                # an undamped step through a poorly conditioned system: take damped ones
+                log.warning("indeterminant system near %s in a Gauss-Newton step: Levenberg-Marquardt instead", name)
+                return _lm(graph, values, problem, stats, "lm", max_iterations)
+            if key == last and solver != "MULTIFRONTAL_QR":
+                # a weak prior did not help: the normal equations are too poorly conditioned
+                log.warning("indeterminant system near %s again: QR instead of %s", name, solver)
+                solver = "MULTIFRONTAL_QR"
+                params.setLinearSolverType(solver)
+                stats["linear_solver"] = solver
+                continue
+            log.warning("indeterminant system near %s: weak prior added", name)
+            if key is None:
+                raise
             graph.add(F.weak_prior(key, values))
+            last = key
 
 
 def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
