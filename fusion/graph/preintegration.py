@@ -37,7 +37,7 @@ arguments cost more than the calls they save), and deserialization rebuilds the 
 *without* ``omegaCoriolis`` and costs ~150 us per PIM. So the rotating model calls GTSAM
 once per step with everything else hoisted out of the loop, and a step holds up to 20 ms of
 samples (``combine``; :func:`_kernels.combine_pieces` composes their compensated rotation
-and velocity increments exactly: 4 calls fewer per 5 ms x 4 at 200 Hz, errors < 1e-5 m on the
+and velocity increments exactly: a quarter of the calls at 200 Hz, errors < 1e-5 m on the
 i2Nav drives); the non-rotating ("rough") model may use a numba replica of GTSAM's
 preintegration handed over through the archive (:func:`pim_from_arrays`), equal to
 GTSAM's own integration to ~1e-16 (tests). Increments are coning/sculling compensated
