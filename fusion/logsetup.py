@@ -610,6 +610,9 @@ def run_log(path, estimator: str, out_path, grade: str = "consumer", overrides: 
     traj.meta.update(warnings=list(flight.meta["warnings"]), setup=flight.meta["setup"])
     from fusion.io.i2nav import write_nav
     write_nav(out_path, traj)
+    if estimator in ("smooth", "online"):
+        from fusion.graph.run import write_companion
+        write_companion(out_path, traj)
     if not quiet:
         wall = time.perf_counter() - t_wall
         s = flight.meta["setup"]

@@ -590,8 +590,9 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
         sers = [dict(label=s["label"], color=s["color"], t=s["comp"]["sens_t"], gyro=s["comp"][gk],
                      accel=s["comp"][ak], gyro_std=s["comp"].get(gk + "_std"),
                      accel_std=s["comp"].get(ak + "_std"))
-                for s in series if s["comp"] is not None and s["comp"].get(gk) is not None]
-        if not sers:
+                for s in series if s["comp"] is not None and s["comp"].get(gk) is not None
+                and (np.isfinite(s["comp"][gk]).any() or np.isfinite(s["comp"][ak]).any())]
+        if not sers:        # no result estimated these (e.g. a graph run without scale states)
             continue
         truth = None
         if sens_truth is not None and (sens_truth.get(gk) is not None or sens_truth.get(ak) is not None):

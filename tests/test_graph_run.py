@@ -171,3 +171,21 @@ def test_console_exit_keeps_outputs_and_codes(drive, tmp_path):
     r = subprocess.run([sys.executable, "-m", "fusion.cli", "smooth", str(bad), "--out", str(tmp_path / "x.nav")],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and "graph.lag: expected float" in r.stderr and not (tmp_path / "x.nav").exists()
+
+
+def test_companion_file_for_the_report(drive, tmp_path):
+    # the graph writes OUT_std.txt in the EKF's layout: the report reads the bias and scale
+    # estimates from it (keyframe rate); standard deviations are NaN without marginals
+    from fusion.report import read_companion
+    _, paths = drive
+    nav = tmp_path / "o.nav"
+    traj = run_graph(paths["config"], nav, estimator="fixed_lag", quiet=True)
+    comp, notes = read_companion(nav)
+    assert not notes and comp is not None and len(comp["files"]) == 1
+    kf = traj.meta["keyframes"]
+    assert abs(len(comp["sens_t"]) - (len(kf.t) - 1)) <= 1
+    i = np.searchsorted(traj.t, comp["sens_t"])
+    assert np.allclose(comp["gyro_scale"], traj.gyro_scale[i], atol=1e-9)      # [-], 6 digits of ppm
+    assert np.allclose(comp["accel_bias"], traj.accel_bias[i], rtol=1e-6, atol=1e-10)
+    assert np.max(np.abs(traj.gyro_scale)) > 1e-6                               # scale states were on
+    assert np.all(np.isnan(comp["pos_std"]))

@@ -106,6 +106,31 @@ def load_flight(cfg, standstill: StandstillOptions | None = None):
     return fl, n_out
 
 
+def write_companion(out_path, traj):
+    """``OUT_std.txt`` beside the ``.nav`` in the EKF's layout (:func:`fusion.ekf.run.write_std`),
+    one row per keyframe segment: the sensor-error estimates (bias proper, and the scale
+    factors with scale states) and the NED standard deviations where the run computed them
+    (``marginals``); NaN for what the run did not estimate. ``fusion report`` reads it."""
+    from fusion.ekf.run import std_path, write_std
+    kf = traj.meta.get("keyframes")
+    if kf is None or len(traj.t) == 0 or traj.gyro_bias is None:
+        return None
+    idx = np.clip(np.searchsorted(traj.t, np.asarray(kf.t[:-1], float), side="right"), 0, len(traj.t) - 1)
+    idx = np.unique(idx)
+    K = len(idx)
+    none = np.full((len(traj.t), 3), np.nan)          # no scale states: no estimate
+    gs = traj.gyro_scale if traj.gyro_scale is not None else none
+    sa = traj.accel_scale if traj.accel_scale is not None else none
+    x = np.column_stack([traj.gyro_bias[idx], traj.accel_bias[idx], gs[idx], sa[idx]])
+    std = np.full((K, 21), np.nan)
+    for j, a in enumerate((traj.pos_std, traj.vel_std, traj.att_std)):
+        if a is not None:
+            std[:, 3 * j:3 * j + 3] = np.asarray(a)[idx]
+    path = std_path(out_path)
+    write_std(path, traj.t[idx], std, x, {}, {})
+    return path
+
+
 def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None = None, quiet: bool = False,
               options: GraphOptions | None = None):
     """Run the factor graph on a KF-GINS-style config and write ``out_path`` (.nav, IMU rate).
@@ -146,6 +171,7 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
     if estimator != "batch":
         st["latency"] = latency_stats(st.get("update_ms", ()))
     write_nav(out_path, traj)
+    write_companion(out_path, traj)
     wall = time.perf_counter() - t_wall
     st["t_wall"] = wall
     if not quiet:
