@@ -34,12 +34,8 @@ def drive():
     from fusion.simulate import simulate
     fl = simulate("car", grade="tactical", seed=1, duration=300.0, imu_rate=100.0, antlever=tuple(TRUE_LEVER),
                   gnss_pos_std=(0.01, 0.01, 0.02), gnss_vel_std=(0.01, 0.01, 0.02))
-    tr = fl.truth
     m = fl.meta["error_model"]
-    ini = m.init_std()
-    init = InitialState(float(fl.imu.t0), tr.lat[0], tr.lon[0], tr.h[0], tr.vel_n[0], tr.euler[0],
-                        np.array([0.02, 0.02, 0.04]), np.full(3, 0.05), np.array([0.1, 0.1, 0.5]) * DEG,
-                        ini["gyro_bias"], ini["accel_bias"], ini["gyro_scale"], ini["accel_scale"])
+    init = InitialState.from_truth(fl, [0.02, 0.02, 0.04], 0.05, np.array([0.1, 0.1, 0.5]) * DEG)
     return fl, init, m.to_noise(), Measurements.build(fl.gnss)
 
 

@@ -29,10 +29,7 @@ def test_rts_bridges_a_gnss_outage(car):
     fl = car
     tr = fl.truth
     m = fl.meta["error_model"]
-    ini = m.init_std()
-    init = InitialState(float(fl.imu.t0), tr.lat[0], tr.lon[0], tr.h[0], tr.vel_n[0], tr.euler[0],
-                        np.array([0.02, 0.02, 0.04]), np.full(3, 0.05), np.array([0.1, 0.1, 0.5]) * DEG,
-                        ini["gyro_bias"], ini["accel_bias"], ini["gyro_scale"], ini["accel_scale"])
+    init = InitialState.from_truth(fl, [0.02, 0.02, 0.04], 0.05, np.array([0.1, 0.1, 0.5]) * DEG)
     meas = Measurements.build(fl.gnss)
     res = run_ekf(fl.imu, init, m.to_noise(), meas, lever=fl.meta["antlever"], options=EkfOptions(),
                   store_nodes=True)

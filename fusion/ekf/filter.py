@@ -52,6 +52,16 @@ class InitialState:
     accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
+    def from_truth(cls, flight, pos_std, vel_std, att_std) -> "InitialState":
+        """A simulated ``flight``'s true first state with the given NED sigmas [m, m/s, rad]
+        and its error model's turn-on sensor-error sigmas (``meta["error_model"]``)."""
+        tr, ini = flight.truth, flight.meta["error_model"].init_std()
+        return cls(float(flight.imu.t0), tr.lat[0], tr.lon[0], tr.h[0], tr.vel_n[0], tr.euler[0],
+                   np.asarray(pos_std, float), np.broadcast_to(np.asarray(vel_std, float), (3,)).copy(),
+                   np.asarray(att_std, float), ini["gyro_bias"], ini["accel_bias"], ini["gyro_scale"],
+                   ini["accel_scale"])
+
+    @classmethod
     def from_config(cls, cfg: Config, t: Optional[float] = None) -> "InitialState":
         """The config's initial state (``init_*``) at its ``start_time`` (or ``t``)."""
         p = np.asarray(cfg.init_pos, float)

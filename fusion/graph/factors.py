@@ -278,30 +278,27 @@ def effective_bias_prior(key_b, key_s, D6, bias6, std6):
     return linear_factor(jac)
 
 
-def effective_bias_between_same_scale(kb_i, kb_j, ks, D6_i, D6_j, sigmas6):
-    """:func:`effective_bias_between` when both keyframes share one scale variable ``S``:
-    residual ``[(E_j - E_i) - (D_j - D_i) S] / sigma`` on three keys, built directly."""
-    w = 1.0 / np.asarray(sigmas6, float)
-    jac = gtsam.JacobianFactor(kb_i, -np.diag(w), kb_j, np.diag(w), ks,
-                               -np.diag(w * (np.asarray(D6_j, float) - np.asarray(D6_i, float))), _ZERO6, _UNIT6)
-    return linear_factor(jac)
-
-
 def effective_bias_between(kb_i, kb_j, ks_i, ks_j, D6_i, D6_j, sigmas6):
     """Random walk of the bias proper between keyframes, in effective biases and scales.
 
     Residual ``[(E_j - D_j S_j) - (E_i - D_i S_i)] / sigma`` on ``B(i), B(j), S(i), S(j)``
     (``D = diag`` of the segment's mean measured specific force and angular rate), the
-    ``BetweenFactorConstantBias`` of the bias ``b = E - D S``. The wrapper builds
-    ``JacobianFactor`` s of at most three keys: the four-key one is made exactly by
-    eliminating an auxiliary variable ``W`` held by a hard constraint
-    ``W = D_j S_j - D_i S_i`` (GTSAM's constrained QR), then whitened.
+    ``BetweenFactorConstantBias`` of the bias ``b = E - D S``. Within one scale block
+    (``ks_i == ks_j``) it is ``[(E_j - E_i) - (D_j - D_i) S] / sigma`` on three keys, built
+    directly. Across blocks: the wrapper builds ``JacobianFactor`` s of at most three keys,
+    so the four-key one is made exactly by eliminating an auxiliary variable ``W`` held by
+    a hard constraint ``W = D_j S_j - D_i S_i`` (GTSAM's constrained QR), then whitened.
     """
-    W = np.diag(1.0 / np.asarray(sigmas6, float))
+    w = 1.0 / np.asarray(sigmas6, float)
+    D6_i, D6_j = np.asarray(D6_i, float), np.asarray(D6_j, float)
+    if ks_i == ks_j:
+        jac = gtsam.JacobianFactor(kb_i, -np.diag(w), kb_j, np.diag(w), ks_i, -np.diag(w * (D6_j - D6_i)),
+                                   _ZERO6, _UNIT6)
+        return linear_factor(jac)
+    W = np.diag(w)
     g = gtsam.GaussianFactorGraph()
     g.add(gtsam.JacobianFactor(kb_i, -W, kb_j, W, _KW, -W, _ZERO6, _UNIT6))
-    g.add(gtsam.JacobianFactor(_KW, _EYE6, ks_i, np.diag(np.asarray(D6_i, float)), ks_j,
-                               -np.diag(np.asarray(D6_j, float)), _ZERO6, _HARD6))
+    g.add(gtsam.JacobianFactor(_KW, _EYE6, ks_i, np.diag(D6_i), ks_j, -np.diag(D6_j), _ZERO6, _HARD6))
     _, rest = g.eliminatePartialSequential(_ORDER_W, gtsam.EliminateQR)
     return linear_factor(gtsam.JacobianFactor(rest.at(0)).whiten())
 

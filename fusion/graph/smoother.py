@@ -27,8 +27,7 @@ states of the EKF, :mod:`fusion.ekf.model`) are variables ``S(m)``, one per
 ``options.scale_block`` seconds (piecewise constant, a random walk between blocks;
 :meth:`GraphProblem.scale_key`), and the IMU factor's bias ``B(k)`` is the *effective*
 bias ``E_k = b_k + D_k S`` of segment ``k`` (``D_k`` = diag of its mean measured specific
-force and angular rate; :func:`fusion.graph.factors.effective_bias_between` and its
-one-block form). ``KeyframeStates.bias`` holds ``E``,
+force and angular rate; :func:`fusion.graph.factors.effective_bias_between`). ``KeyframeStates.bias`` holds ``E``,
 ``KeyframeStates.scale`` the scales; the full-rate output compensates every sample with the
 bias proper ``b_k = E_k - D_k S_k`` and its own rate times ``S_k``.
 
@@ -148,14 +147,10 @@ class GraphOptions:
     #: EKF's Gauss-Markov model). None: on for the online estimators (isam2, fixed_lag) when
     #: the config has nonzero scale sigmas, off for the batch (which meets its targets
     #: without, at a lower cost). On the i2Nav drives (outages 60 s every 150 s, fixed lag
-    #: 10 s) the causal outage-end horizontal error mean / max falls from 0.266 / 0.767 m to
-    #: 0.238 / 0.669 m (A15; EKF 0.233 / 0.650) and from 3.94 / 10.28 m to 3.67 / 9.33 m
-    #: (ADIS16465; EKF 3.67 / 9.66), the max |down| in outages grows as the EKF's (the
-    #: accelerometer z scale times gravity competes with the z bias: A15 0.27 -> 0.36 m, EKF
-    #: 0.33; ADIS16465 1.07 -> 2.12 m, EKF 2.04), and the updates cost ~2-2.5 x (21 instead
-    #: of 15 dimensions per keyframe: fixed-lag mean 0.5 -> 1.1 ms, p99 1.3 -> 2.7 ms on A15).
-    #: Independent of ``scale_noise`` (both on: the white noise also covers what the scale
-    #: states do not model, e.g. misalignment; :data:`fusion.logsetup.GRAPH_DEFAULTS`).
+    #: 10 s) they close the gap to the EKF (figures: docs/benchmarks.md); the max |down| in
+    #: outages grows as the EKF's (the accelerometer z scale times gravity competes with the
+    #: z bias). Independent of ``scale_noise`` (both on: the white noise also covers what the
+    #: scale states do not model, e.g. misalignment; :data:`fusion.logsetup.GRAPH_DEFAULTS`).
     scale_states: bool | None = None
     #: one scale variable per block of this length [s] (piecewise constant, the random walk
     #: between blocks): the scales move over hours, and a variable per keyframe made every
@@ -469,12 +464,9 @@ class GraphProblem:
             out.append(F.imu_factor(s, k, self.pims[s]))
             if self.scale_states:
                 ss, sk = self.scale_key(s), self.scale_key(k)
-                if ss == sk:
-                    out.append(F.effective_bias_between_same_scale(B(s), B(k), sk, self.D[s], self.D[k],
-                                                                   self.model.bias_sigmas(T)))
-                else:
-                    out.append(F.effective_bias_between(B(s), B(k), ss, sk, self.D[s], self.D[k],
-                                                        self.model.bias_sigmas(T)))
+                out.append(F.effective_bias_between(B(s), B(k), ss, sk, self.D[s], self.D[k],
+                                                    self.model.bias_sigmas(T)))
+                if ss != sk:
                     # random walk from this block's first keyframe to the next one's
                     j0 = int(np.searchsorted(self.scale_of, self.scale_of[s]))
                     dt_blk = max(float(self.kf_t[k] - self.kf_t[j0]), T)
