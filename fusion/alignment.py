@@ -15,6 +15,16 @@ fig. 4; "Rotating spherical Earth"; appendix A).
   ``atan2(v_E, v_N)`` is its heading once the speed is well above the velocity noise.
 * **Transfer alignment** (memo appendix A, velocity matching): the filter run with the
   velocity of a reference navigator as its only measurement.
+* **A recorded log's initial state** (:func:`align_log`): leveling over the static stretch
+  at the start (or the first second in motion), heading by gyrocompassing (navigation /
+  tactical grades at a static start) or from GNSS: the horizontal velocity increments of
+  the GNSS (``dv_n``) matched to the specific force integrated through a gyro-only
+  attitude (``R_nb(t) = Rz(psi0) M(t)``, ``M`` from the levelled start with zero yaw), a
+  closed-form 2-D fit ``psi0 = atan2(sum cross, sum dot)`` (:func:`heading_fit`) over the
+  first ``heading_window`` seconds of motion. That works for multirotors (whose course is
+  not their heading) as well as for aircraft and cars; when the motion has too little
+  acceleration the first GNSS course (:func:`in_motion_heading`) carried back to the start
+  by the gyros is used. Initial attitude sigma 5 / 5 / 30 deg for a GNSS-derived heading.
 """
 from __future__ import annotations
 
@@ -23,7 +33,12 @@ from typing import Optional
 import numpy as np
 
 from fusion import earth
-from fusion.types import GnssData, ImuData
+from fusion.attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+from fusion.types import GnssData, ImuData, InitialState
+
+DEG = np.pi / 180.0
+#: grades whose gyros sense the Earth rate well enough to gyrocompass
+GYROCOMPASS_GRADES = ("navigation", "tactical")
 
 
 def mean_rates(imu: ImuData, t_start: float = -np.inf, t_end: float = np.inf):
@@ -127,3 +142,200 @@ def transfer_alignment(imu: ImuData, init, noise, ref_t, ref_v_n, vel_std=0.05, 
     meas = Measurements.build(velocities=(np.asarray(ref_t, float), ref_v_n, std))
     o = options or EkfOptions(zupt=False, zaru=False)
     return run_ekf(imu, init, noise, meas, lever=lever, options=o, t_end=t_end)
+
+
+# --- a recorded log's initial state ---------------------------------------------------
+def gyro_attitude(imu: ImuData, R0, gyro_bias, t_end):
+    """Body-to-level attitudes ``M(t)`` at the IMU epochs up to ``t_end`` from ``R0``,
+    integrating the bias-compensated gyros only (no Earth / transport rate: MEMS level)."""
+    k = np.flatnonzero(imu.t <= t_end)
+    R = np.empty((len(k), 3, 3))
+    cur = np.array(R0, float)
+    dth = imu.dtheta[k] - np.outer(imu.dt[k], gyro_bias)
+    steps = rotvec_to_dcm(dth)
+    for j in range(len(k)):
+        cur = cur @ steps[j]
+        R[j] = cur
+    return imu.t[k], R
+
+
+def heading_fit(imu: ImuData, gnss: GnssData, t0, R0_level, gyro_bias, t_a, t_b, dt_win=1.0):
+    """Yaw ``psi0`` at ``t0`` from matching GNSS horizontal velocity increments over
+    ``dt_win`` windows in ``[t_a, t_b]`` to the specific force rotated by the gyro-only
+    attitude started at ``R0_level`` (roll, pitch, zero yaw) at ``t0``:
+    ``psi0 = atan2(sum (dv_i x dv_g), sum (dv_i . dv_g))`` (horizontal components).
+
+    Returns ``(psi0, excitation)``: excitation is the summed horizontal |dv| [m/s] of the
+    windows (the fit is only as good as the manoeuvres), or ``(None, 0)``.
+    """
+    tv, v = gnss_velocity(gnss)
+    sel = (imu.t > t0) & (imu.t <= t_b)
+    if not sel.any():
+        return None, 0.0
+    sub = imu.slice(t0, t_b)
+    tm, M = gyro_attitude(sub, R0_level, gyro_bias, t_b)
+    fn = np.einsum("nij,nj->ni", M, sub.dvel)          # specific-force increments, level frame (yaw 0)
+    cum = np.vstack([np.zeros(3), np.cumsum(fn, 0)])
+    tc = np.r_[sub.t0, sub.t]
+    edges = np.arange(max(t_a, tv[0]), min(t_b, tv[-1]) - dt_win + 1e-9, dt_win)
+    if len(edges) < 3:
+        return None, 0.0
+    vg = np.stack([np.interp(edges, tv, v[:, i]) for i in range(2)], -1)
+    vg2 = np.stack([np.interp(edges + dt_win, tv, v[:, i]) for i in range(2)], -1)
+    dvg = vg2 - vg
+    ci = np.stack([np.interp(edges, tc, cum[:, i]) for i in range(2)], -1)
+    ci2 = np.stack([np.interp(edges + dt_win, tc, cum[:, i]) for i in range(2)], -1)
+    dvi = ci2 - ci                                       # horizontal: gravity has no share
+    dot = np.sum(dvi[:, 0] * dvg[:, 0] + dvi[:, 1] * dvg[:, 1])
+    cross = np.sum(dvi[:, 0] * dvg[:, 1] - dvi[:, 1] * dvg[:, 0])
+    return float(np.arctan2(cross, dot)), float(np.sum(np.hypot(dvg[:, 0], dvg[:, 1])))
+
+
+def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: float, grade: str, knobs: dict,
+              noise, init_std: dict, gnss_rate: float = 5.0, warn=lambda text: None):
+    """The initial state of a recorded log from the log alone (never its onboard reference).
+
+    Parameters
+    ----------
+    imu, g : the IMU and the prepared GNSS (:mod:`fusion.gnssprep`; None without GNSS).
+    zupt : (K, 2) standstill intervals (:func:`fusion.standstill.imu_gnss_intervals`).
+    t_start, t_end : the processing window [s]; grade : the IMU grade (gyrocompassing for
+        :data:`GYROCOMPASS_GRADES`); knobs : the set-up knobs
+        (:data:`fusion.pipeline.SETUP_DEFAULTS`: ``static_min``, ``static_search``,
+        ``level_window``, ``move_speed``, ``move_hold``, ``heading_window``,
+        ``heading_dt``, ``heading_min_dv``); noise : the grade's
+        :class:`~fusion.config.ImuNoise`; init_std : its turn-on sensor-error sigmas;
+        gnss_rate : the GNSS rate [Hz]; warn : called with each warning text.
+
+    Steps: roll / pitch by :func:`coarse_level` over the first static stretch beginning
+    within ``static_search`` of the start and lasting ``static_min`` (else over the first
+    ``level_window`` s, a rough start in motion); the state at the first GNSS fix at or
+    after that; heading by :func:`gyrocompass` (static start, :data:`GYROCOMPASS_GRADES`),
+    else :func:`heading_fit` over the first ``heading_window`` s of motion (GNSS speed above
+    ``move_speed`` for ``move_hold`` s), else the first GNSS course carried back by the
+    gyros, else 0 with a 180 deg sigma. At a static start the gyro bias is the static mean
+    rate (the Earth rate removed when the heading is known) and its sigma
+    ``sqrt(gb_std^2 + ARW^2 / T + W_E^2)``.
+
+    Returns ``(InitialState, info)``: ``info`` says how (``static_start``, ``heading``,
+    ``heading_fit``, ``static_gyro_bias``, ...).
+    """
+    info: dict = {}
+    first = zupt[(zupt[:, 1] - np.maximum(zupt[:, 0], t_start) >= knobs["static_min"])
+                 & (zupt[:, 0] <= t_start + knobs["static_search"])]
+    if len(first) and first[0, 1] - max(first[0, 0], t_start) >= knobs["static_min"]:
+        s0, s1 = max(float(first[0, 0]), t_start), float(first[0, 1])
+        f_b, w_b = mean_rates(imu, s0, s1)
+        roll, pitch = coarse_level(f_b)
+        info["static_start"] = (s0, s1)
+        t_init = s0
+    else:
+        if not len(zupt):
+            warn("no standstill in the log: no zero-velocity updates, no static leveling")
+        else:
+            warn("no standstill at the start: roll / pitch from the mean specific force over the first "
+                 f"{knobs['level_window']:g} s (a rough start in motion)")
+        s0 = t_start
+        f_b, w_b = mean_rates(imu, s0, s0 + knobs["level_window"])
+        roll, pitch = coarse_level(f_b)
+        t_init = s0
+        w_b = None
+
+    # initial GNSS epoch: the first fix at or after the start
+    fix = None
+    if g is not None:
+        j = int(np.searchsorted(g.t, t_init - 1e-9))
+        if j >= len(g):
+            warn("no GNSS fix after the start time: free-inertial")
+        else:
+            fix = j
+            t_init = float(max(t_init, g.t[j]))
+
+    yaw_std = 30 * DEG
+    heading = None
+    gyro_bias = np.zeros(3)
+    if w_b is not None:
+        T = float(info["static_start"][1] - info["static_start"][0])
+        if grade in GYROCOMPASS_GRADES:
+            roll, pitch, heading = gyrocompass(f_b, w_b)
+            info["heading"] = "gyrocompass"
+            yaw_std = 5 * DEG
+        # with heading unknown the Earth rate (<= 15 deg/h) stays in the bias: far below MEMS bias
+        gyro_bias = np.array(w_b, float)
+        if heading is not None and fix is not None:
+            lat = g.lat[fix]
+            R_bn = euler_to_dcm(roll, pitch, heading).T
+            gyro_bias = gyro_bias - R_bn @ np.array([np.cos(lat), 0.0, -np.sin(lat)]) * earth.OMEGA_E
+        info["static_gyro_bias"] = gyro_bias.copy()
+        info["static_duration"] = T
+    if heading is None and g is not None and len(g) > 2:
+        tv, v = gnss_velocity(g)
+        sp = np.hypot(v[:, 0], v[:, 1])
+        # moving: GNSS speed above move_speed for move_hold seconds on end (early fixes jump)
+        fast = (sp > knobs["move_speed"]) & (tv >= t_init)
+        hold = max(1, int(round(knobs["move_hold"] * float(gnss_rate))))
+        run = np.convolve(fast.astype(int), np.ones(hold, int), "full")[hold - 1:]
+        mv = np.flatnonzero(run[:len(fast)] >= hold)
+        if len(mv):
+            t_mv = float(tv[mv[0]])
+            R0 = euler_to_dcm(roll, pitch, 0.0)
+            # the gyro bias for the fit: the longest standstill before the motion measures it best
+            before = zupt[(zupt[:, 0] >= t_init - 1.0) & (zupt[:, 1] <= t_mv)]
+            if w_b is not None and len(before):
+                L = before[:, 1] - before[:, 0]
+                a, b = before[int(np.argmax(L))]
+                if b - a > info["static_duration"]:
+                    gyro_bias = mean_rates(imu, a, b)[1]
+                    info["static_gyro_bias"] = gyro_bias.copy()
+                    info["gyro_bias_from"] = (float(a), float(b))
+                    info["static_duration"] = float(b - a)
+            t_a = max(t_init, t_mv - 5.0)
+            t_b = min(t_mv + knobs["heading_window"], float(imu.t[-1]), t_end)
+            psi, exc = heading_fit(imu, g, t_init, R0, gyro_bias, t_a, t_b, knobs["heading_dt"])
+            info["heading_fit"] = dict(t_move=t_mv, window=(t_a, t_b), excitation=exc, yaw=psi)
+            if psi is not None and exc >= knobs["heading_min_dv"]:
+                heading = psi
+                info["heading"] = "GNSS velocity-increment fit"
+            else:
+                c = in_motion_heading(g.select(g.t >= t_init - 1e-9), min_speed=max(3.0, knobs["move_speed"]))
+                if c is not None:
+                    tc, course = c
+                    _, M = gyro_attitude(imu.slice(t_init, tc), R0, gyro_bias, tc)
+                    dyaw = float(dcm_to_euler(M[-1])[2]) if len(M) else 0.0
+                    heading = course - dyaw
+                    info["heading"] = "GNSS course, carried back by the gyros"
+    if heading is None:
+        heading = 0.0
+        yaw_std = np.pi
+        info["heading"] = "unknown (0)"
+        warn("heading unobservable from this log (MEMS gyros cannot gyrocompass and GNSS never shows "
+             "motion): starting at yaw 0 with a 180 deg sigma; give 'init_att' to do better")
+    heading = float(np.arctan2(np.sin(heading), np.cos(heading)))
+
+    if fix is not None:
+        pos = np.array([g.lat[fix], g.lon[fix], g.h[fix]], float)
+        pos_std = np.asarray(g.pos_std[fix], float)
+        if g.vel_n is not None:
+            vel = np.asarray(g.vel_n[fix], float)
+            vel_std = np.asarray(g.vel_std[fix] if g.vel_std is not None else np.full(3, 0.3), float)
+        else:
+            tv, v = gnss_velocity(g)
+            vel = np.array([np.interp(t_init, tv, v[:, i]) for i in range(3)])
+            vel_std = np.full(3, 1.0)
+        if "static_start" in info:          # at rest: the GNSS velocity is noise
+            vel, vel_std = np.zeros(3), np.full(3, 0.05)
+    else:
+        pos, pos_std = np.zeros(3), np.full(3, 1e3)
+        vel, vel_std = np.zeros(3), np.full(3, 1.0)
+    rp_std = 5 * DEG if "static_start" not in info else 2 * DEG
+    gb_std = np.asarray(init_std["gyro_bias"], float)
+    if "static_start" in info:
+        # the static mean measures the turn-on bias: left are drift, noise over T, Earth rate
+        T = info["static_duration"]
+        earth_left = 0.0 if info.get("heading") == "gyrocompass" else earth.OMEGA_E
+        gb_std = np.sqrt(noise.gb_std ** 2 + noise.arw ** 2 / T + earth_left ** 2)
+    init = InitialState(float(t_init), float(pos[0]), float(pos[1]), float(pos[2]), vel,
+                        np.array([roll, pitch, heading]), pos_std, vel_std, np.array([rp_std, rp_std, yaw_std]),
+                        gb_std, np.asarray(init_std["accel_bias"], float), np.asarray(init_std["gyro_scale"], float),
+                        np.asarray(init_std["accel_scale"], float), gyro_bias, np.zeros(3), np.zeros(3), np.zeros(3))
+    return init, info

@@ -27,45 +27,36 @@ def _overrides(pairs):
     out = {}
     for item in pairs or []:
         key, sep, val = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"--set needs KEY=VALUE, got {item!r}")
-        out[key.strip()] = yaml.safe_load(val)
+        if not sep or not key.strip():
+            raise OptionError("--set", f"needs KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(val)
+        except yaml.YAMLError:
+            raise OptionError(key.strip(), f"--set value is not a YAML scalar or list: {val!r}") from None
     return out
 
 
-def _from_log(args, estimator, **kw):
-    from fusion.logsetup import run_log
-    run_log(args.config, estimator, args.out, grade=args.grade, overrides=_overrides(args.set),
-            quiet=args.quiet, **kw)
+def _run(args, name, **kw):
+    """One estimator command: :func:`fusion.pipeline.run` on a config or a log."""
+    from fusion.pipeline import run
+    run(args.config, name, args.out, grade=args.grade, overrides=_overrides(args.set),
+        allow_unknown_keys=args.allow_unknown_keys, quiet=args.quiet, **kw)
 
 
 def _cmd_navigate(args):
-    if not _is_config(args.config):
-        return _from_log(args, "navigate")
-    from fusion.pipeline import navigate
-    navigate(args.config, args.out, quiet=args.quiet)
+    _run(args, "navigate")
 
 
 def _cmd_filter(args):
-    if not _is_config(args.config):
-        return _from_log(args, "filter", smooth=args.smooth)
-    from fusion.ekf.run import run_filter
-    run_filter(args.config, args.out, smooth=args.smooth, quiet=args.quiet)
+    _run(args, "filter_rts" if args.smooth else "filter")
 
 
 def _cmd_smooth(args):
-    if not _is_config(args.config):
-        return _from_log(args, "smooth")
-    from fusion.graph.run import run_graph
-    run_graph(args.config, args.out, estimator="batch", quiet=args.quiet)
+    _run(args, "smooth")
 
 
 def _cmd_online(args):
-    if not _is_config(args.config):
-        return _from_log(args, "online", lag=args.lag)
-    from fusion.graph.run import run_graph
-    run_graph(args.config, args.out, estimator="isam2" if args.lag is None else "fixed_lag", lag=args.lag,
-              quiet=args.quiet)
+    _run(args, "isam2" if args.lag is None else "fixed_lag", lag=args.lag)
 
 
 def _cmd_report(args):
@@ -81,8 +72,55 @@ def _input_args(p):
     p.add_argument("--grade", choices=GRADES, default="consumer",
                    help="IMU noise defaults for a log without a config (default: consumer)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a default for a log, e.g. --set antlever=[0.1,0,0] --set noise.arw=0.3 "
-                        "(repeatable; see fusion.logsetup)")
+                   help="override a value of the config or the log's set-up, e.g. --set antlever=[0.1,0,0] "
+                        "--set imunoise.arw=0.3 (KF-GINS keys in its units), --set noise.arw=1e-4 (SI), "
+                        "--set isuseoutage=true --set outagetime=30, --set graph.keyframe_dt=0.5, "
+                        "--set ekf.zupt=false (repeatable; see fusion.pipeline)")
+    p.add_argument("--allow-unknown-keys", action="store_true",
+                   help="unknown top-level config keys warn instead of failing")
+
+
+def _positive_seconds(text):
+    """An argparse type: a positive, finite number of seconds."""
+    import math
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"needs a number of seconds, got {text!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return x
+
+
+def _verbosity_args(p):
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more messages (-vv: debug)")
+
+
+def _setup_logging(args) -> None:
+    """Messages through :mod:`logging` (logger ``fusion``) on stderr: warnings by default,
+    info with ``-v``, debug with ``-vv``, errors only with ``--quiet``."""
+    import logging
+    quiet = getattr(args, "quiet", False)
+    verbose = getattr(args, "verbose", 0) or 0
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else
+                                         logging.WARNING)
+    logger = logging.getLogger("fusion")
+    logger.setLevel(level)
+    if not any(getattr(h, "_fusion_cli", False) for h in logger.handlers):
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("fusion: %(levelname)s: %(message)s"))
+        h._fusion_cli = True
+        logger.addHandler(h)
+    logger.propagate = False
+    logging.captureWarnings(True)
+    wl = logging.getLogger("py.warnings")
+    wl.setLevel(level)
+    if not wl.handlers:
+        wh = logging.StreamHandler(sys.stderr)
+        wh.setFormatter(logging.Formatter("fusion: warning: %(message)s"))
+        wl.addHandler(wh)
+    wl.propagate = False
 
 
 def _cmd_simulate(args):
@@ -92,15 +130,17 @@ def _cmd_simulate(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from fusion import __version__
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--version", action="version", version=f"fusion {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     n = sub.add_parser("navigate", help="free-inertial navigation from a config's initial state",
                        description="Integrate the IMU (strapdown mechanization, memo figs 5/7/9) from the "
                                    "config's initial state over its time window; write a .nav trajectory.")
     _input_args(n)
+    _verbosity_args(n)
     n.add_argument("--out", required=True, help="output .nav file (11 columns, degrees)")
-    n.add_argument("--quiet", action="store_true", help="print nothing but errors")
     n.set_defaults(func=_cmd_navigate)
 
     f = sub.add_parser("filter", help="reference error-state Kalman filter (optionally RTS-smoothed)",
@@ -109,9 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "IMU rate and OUT_std.txt (standard deviations, sensor errors, rejected counts). "
                                    "Outage keys isuseoutage/outagetime/outagelen/outageperiod as in OB_GINS.")
     _input_args(f)
+    _verbosity_args(f)
     f.add_argument("--out", required=True, help="output .nav file")
     f.add_argument("--smooth", action="store_true", help="add the Rauch-Tung-Striebel backward pass")
-    f.add_argument("--quiet", action="store_true", help="print nothing but errors")
     f.set_defaults(func=_cmd_filter)
 
     g = sub.add_parser("smooth", help="batch factor-graph smoother (GTSAM, rotating Earth)",
@@ -121,8 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "detected standstills. Writes the smoothed .nav at IMU rate. Options from the "
                                    "config's optional graph: section; outage keys as in OB_GINS.")
     _input_args(g)
+    _verbosity_args(g)
     g.add_argument("--out", required=True, help="output .nav file")
-    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g.set_defaults(func=_cmd_smooth)
 
     o = sub.add_parser("online", help="causal factor-graph navigation (iSAM2, or fixed-lag with --lag)",
@@ -131,10 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the IMU is integrated from keyframe k's first estimate, made before any later "
                                    "measurement arrived. Prints the update latency (mean, p50, p99, max).")
     _input_args(o)
+    _verbosity_args(o)
     o.add_argument("--out", required=True, help="output .nav file")
-    o.add_argument("--lag", type=float, default=None, metavar="SECONDS",
+    o.add_argument("--lag", type=_positive_seconds, default=None, metavar="SECONDS",
                    help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
-    o.add_argument("--quiet", action="store_true", help="print nothing but errors")
     o.set_defaults(func=_cmd_online)
 
     r = sub.add_parser("report", help="figures and summary tables of results against a reference",
@@ -159,12 +199,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run one command: 0 on success, 2 on a bad input or option (one line naming the file,
+    line or key, no traceback), 130 on Ctrl-C (one line; a result is written completely
+    or not at all, :func:`fusion.io.navfile.write_result`)."""
     args = build_parser().parse_args(argv)
+    _setup_logging(args)
     try:
         args.func(args)
     except (InputError, OptionError) as e:
         print(f"fusion: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("fusion: interrupted; no result written for this run", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -11,6 +11,8 @@ from typing import Optional
 
 import numpy as np
 
+from fusion.errors import InputError, OptionError
+
 
 @dataclass
 class ImuNoise:
@@ -71,3 +73,151 @@ class Config:
     earth_model: str = "rotating"          # rotating | spherical | flat (memo figs 9, 7, 5)
     source: Optional[Path] = None          # the YAML file this came from
     extra: dict = field(default_factory=dict)
+    #: typed estimator options, built once from the ``ekf:`` / ``graph:`` sections (and
+    #: ``--set``) by :func:`build_options` in :func:`fusion.pipeline.load`: an
+    #: :class:`~fusion.ekf.filter.EkfOptions`, a :class:`~fusion.graph.GraphOptions` and the
+    #: :class:`~fusion.standstill.StandstillOptions` of the graph's detector (None until then)
+    ekf: Optional[object] = None
+    graph: Optional[object] = None
+    standstill: Optional[object] = None
+
+
+# --- typed option sections: one generic loader ------------------------------------------
+#: option names whose value must be positive / non-negative (by name, for every section)
+_POSITIVE = ("keyframe_dt", "lag", "cov_dt", "node_dt", "zupt_dt", "zupt_window", "standstill_window",
+             "robust_k", "preint_step", "lm_max_iterations", "cov_every", "relinearize_skip")
+_NONNEG_SUFFIX = ("_std", "_sigma", "_sigmas", "_min", "_tol", "_rw", "_vmax", "_dvmax", "_factor", "_slack")
+
+
+def suggest(name: str, known) -> str:
+    """``"; did you mean a, b?"`` with the nearest of ``known`` (:func:`difflib.get_close_matches`),
+    or ``""``."""
+    import difflib
+    close = difflib.get_close_matches(str(name), sorted(known), n=3, cutoff=0.6)
+    return f"; did you mean {', '.join(close)}?" if close else ""
+
+
+def _kinds(annotation) -> list:
+    """The value kinds an annotation string allows, in order ('None', 'bool', 'int', 'float',
+    'str', 'dict', 'tuple', 'seq')."""
+    a = str(annotation).replace("typing.", "").replace("Optional[", "None | ").replace("Union[", "").replace("]", "").replace(",", " |")
+    out = []
+    for part in (p.strip() for p in a.split("|")):
+        kind = {"None": "None", "bool": "bool", "int": "int", "float": "float", "str": "str", "dict": "dict",
+                "tuple": "tuple", "Sequence[float": "seq", "Sequence[float]": "seq"}.get(part)
+        if kind is None and part.startswith("Sequence"):
+            kind = "seq"
+        if kind and kind not in out:
+            out.append(kind)
+    return out
+
+
+def _number(v):
+    if isinstance(v, bool):
+        raise ValueError
+    if isinstance(v, str):
+        v = float(v)                      # YAML 1.1 reads 1e-5 as text
+    if not isinstance(v, (int, float)):
+        raise ValueError
+    if not np.isfinite(float(v)):
+        raise ValueError
+    return v
+
+
+def _coerce(kinds, default, v):
+    """``v`` as the first allowed kind it fits (ValueError when none)."""
+    if v is None:
+        if "None" in kinds or default is None or isinstance(default, tuple):
+            return None
+        raise ValueError
+    if isinstance(v, dict):
+        if "dict" in kinds:
+            return v
+        raise ValueError
+    if isinstance(v, bool) or (isinstance(v, int) and v in (0, 1) and kinds[:1] == ["bool"]):
+        if "bool" in kinds:
+            return bool(v)
+        raise ValueError
+    if isinstance(v, (list, tuple)):
+        if "tuple" in kinds or "seq" in kinds:
+            return tuple(float(_number(x)) for x in v)
+        raise ValueError
+    if isinstance(v, str) and "str" in kinds:
+        return v
+    for k in kinds:
+        if k == "int":
+            x = _number(v)
+            if float(x) != int(float(x)):
+                raise ValueError
+            return int(float(x))
+        if k in ("float", "seq"):
+            return float(_number(v))
+    raise ValueError
+
+
+def _check_range(name: str, v):
+    if isinstance(v, bool) or v is None:
+        return
+    vals = v if isinstance(v, tuple) else (v,)
+    if not all(isinstance(x, (int, float)) for x in vals):
+        return
+    if name in _POSITIVE and any(x <= 0 for x in vals):
+        raise OptionError(name, f"must be positive, got {v!r}")
+    if name.endswith(_NONNEG_SUFFIX) and any(x < 0 for x in vals):
+        raise OptionError(name, f"must not be negative, got {v!r}")
+
+
+def option_names(*classes) -> set:
+    """The field names of option dataclasses."""
+    import dataclasses
+    return {f.name for c in classes for f in dataclasses.fields(c)}
+
+
+def build_options(classes, mapping: dict | None, section: str, source=None, lines: dict | None = None,
+                  **over):
+    """The option objects of one section (``ekf:``, ``graph:``) from its mapping: every key
+    goes to the first of ``classes`` (dataclasses) that has a field of that name, coerced to
+    the field's annotated type (a numeric string is a number, a list a tuple of floats, an
+    integer 0/1 a bool where a bool is wanted) and range-checked by name (``*_dt``,
+    windows, ``lag``: positive; ``*_std``, ``*_sigma``, tolerances: non-negative).
+
+    ``over`` are defaults passed to the first class's constructor. Returns a tuple of
+    instances, one per class. Raises :class:`~fusion.errors.InputError` at
+    ``source:line`` (``lines``: key -> line) for an unknown key (with the nearest known
+    names) or a bad value; without ``source`` an :class:`~fusion.errors.OptionError`
+    naming ``section.key``.
+    """
+    import dataclasses
+    objs = [c(**over) if i == 0 else c() for i, c in enumerate(classes)]
+    # the annotations as written (the option modules use postponed annotations: strings)
+    hints = [{f.name: f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+              for f in dataclasses.fields(c)} for c in classes]
+    known = option_names(*classes)
+
+    def fail(key, problem):
+        line = (lines or {}).get(key)
+        if source is not None:
+            return InputError(f"{section}.{key}: {problem}", source, line)
+        return OptionError(f"{section}.{key}", problem)
+
+    for key, v in (mapping or {}).items():
+        key = str(key)
+        j = next((i for i, c in enumerate(classes) if key in {f.name for f in dataclasses.fields(c)}), None)
+        if j is None:
+            raise fail(key, f"unknown {section} option{suggest(key, known)}")
+        o = objs[j]
+        cur = getattr(o, key)
+        kinds = _kinds(hints[j].get(key, type(cur).__name__))
+        if not kinds:
+            kinds = [type(cur).__name__]
+        try:
+            val = _coerce(kinds, cur, v)
+        except (TypeError, ValueError):
+            want = " or ".join(k for k in kinds if k != "None") or type(cur).__name__
+            raise fail(key, f"expected {want} like {cur!r}, got {v!r}") from None
+        try:
+            _check_range(key, val)
+        except OptionError as e:
+            raise fail(key, e.problem) from None
+        setattr(o, key, val)
+    return tuple(objs)

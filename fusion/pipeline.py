@@ -1,75 +1,723 @@
-"""End-to-end jobs behind the ``fusion`` command: files in, files out.
+"""The one pipeline behind the ``fusion`` command, for KF-GINS configs and recorded logs alike.
 
-Imports stay lean (no scipy, matplotlib or gtsam): ``fusion navigate`` pays only for
-numpy, numba and the modules it uses.
+Stages (each a module of its own)::
+
+    read      fusion.io.kfgins_yaml + fusion.io.i2nav (a config), fusion.io.detect (a log)
+    GNSS      fusion.gnssprep      delays, velocity noise, latency, baro heights, outages
+    rest      fusion.standstill    standstill intervals -> Flight.zupt
+    align     fusion.alignment     leveling / gyrocompass / heading fit -> InitialState (logs)
+    estimate  navigate | filter | filter_rts | smooth | isam2 | fixed_lag  -> Trajectory
+    write     fusion.io.navfile    the .nav and its _std.txt, together
+
+* :func:`load` ``(path, grade=None, overrides=None) -> (Flight, InitialState, Config)``;
+* :func:`estimate` ``(name, flight, init, config, **opts) -> Trajectory`` (with
+  ``meta["std_table"]``, the rows of the ``_std.txt``);
+* :func:`fusion.io.navfile.write_result` ``(out, traj)``;
+* :func:`run` all three, as the CLI does.
+
+``overrides`` (``--set KEY=VALUE``) act the same on a config and a log: KF-GINS key names in
+the file's units (``initatt=[0,0,90]`` deg, ``imunoise.arw=0.3`` deg/sqrt(h),
+``isuseoutage=true``, ``outagetime=30``...), fusion's own names in SI (``init_att``,
+``noise.arw`` [rad/sqrt(s)], ``use_outage``, ``outage_time``, ``start_time``...), estimator
+options (``ekf.zupt=false``, ``graph.keyframe_dt=0.5``) and, for logs, the set-up knobs of
+:data:`SETUP_DEFAULTS`. An unknown key or a bad value is an
+:class:`~fusion.errors.OptionError` naming the key and the nearest known names.
+
+Logs are set up from the log alone, never from its onboard reference: IMU noise and initial
+sensor-error sigmas from a grade preset (:func:`fusion.sensors.preset`; default
+``"consumer"``, the class of PX4 / ArduPilot boards), the window the whole log (or
+``start_time`` / ``end_time``), the initial state from :func:`fusion.alignment.align_log`.
+GNSS timing and noise from the log: stated receiver delays removed; else the latency behind
+the IMU clock estimated (an EKF + RTS on GNSS positions only, then the lag that best matches
+the receiver's velocity, :func:`fusion.gnssprep.latency_from_velocity`; 0.20 s on TestLog2).
+Without stated accuracies the GNSS velocity sigma is the robust spread of velocity against
+differenced positions. A barometric height becomes the EKF's height measurement
+(``Flight.heights``; the GNSS vertical sigma is then widened to 20 m for the EKF: these
+receivers' heights wander by tens of metres). Standstills (still IMU and slow GNSS) go to
+``flight.zupt`` and drive the EKF's zero-velocity updates and the graph's standstill factors.
+
+Graph options of every log (:data:`GRAPH_DEFAULTS`, under the ``graph`` overrides):
+``scale_noise`` -- without scale-factor states (off for logs) the grade's scale sigmas count
+as IMU noise per keyframe segment. With the consumer preset's datasheet ARW / VRW alone the
+IMU factors were far stiffer than these sensors are (PX4 fixed-wing log: the batch left the
+GNSS fixes by up to 11 m in turns, 5.6 m RMS; with it 1.1 m RMS). Scale states stay off for
+logs: on the PX4 log (fixed lag 10 s) they left the fixes by 1.67 m RMS, with
+``scale_noise`` as well 1.26 / 4.5 m against 1.31 / 5.2 m without, at 5 x the update p99.
+
+Where a log lacks something an estimator needs (no GNSS velocity, no standstill, a low IMU
+rate, no GNSS at all) one message each goes to ``flight.meta["warnings"]`` and to the
+``fusion`` logger; the run carries on.
+
+Imports stay lean (no scipy, matplotlib or gtsam until a graph estimator or a ``graph:``
+section needs it): ``fusion navigate`` pays only for numpy, numba and the modules it uses.
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
+import logging
 import time
+from pathlib import Path
 
 import numpy as np
 
+from fusion import gnssprep, standstill
+from fusion.alignment import align_log
+from fusion.config import Config, build_options, suggest
+from fusion.earth import GRAVITY_MODELS
+from fusion.ekf.filter import EkfOptions, Measurements, run_ekf
+from fusion.ekf.rts import rts_smooth
+from fusion.errors import InputError, OptionError
+from fusion.io import navfile
+from fusion.io.i2nav import read_gnss, read_imu
+from fusion.io.kfgins_yaml import (_INIT_ERR, _INIT_ERR_STD, _NOISE, DEG, EARTH_MODELS, HOUR, KNOWN_KEYS,
+                                   load_config)
+from fusion.standstill import StandstillOptions
+from fusion.types import Flight, InitialState, Trajectory
 
-def _compensate_imu(imu, cfg):
-    """Remove the config's initial IMU error estimates, as KF-GINS's ``imuCompensate``:
-    ``dtheta = (dtheta - b_g dt) / (1 + s_g)``, ``dvel = (dvel - b_a dt) / (1 + s_a)``."""
-    bg, ba = np.asarray(cfg.init_gyro_bias, float), np.asarray(cfg.init_accel_bias, float)
-    sg, sa = np.asarray(cfg.init_gyro_scale, float), np.asarray(cfg.init_accel_scale, float)
-    if not (np.any(bg) or np.any(ba) or np.any(sg) or np.any(sa)):
-        return imu
-    from fusion.types import ImuData
-    dt = imu.dt[:, None]
-    return ImuData(imu.t, (imu.dtheta - bg * dt) / (1.0 + sg), (imu.dvel - ba * dt) / (1.0 + sa),
-                   imu.odometer, imu.t0)
+log = logging.getLogger("fusion")
+
+#: the estimators of :func:`estimate`
+ESTIMATORS = ("navigate", "filter", "filter_rts", "smooth", "isam2", "fixed_lag")
+GRAPH_ESTIMATORS = {"smooth": "batch", "isam2": "isam2", "fixed_lag": "fixed_lag"}
+
+#: set-up knobs of a log (overridable through ``overrides`` with these names)
+SETUP_DEFAULTS = dict(
+    static_min=2.0,          # shortest static stretch at the start used for leveling [s]
+    static_search=30.0,      # a static stretch beginning this soon after the start is "at the start" [s]
+    static_vmax=0.5,         # GNSS speed below which a still IMU is a standstill [m/s]
+    static_acc_std=0.15,     # standstill detector thresholds (moving variance, 1 s window) [m/s^2]
+    static_gyro_std=0.01,    # ... [rad/s]
+    level_window=1.0,        # leveling window when not static [s]
+    move_speed=2.0,          # GNSS speed that counts as moving [m/s] ...
+    move_hold=3.0,           # ... for this long [s]
+    heading_window=30.0,     # heading fit over this much motion [s]
+    heading_dt=1.0,          # velocity-increment windows of the fit [s]
+    heading_min_dv=5.0,      # least summed |dv| for the fit to be trusted [m/s]
+    low_imu_rate=100.0,      # below this IMU rate [Hz] warn about coning / sculling
+    gnss_latency="auto",     # GNSS delay [s] behind the IMU clock; "auto": estimated when the log states none
+    baro=True,               # use the log's barometric height (offset to GNSS at the start) as height
+    baro_std=1.0,            # its sigma [m]
+    baro_rate=5.0,           # at most this many baro heights per second
+    gnss_down_std_with_baro=20.0,  # GNSS vertical sigma [m] when the baro gives the height
+)
+
+#: graph options of every log run (see the module docstring)
+GRAPH_DEFAULTS = dict(scale_noise=True, scale_states=False)
+#: EKF options of every log run: standstills come from the set-up's detector (still IMU and
+#: slow GNSS); MEMS accelerometer biases (20 mg) move the mechanization by ~0.2 m/s per
+#: second until the filter has them, so the EKF's own drift test is widened accordingly
+EKF_LOG_DEFAULTS = dict(zupt_acc_std=SETUP_DEFAULTS["static_acc_std"],
+                        zupt_gyro_std=SETUP_DEFAULTS["static_gyro_std"], zupt_dvmax=0.3)
 
 
-def read_inputs(cfg):
-    """The IMU and GNSS files of a config, GNSS outages (OB_GINS keys) dropped.
+def is_config(path) -> bool:
+    """A KF-GINS YAML config (by its suffix), else a log."""
+    return Path(path).suffix.lower() in (".yaml", ".yml")
 
-    Returns ``(imu, gnss or None, number of GNSS epochs dropped)``.
+
+# --- overrides -----------------------------------------------------------------------------
+_VEC3 = ("init_pos", "init_vel", "init_att", "init_pos_std", "init_vel_std", "init_att_std", "init_gyro_bias",
+         "init_accel_bias", "init_gyro_scale", "init_accel_scale", "init_gyro_bias_std", "init_accel_bias_std",
+         "init_gyro_scale_std", "init_accel_scale_std", "antlever")
+_NOISE_FIELDS = ("arw", "vrw", "gb_std", "ab_std", "gs_std", "as_std", "corr_time")
+#: KF-GINS key -> (fusion name, scale to SI; None: latitude / longitude in degrees)
+KFGINS_NAMES = dict(
+    starttime=("start_time", 1.0), endtime=("end_time", 1.0), initpos=("init_pos", None),
+    initvel=("init_vel", 1.0), initatt=("init_att", DEG), initposstd=("init_pos_std", 1.0),
+    initvelstd=("init_vel_std", 1.0), initattstd=("init_att_std", DEG), antlever=("antlever", 1.0),
+    isuseoutage=("use_outage", 1.0), outagetime=("outage_time", 1.0), outagelen=("outage_len", 1.0),
+    outageperiod=("outage_period", 1.0), gravity=("gravity_model", 1.0), earth_model=("earth_model", 1.0),
+    **{k: (f, s) for k, (f, s, _) in _INIT_ERR.items()},
+    **{k: (f, s) for k, (f, s, _, _) in _INIT_ERR_STD.items()},
+    **{f"imunoise.{k}": (f"noise.{f}", s) for k, (f, s, _) in _NOISE.items()},
+    **{"imunoise.corrtime": ("noise.corr_time", HOUR)},
+)
+FUSION_NAMES = (("start_time", "end_time", "use_outage", "outage_time", "outage_len", "outage_period",
+                 "gravity_model", "earth_model") + _VEC3 + tuple(f"noise.{f}" for f in _NOISE_FIELDS))
+
+
+def override_names(log: bool = True) -> list:
+    """Every ``--set`` key (without the ``ekf.`` / ``graph.`` options)."""
+    return sorted(set(FUSION_NAMES) | set(KFGINS_NAMES) | (set(SETUP_DEFAULTS) if log else set()))
+
+
+def _known_option_names():
+    from fusion.graph.smoother import GraphOptions
+    return {"ekf": EkfOptions, "graph": GraphOptions}
+
+
+def _unknown(key: str, log: bool):
+    if key == "earth_rotation":
+        return OptionError(key, "earth_rotation is a graph option: use graph.earth_rotation "
+                                "(in a config: 'graph:' then 'earth_rotation: false' under it)")
+    names = override_names(log) + ["ekf.<option>", "graph.<option>"]
+    hint = suggest(key, names)
+    if not hint and not log and key in SETUP_DEFAULTS:
+        return OptionError(key, "a log set-up knob: it has no meaning for a config")
+    return OptionError(key, f"unknown key{hint or ' (see fusion.pipeline.override_names())'}")
+
+
+def _finite(key, v, n=None, nonneg=False, scalar_ok=False):
+    """``v`` as floats: a number, or ``n`` numbers (a number for all axes with ``scalar_ok``)."""
+    def bad(what):
+        return OptionError(key, f"{what}, got {v!r}")
+    try:
+        if isinstance(v, bool) or v is None or isinstance(v, dict):
+            raise TypeError
+        x = np.asarray([float(a) for a in v] if isinstance(v, (list, tuple)) else float(v), float)
+    except (TypeError, ValueError):
+        raise bad("needs a number" if n is None else f"needs {n} numbers") from None
+    if n is None and x.ndim:
+        raise bad("needs one number")
+    if n is not None:
+        if x.ndim == 0 and scalar_ok:
+            x = np.full(n, float(x))
+        elif x.shape != (n,):
+            raise bad(f"needs {n} numbers" + (" (or one for all axes)" if scalar_ok else ""))
+    if not np.all(np.isfinite(x)):
+        raise bad("needs finite numbers")
+    if nonneg and np.any(x < 0):
+        raise bad("must not be negative")
+    return x if n is not None else float(x)
+
+
+def _set_value(cfg: Config, name: str, v, key: str, scale):
+    """Set fusion field ``name`` of ``cfg`` from the override ``key=v`` (``scale`` to SI)."""
+    nonneg = name.endswith("_std") or name.startswith("noise.")
+    if name == "use_outage":
+        if not (isinstance(v, bool) or v in (0, 1)):
+            raise OptionError(key, f"must be true or false, got {v!r}")
+        cfg.use_outage = bool(v)
+    elif name in ("gravity_model", "earth_model"):
+        allowed = GRAVITY_MODELS if name == "gravity_model" else EARTH_MODELS
+        if v not in allowed:
+            raise OptionError(key, f"must be one of {', '.join(allowed)}, got {v!r}")
+        setattr(cfg, name, v)
+    elif name.startswith("noise."):
+        f = name.split(".", 1)[1]
+        if f == "corr_time":
+            x = _finite(key, v) * scale
+            if x <= 0:
+                raise OptionError(key, f"must be positive, got {v!r}")
+        else:
+            x = _finite(key, v, 3, nonneg=True, scalar_ok=True) * scale
+        setattr(cfg.noise, f, x)
+    elif name in _VEC3:
+        x = _finite(key, v, 3, nonneg=nonneg, scalar_ok=name.endswith("_std"))
+        if scale is None:                                   # KF-GINS initpos: deg, deg, m
+            if abs(x[0]) > 90:
+                raise OptionError(key, f"latitude must be within [-90, 90] deg, got {x[0]:g}")
+            x = x * np.array([DEG, DEG, 1.0])
+        else:
+            x = x * scale
+            if name == "init_pos" and abs(x[0]) > np.pi / 2:
+                raise OptionError(key, f"latitude must be within [-pi/2, pi/2] rad, got {x[0]:g}")
+        setattr(cfg, name, x)
+    else:                                                   # times and outage numbers [s]
+        x = _finite(key, v) * scale
+        if name == "end_time" and x < 0:
+            x = np.inf
+        elif name.startswith("outage") and x < 0:
+            raise OptionError(key, f"must not be negative [s], got {v!r}")
+        setattr(cfg, name, x)
+
+
+def split_overrides(overrides: dict | None, log: bool):
+    """``(fields, sections, knobs)``: ``{fusion name: (key, value, scale)}``, ``{"ekf": {},
+    "graph": {}}`` option mappings and the log set-up knobs, every key checked
+    (:class:`~fusion.errors.OptionError` with the nearest names for an unknown one)."""
+    fields, sections, knobs = {}, {"ekf": {}, "graph": {}}, {}
+    for key, v in (overrides or {}).items():
+        key = str(key).strip()
+        if key in ("ekf", "graph"):
+            if not isinstance(v, dict):
+                raise OptionError(key, f"needs a mapping of options, got {v!r}")
+            sections[key].update(v)
+        elif key.startswith(("ekf.", "graph.")):
+            sec, name = key.split(".", 1)
+            sections[sec][name] = v
+        elif key in KFGINS_NAMES:
+            name, scale = KFGINS_NAMES[key]
+            fields[name] = (key, v, scale)
+        elif key in FUSION_NAMES:
+            fields[key] = (key, v, 1.0)
+        elif log and key in SETUP_DEFAULTS:
+            knobs[key] = v
+        else:
+            raise _unknown(key, log)
+    for k, v in knobs.items():
+        if k == "gnss_latency" and v == "auto":
+            continue
+        if k == "baro":
+            if not (isinstance(v, bool) or v in (0, 1)):
+                raise OptionError(k, f"must be true or false, got {v!r}")
+            continue
+        x = _finite(k, v, nonneg=True)
+        if k in ("static_min", "level_window", "move_hold", "heading_window", "heading_dt", "baro_rate") and x <= 0:
+            raise OptionError(k, f"must be positive, got {v!r}")
+        knobs[k] = x
+    return fields, sections, knobs
+
+
+def apply_overrides(cfg: Config, fields: dict) -> None:
+    """Set the checked override ``fields`` (:func:`split_overrides`) on ``cfg`` (in place)."""
+    for name, (key, v, scale) in fields.items():
+        _set_value(cfg, name, v, key, scale)
+    if cfg.use_outage and not cfg.outage_period > 0:
+        raise OptionError("outageperiod", f"must be positive with outages on, got {cfg.outage_period:g}")
+    if not cfg.end_time > cfg.start_time:
+        raise OptionError("endtime", f"{cfg.end_time:g} is not after starttime {cfg.start_time:g}")
+
+
+def _options(cfg: Config, sections: dict, base_ekf: dict | None = None, base_graph: dict | None = None,
+             lines: dict | None = None):
+    """The typed ``cfg.ekf``, ``cfg.graph``, ``cfg.standstill`` (one generic loader,
+    :func:`fusion.config.build_options`); file:line errors for the config's own sections,
+    key errors for overrides."""
+    raw = (cfg.extra or {}).get("sections", {})
+    src = cfg.source if raw else None
+    for sec, base, classes, over in (
+            ("ekf", base_ekf, (EkfOptions,), dict(gravity_model=cfg.gravity_model, earth_model=cfg.earth_model)),
+            ("graph", base_graph, None, {})):
+        file_part, set_part = dict(raw.get(sec, {})), sections.get(sec, {})
+        if classes is None:
+            if not (file_part or set_part or base):
+                cfg.graph, cfg.standstill = None, StandstillOptions()
+                continue
+            from fusion.graph.smoother import GraphOptions
+            classes = (GraphOptions, StandstillOptions)
+        ln = (lines or {}).get(sec, {})
+        objs = build_options(classes, {**(base or {}), **file_part}, sec, src if file_part else None, ln, **over)
+        if set_part:                                    # --set on top: checked, key errors
+            objs = _apply_set(objs, classes, set_part, sec)
+        if sec == "ekf":
+            cfg.ekf = objs[0]
+        else:
+            cfg.graph, cfg.standstill = objs
+    cfg.extra.setdefault("sections", {})
+
+
+def _apply_set(objs, classes, mapping, sec):
+    new = build_options(classes, mapping, sec)
+    names = [set(mapping) & {f.name for f in dataclasses.fields(c)} for c in classes]
+    out = []
+    for o, n, nw in zip(objs, names, new):
+        o = dataclasses.replace(o)
+        for k in n:
+            setattr(o, k, getattr(nw, k))
+        out.append(o)
+    return tuple(out)
+
+
+# --- load ------------------------------------------------------------------------------------
+def _check_window(imu, t_start, t_end, where):
+    a, b = float(imu.t0), float(imu.t[-1])
+    if not np.isfinite(t_start) or t_start < a - 1.0 or t_start >= b:
+        raise InputError(f"starttime {t_start:.3f} is outside the IMU data, which run from {a:.3f} to {b:.3f} s",
+                         *where)
+    if t_end <= t_start:
+        raise InputError(f"endtime {t_end:.3f} is not after starttime {t_start:.3f}", *where)
+    if np.isfinite(t_end) and t_end <= a:
+        raise InputError(f"endtime {t_end:.3f} is before the IMU data, which run from {a:.3f} to {b:.3f} s",
+                         *where)
+
+
+def _warn_gnss_window(flight, t_start, t_end, msgs):
+    g = flight.gnss
+    if g is None or not len(g):
+        return
+    a, b = max(t_start, float(flight.imu.t0)), min(t_end, float(flight.imu.t[-1]))
+    inside = (g.t >= a) & (g.t <= b)
+    if not inside.any():
+        _warn(msgs, f"all {len(g)} GNSS fixes ({g.t[0]:.3f} to {g.t[-1]:.3f} s) lie outside the IMU window "
+                    f"({a:.3f} to {b:.3f} s): the run is free-inertial (check the time systems of the two files)")
+
+
+def _warn(msgs: list, text: str):
+    if text not in msgs:
+        msgs.append(text)
+        log.warning(text)
+
+
+def load(path, grade: str | None = None, overrides: dict | None = None, allow_unknown_keys: bool = False):
+    """Read a KF-GINS YAML config or any recorded log and prepare it for the estimators.
+
+    Parameters
+    ----------
+    path : a ``.yaml`` / ``.yml`` config (:func:`fusion.io.kfgins_yaml.load_config`), or a log
+        (:func:`fusion.io.detect.read_log`).
+    grade : IMU grade preset of a log (:data:`fusion.sensors.GRADE_DATASHEETS`; default
+        ``"consumer"``); a config has its own noise (``grade`` ignored).
+    overrides : ``{key: value}`` (``--set``; see the module docstring and
+        :func:`override_names`).
+    allow_unknown_keys : unknown top-level config keys warn instead of failing.
+
+    Returns
+    -------
+    ``(flight, init, config)``: the :class:`~fusion.types.Flight` (GNSS prepared and in
+    the outages dropped, ``zupt`` standstill intervals, ``heights``, ``meta["warnings"]``,
+    ``meta["setup"]``), the :class:`~fusion.types.InitialState` and the
+    :class:`~fusion.config.Config` (typed ``ekf`` / ``graph`` / ``standstill`` options).
+
+    Raises
+    ------
+    InputError, OptionError : bad files, keys or values (``fusion`` exits with status 2).
     """
-    from fusion.io.i2nav import read_gnss, read_imu
-    from fusion.metrics import outage_mask
+    if is_config(path):
+        return _load_config(path, overrides, allow_unknown_keys)
+    return _load_log(path, grade or "consumer", overrides)
+
+
+def _load_config(path, overrides, allow_unknown_keys):
+    cfg = load_config(path, unknown="warn" if allow_unknown_keys else "error")
+    fields, sections, _ = split_overrides(overrides, log=False)
+    apply_overrides(cfg, fields)
+    _options(cfg, sections, lines=cfg.extra.get("section_lines"))
+    msgs: list = []
+    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
+    _check_window(imu, cfg.start_time, cfg.end_time, (cfg.source, None))
+    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    n_out = 0
+    if gnss is not None and cfg.use_outage:
+        gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)
+    flight = Flight(imu, gnss, meta=dict(antlever=np.asarray(cfg.antlever, float), source=str(cfg.source),
+                                         warnings=msgs, setup={}, gnss_outage_epochs=n_out, input="config"))
+    _warn_gnss_window(flight, cfg.start_time, cfg.end_time, msgs)
+    t1 = cfg.end_time if np.isfinite(cfg.end_time) and cfg.end_time > 0 else np.inf
+    flight.zupt = standstill.standstill_intervals(
+        imu, cfg.noise, gnss, cfg.standstill, t_start=cfg.start_time, t_end=t1,
+        lat=float(np.asarray(cfg.init_pos, float)[0]),
+        gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
+    return flight, InitialState.from_config(cfg), cfg
+
+
+def _load_log(path, grade, overrides):
+    from fusion.io.detect import read_log
+    from fusion.sensors import preset
+    fields, sections, knob_ov = split_overrides(overrides, log=True)
+    knobs = {**SETUP_DEFAULTS, **knob_ov}
+    if grade not in _grades():
+        raise OptionError("grade", f"unknown grade {grade!r}{suggest(grade, _grades())}")
+    flight = read_log(path)
+    msgs: list = []
+    info: dict = {}
+    flight.meta["warnings"], flight.meta["setup"], flight.meta["input"] = msgs, info, "log"
+    imu = flight.imu
+    model = preset(grade)
+    noise, istd = model.to_noise(), model.init_std()
+
+    t_start = float(imu.t0)
+    if "start_time" in fields:
+        t_start = _finite(*fields["start_time"][:2])
+    t_end = np.inf
+    if "end_time" in fields:
+        t_end = _finite(*fields["end_time"][:2])
+        t_end = np.inf if t_end < 0 else t_end
+    where = (path, None)
+    _check_window(imu, t_start, t_end, where)
+    t_start = max(t_start, float(imu.t0))
+    fields = {k: v for k, v in fields.items() if k not in ("start_time", "end_time")}
+
+    # GNSS preparation
+    g = flight.gnss
+    if g is not None and len(g):
+        g = g.select(np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h))
+        g, delay = gnssprep.undelay(g, flight.meta)
+        if delay is not None:
+            info["gnss_delay"] = delay
+        g, vstd = gnssprep.velocity_noise(g, flight.meta)
+        if vstd is not None:
+            info["gnss_vel_std"] = vstd
+        flight.gnss = g
+    if g is None or len(g) == 0:
+        g = None
+        _warn(msgs, "no GNSS in the log: free-inertial from the initial position override (or 0, 0, 0), "
+                    "heading from gyrocompassing or the 'init_att' override")
+    elif g.vel_n is None:
+        _warn(msgs, "no GNSS velocity in the log: initial velocity and heading from differenced positions; "
+                    "the estimators use positions only")
+    _warn_gnss_window(flight, t_start, t_end, msgs)
+    rate = float(flight.meta.get("imu_rate_median", imu.rate))
+    if rate < knobs["low_imu_rate"]:
+        _warn(msgs, f"IMU rate {rate:.0f} Hz is low: coning / sculling terms from two samples are coarse and "
+                    f"vibration aliases; expect attitude noise")
+
+    # standstills (IMU still and GNSS slow), then the alignment
+    zupt = standstill.imu_gnss_intervals(imu, g, knobs["static_acc_std"], knobs["static_gyro_std"],
+                                         knobs["static_vmax"], 1.0)
+    flight.zupt = zupt
+    info["standstills"] = zupt.copy()
+    init, ainfo = align_log(imu, g, zupt, t_start, t_end, grade, knobs, noise, istd,
+                            gnss_rate=float(flight.meta.get("gnss_rate_median", 5.0)),
+                            warn=lambda text: _warn(msgs, text))
+    info.update(ainfo)
+    antlever = np.asarray(flight.meta.get("antlever", np.zeros(3)), float)
+    z3 = np.zeros(3)
+    cfg = Config(imu_path=Path(path), gnss_path=None, output_path=None, imu_columns=7, imu_rate=rate,
+                 start_time=init.t, end_time=t_end, init_pos=z3, init_vel=z3, init_att=z3, init_pos_std=z3,
+                 init_vel_std=z3, init_att_std=z3, init_gyro_bias=z3, init_accel_bias=z3, init_gyro_scale=z3,
+                 init_accel_scale=z3, init_gyro_bias_std=z3, init_accel_bias_std=z3, init_gyro_scale_std=z3,
+                 init_accel_scale_std=z3, noise=noise, antlever=antlever, source=Path(path),
+                 extra={"grade": grade, "sections": {}})
+    init.to_config(cfg)
+    apply_overrides(cfg, fields)
+    _options(cfg, sections, base_ekf=EKF_LOG_DEFAULTS, base_graph=GRAPH_DEFAULTS)
+    # the raw mappings the typed options came from (for older callers reading them)
+    cfg.extra["sections"] = {"graph": {**GRAPH_DEFAULTS, **sections["graph"]}, "ekf": dict(sections["ekf"])}
+
+    # baro heights, outages, latency
+    if knobs["baro"]:
+        heights, binfo = gnssprep.baro_heights((flight.meta.get("aux") or {}).get("baro_height"), flight.gnss,
+                                               flight.meta, cfg.start_time, cfg.end_time, knobs["baro_std"],
+                                               knobs["baro_rate"])
+        if heights is not None:
+            flight.heights = heights
+            flight.meta["gnss_down_std_with_heights"] = float(knobs["gnss_down_std_with_baro"])
+            info["baro"] = binfo
+    info["t_init"] = cfg.start_time
+    init = InitialState.from_config(cfg)
+    if flight.gnss is not None and cfg.use_outage:
+        flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,
+                                                   cfg.outage_period)
+        flight.meta["gnss_outage_epochs"] = n_out
+    lat = knobs["gnss_latency"]
+    if flight.gnss is not None and flight.gnss.vel_n is not None and "gnss_delay" not in info:
+        if lat == "auto":
+            lat = _estimate_latency(flight, init, cfg)
+            info["gnss_latency_estimated"] = lat
+        lat = float(lat or 0.0)
+        if lat:
+            flight.gnss = gnssprep.shift(flight.gnss, lat)
+            info["gnss_delay"] = dict(pos=lat, vel=lat)
+    return flight, init, cfg
+
+
+def _grades():
+    from fusion.sensors import GRADE_DATASHEETS
+    return tuple(GRADE_DATASHEETS)
+
+
+def _estimate_latency(flight, init, cfg):
+    """GNSS latency behind the IMU clock [s] from the log itself: the EKF + RTS with GNSS
+    positions only (its velocity then follows the IMU's timing), then
+    :func:`fusion.gnssprep.latency_from_velocity`. None with too little motion."""
+    g = flight.gnss
+    if g is None or g.vel_n is None or len(g) < 50:
+        return None
+    f2 = dataclasses.replace(flight, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
+    try:
+        tr = estimate("filter_rts", f2, init, cfg)
+    except Exception:                                    # noqa: BLE001 - a helper estimate only
+        return None
+    return gnssprep.latency_from_velocity(g, tr)
+
+
+# --- estimate --------------------------------------------------------------------------------
+def _is_log(flight) -> bool:
+    """A flight set up from a recorded log (its standstills and GNSS window from the set-up)."""
+    return flight.meta.get("input") == "log"
+
+
+def _week(flight) -> int:
+    return int(flight.meta.get("gps_week", flight.meta.get("week", 0)) or 0)
+
+
+def estimate(name: str, flight: Flight, init: InitialState, config: Config, **opts) -> Trajectory:
+    """Run one estimator on a prepared flight (:func:`load`).
+
+    name : ``"navigate"`` free-inertial (:func:`fusion.strapdown.navigate`, the initial
+        sensor-error estimates removed, :meth:`InitialState.compensate`); ``"filter"`` the
+        EKF (:func:`fusion.ekf.run_ekf`), ``"filter_rts"`` with the RTS pass
+        (:func:`fusion.ekf.rts.rts_smooth`); ``"smooth"`` the batch factor graph,
+        ``"isam2"``, ``"fixed_lag"`` the online graphs with causal output
+        (:func:`fusion.graph.run.estimate`).
+    opts : ``std_rate`` (EKF forward: at most this many ``_std.txt`` rows per second, 10;
+        0: every covariance step), ``lag`` [s] (fixed lag), ``graph_options`` (replace
+        ``config.graph``), ``consume`` (graph: drop ``flight.imu`` once used), ``progress``.
+
+    Returns the :class:`~fusion.types.Trajectory` with ``meta["std_table"]`` (a
+    :class:`fusion.io.navfile.StdTable`, the ``_std.txt`` rows) and ``meta["summary"]``.
+    """
+    if name not in ESTIMATORS:
+        raise OptionError("estimator", f"unknown estimator {name!r}{suggest(name, ESTIMATORS)}")
+    if name == "navigate":
+        traj = _navigate(flight, init, config)
+    elif name in ("filter", "filter_rts"):
+        traj = _filter(flight, init, config, smooth=name == "filter_rts", std_rate=opts.get("std_rate", 10.0))
+    else:
+        from fusion.graph.run import estimate as graph_estimate
+        go = opts.get("graph_options") or config.graph
+        if go is None:
+            from fusion.graph.smoother import GraphOptions
+            go = GraphOptions()
+        go = dataclasses.replace(go)
+        est = GRAPH_ESTIMATORS[name]
+        if est != "batch":
+            go.output = "causal"
+        if opts.get("lag") is not None:
+            go.lag = float(opts["lag"])
+        fl = copy.copy(flight)
+        if _is_log(flight):
+            fl.gnss = gnssprep.in_window(flight.gnss, config.start_time, config.end_time)
+        traj = graph_estimate(fl, init, config, go, est, consume=opts.get("consume", False))
+        if opts.get("consume"):
+            flight.imu = None
+        st = traj.meta["stats"]
+        st["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
+        st["standstills"] = flight.zupt if flight.zupt is not None else np.zeros((0, 2))
+    traj.week = _week(flight)
+    traj.meta.update(warnings=list(flight.meta.get("warnings", [])), setup=flight.meta.get("setup", {}))
+    return traj
+
+
+def _navigate(flight, init, config):
+    from fusion import strapdown
+    imu = init.compensate(flight.imu.slice(init.t, config.end_time))
+    traj = strapdown.navigate(imu, init, earth_model=config.earth_model, gravity_model=config.gravity_model)
+    t_rows = np.arange(traj.t[0], traj.t[-1] + 1e-9, 1.0) if len(traj.t) else traj.t
+    traj.gyro_bias = np.broadcast_to(np.asarray(init.gyro_bias, float), (len(traj.t), 3))
+    traj.accel_bias = np.broadcast_to(np.asarray(init.accel_bias, float), (len(traj.t), 3))
+    traj.gyro_scale = np.broadcast_to(np.asarray(init.gyro_scale, float), (len(traj.t), 3))
+    traj.accel_scale = np.broadcast_to(np.asarray(init.accel_scale, float), (len(traj.t), 3))
+    traj.meta["std_table"] = navfile.sensor_table(traj, t_rows)
+    traj.meta["summary"] = (f"{len(traj.t)} IMU samples, {config.earth_model} Earth, {config.gravity_model} "
+                            f"gravity")
+    return traj
+
+
+def ekf_measurements(flight, config):
+    """The EKF's measurements: GNSS in the window (outages already dropped), and the baro
+    heights with the GNSS vertical sigma widened (``meta["gnss_down_std_with_heights"]``)."""
+    if _is_log(flight):
+        g = gnssprep.in_window(flight.gnss, config.start_time, config.end_time)
+    else:
+        g = flight.gnss
+    heights = flight.heights
+    if heights is not None and g is not None:
+        ps = np.array(g.pos_std, float)
+        ps[:, 2] = np.maximum(ps[:, 2], flight.meta.get("gnss_down_std_with_heights", 0.0))
+        g = dataclasses.replace(g, pos_std=ps)
+    return Measurements.build(g, heights=heights)
+
+
+def run_filter_on(flight, init, config, smooth: bool = False):
+    """The EKF (and RTS with ``smooth``) on a prepared flight: the
+    :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
+
+    Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
+    config's by the EKF's own detector rule (``ekf: zupt_*``, :mod:`fusion.standstill`)."""
+    opts = config.ekf if config.ekf is not None else EkfOptions(gravity_model=config.gravity_model,
+                                                                earth_model=config.earth_model)
+    static = None
+    if opts.zupt and _is_log(flight):
+        static = standstill.flags_from_intervals(flight.imu.t, flight.zupt)
+    res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
+                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static)
+    res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
+    res.smoothed = rts_smooth(res) if smooth else None
+    return res
+
+
+def _filter(flight, init, config, smooth, std_rate):
+    res = run_filter_on(flight, init, config, smooth)
+    if smooth:
+        sm = res.smoothed
+        traj = sm.trajectory(with_std=False)
+        table = navfile.StdTable(sm.node_t, sm.node_std, sm.node_x, res.accepted, res.rejected)
+    else:
+        traj = res.trajectory(with_std=False)
+        # the std file at <= std_rate: first covariance step in each 1/std_rate bin
+        k = np.unique(np.floor(res.cov_t * std_rate + 1e-6), return_index=True)[1] if std_rate else slice(None)
+        table = navfile.StdTable(res.cov_t[k], res.cov_std[k], res.cov_x[k], res.accepted, res.rejected)
+    traj.meta.update(accepted=res.accepted, rejected=res.rejected, std_table=table, ekf_result=res)
+    acc = ", ".join(f"{k} {v}" for k, v in res.accepted.items() if v)
+    traj.meta["summary"] = f"{len(res.t)} IMU samples; updates: {acc or 'none'}; rejected: {res.n_rejected}"
+    return traj
+
+
+# --- run: load, estimate, write ----------------------------------------------------------------
+LABELS = dict(navigate="navigate (free inertial)", filter="filter", filter_rts="filter + RTS",
+              smooth="batch smoother", isam2="iSAM2 (causal)", fixed_lag="fixed-lag (causal)")
+
+
+def run(path, name: str, out_path, grade: str | None = None, overrides: dict | None = None,
+        allow_unknown_keys: bool = False, quiet: bool = False, **opts) -> Trajectory:
+    """:func:`load`, :func:`estimate` and :func:`fusion.io.navfile.write_result`: the job of
+    one ``fusion`` command. Prints one summary line (stdout) unless ``quiet``.
+    Returns the written trajectory (``meta["t_wall"]``)."""
+    t_wall = time.perf_counter()
+    if name not in ESTIMATORS:
+        raise OptionError("estimator", f"unknown estimator {name!r}{suggest(name, ESTIMATORS)}")
+    navfile.check_output(out_path)
+    log.info("%s: reading %s", name, path)
+    flight, init, cfg = load(path, grade, overrides, allow_unknown_keys)
+    log.info("%s: %d IMU samples, %d GNSS fixes, start %.3f s", name, len(flight.imu),
+             0 if flight.gnss is None else len(flight.gnss), init.t)
+    traj = estimate(name, flight, init, cfg, consume=True, **opts)
+    log.info("%s: writing %s and %s", name, out_path, navfile.std_path(out_path))
+    n_out = flight.meta.get("gnss_outage_epochs", 0)
+    del flight
+    if name in GRAPH_ESTIMATORS:
+        from fusion.graph.smoother import release_heap
+        release_heap()
+    navfile.write_result(out_path, traj)
+    wall = time.perf_counter() - t_wall
+    traj.meta["t_wall"] = wall
+    if "stats" in traj.meta:
+        traj.meta["stats"]["t_wall"] = wall
+    if not quiet:
+        print(summary_line(name, path, traj, wall, n_out, cfg, opts) + f" -> {out_path}")
+    return traj
+
+
+def summary_line(name, path, traj, wall, n_out, cfg, opts) -> str:
+    """The one line a ``fusion`` command prints."""
+    n = len(traj.t)
+    label = LABELS[name]
+    if name == "fixed_lag":
+        lag = opts.get("lag") or (cfg.graph.lag if cfg.graph is not None else 10.0)
+        label = f"fixed-lag {lag:g} s (causal)"
+    msg = f"{label}: "
+    if name in GRAPH_ESTIMATORS:
+        st = traj.meta["stats"]
+        zs = st["standstills"]
+        msg += (f"{n} IMU samples, {st['keyframes']} keyframes in {wall:.2f} s ({n / max(wall, 1e-9):,.0f} samples/s)"
+                + (f"; {len(zs)} standstills ({float(np.sum(zs[:, 1] - zs[:, 0])):.0f} s)" if len(zs) else "")
+                + (f"; recoveries {len(st['recoveries'])}" if st.get("recoveries") else ""))
+        if name != "smooth":
+            la = st["latency"]
+            msg += (f"\n  update latency [ms]: mean {la['mean']:.3f}, p50 {la['p50']:.3f}, p99 {la['p99']:.3f}, "
+                    f"max {la['max']:.3f}")
+        if traj.gyro_scale is not None and len(traj.t):
+            f = lambda a: " ".join(f"{x * 1e6:.0f}" for x in a)  # noqa: E731
+            msg += (f"\n  scale factors at the end [ppm]: accel {f(traj.accel_scale[-1])}, "
+                    f"gyro {f(traj.gyro_scale[-1])}")
+    else:
+        msg += f"{traj.meta.get('summary', f'{n} epochs')} in {wall:.2f} s ({n / max(wall, 1e-9):,.0f} samples/s)"
+    if n_out:
+        msg += f"; {n_out} GNSS epochs dropped (outages)"
+    s = traj.meta.get("setup") or {}
+    if "t_init" in s:
+        msg += f"; {Path(path).name}: start {s['t_init']:.3f} s, heading from {s.get('heading')}"
+    return msg
+
+
+# --- kept for existing callers ---------------------------------------------------------------
+def read_inputs(cfg):
+    """The IMU and GNSS files of a config, GNSS outages (OB_GINS keys) dropped:
+    ``(imu, gnss or None, number of GNSS epochs dropped)``. (Older helper; :func:`load`
+    is the pipeline's reader.)"""
     imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
     gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
     n_out = 0
     if gnss is not None and cfg.use_outage:
-        drop = outage_mask(gnss.t, cfg.outage_time, cfg.outage_len, cfg.outage_period)
-        n_out = int(np.count_nonzero(drop))
-        gnss = gnss.select(~drop)
+        gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)
     return imu, gnss, n_out
 
 
 def navigate(config_path, out_path, quiet: bool = False):
-    """Free-inertial navigation over a KF-GINS-style config's time window.
+    """``fusion navigate CONFIG``: :func:`run` with ``"navigate"`` (thin wrapper, kept for
+    existing callers). Returns the :class:`~fusion.types.Trajectory`."""
+    return run(config_path, "navigate", out_path, quiet=quiet)
 
-    Reads the config (:func:`fusion.io.kfgins_yaml.load_config`) and its IMU file
-    (:func:`fusion.io.i2nav.read_imu`), starts from ``init_pos``/``init_vel``/``init_att``
-    at ``start_time``, integrates the samples ending in ``(start_time, end_time]`` with the
-    strapdown mechanization (:func:`fusion.strapdown.navigate`; the config's
-    ``earth_model`` and ``gravity_model``, the initial IMU bias and scale estimates
-    removed) and writes the trajectory as a ``.nav`` file (:func:`fusion.io.i2nav.write_nav`).
-
-    Returns the :class:`~fusion.types.Trajectory`. Unless ``quiet``, prints one line:
-    samples, wall time, samples per second and the output path.
-    """
-    t_wall = time.perf_counter()
-    from fusion.io.kfgins_yaml import load_config
-    from fusion.io.i2nav import read_imu, write_nav
-    from fusion import strapdown
-
-    cfg = load_config(config_path)
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    imu = imu.slice(cfg.start_time, cfg.end_time)
-    imu = _compensate_imu(imu, cfg)
-    init = dict(t0=float(cfg.start_time), lat=float(cfg.init_pos[0]), lon=float(cfg.init_pos[1]),
-                h=float(cfg.init_pos[2]), v_n=np.asarray(cfg.init_vel, float),
-                euler=np.asarray(cfg.init_att, float))
-    traj = strapdown.navigate(imu, init, earth_model=cfg.earth_model, gravity_model=cfg.gravity_model)
-    write_nav(out_path, traj)
-    wall = time.perf_counter() - t_wall
-    if not quiet:
-        n = len(traj.t)
-        print(f"navigate: {n} IMU samples in {wall:.2f} s ({n / wall:,.0f} samples/s), "
-              f"{cfg.earth_model} Earth, {cfg.gravity_model} gravity -> {out_path}")
-    return traj

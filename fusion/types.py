@@ -119,12 +119,113 @@ class Trajectory:
 class Flight:
     """Everything a recorded (or simulated) flight gives an estimator.
 
-    ``zupt`` is an optional (K, 2) array of standstill intervals [t_start, t_end];
-    ``meta`` holds the source, lever arm ``antlever`` (body, m) and anything a reader
-    knows (sensor grade, time system).
+    ``zupt`` is an optional (K, 2) array of standstill intervals [t_start, t_end] (the one
+    form standstills take between stages: :mod:`fusion.standstill` finds them, every
+    estimator uses them); ``heights`` optional height measurements ``(t, h, std)`` [s, m, m]
+    (a barometer offset to GNSS, :func:`fusion.gnssprep.baro_heights`); ``meta`` holds the
+    source, lever arm ``antlever`` (body, m) and anything a reader knows (sensor grade,
+    time system, ``gps_week``).
     """
     imu: ImuData
     gnss: Optional[GnssData] = None
     truth: Optional[Trajectory] = None
     zupt: Optional[np.ndarray] = None
     meta: dict = field(default_factory=dict)
+    heights: Optional[tuple] = None
+
+
+def _vec3(x) -> np.ndarray:
+    return np.broadcast_to(np.asarray(x, float), (3,)).copy()
+
+
+@dataclass
+class InitialState:
+    """The initial state of every estimator (strapdown, EKF, graph): navigation state,
+    sensor-error estimates and their standard deviations (SI, rad).
+
+    ``t`` [s] the time of the state; ``lat``, ``lon`` [rad], ``h`` [m]; ``v_n`` NED [m/s];
+    ``euler`` roll, pitch, yaw of ``R_nb`` [rad]. ``pos_std``/``vel_std`` are NED [m, m/s],
+    ``att_std`` roll/pitch/yaw [rad] (taken as north/east/down tilt std), sensor-error std
+    per body axis: ``gb_std`` [rad/s], ``ab_std`` [m/s^2], ``gs_std``, ``as_std`` [-]. The
+    estimates ``gyro_bias``, ``accel_bias``, ``gyro_scale``, ``accel_scale`` are removed
+    from the raw increments as KF-GINS's ``imuCompensate`` does
+    (:meth:`compensate`).
+    """
+    t: float
+    lat: float
+    lon: float
+    h: float
+    v_n: np.ndarray
+    euler: np.ndarray
+    pos_std: np.ndarray
+    vel_std: np.ndarray
+    att_std: np.ndarray
+    gb_std: np.ndarray
+    ab_std: np.ndarray
+    gs_std: np.ndarray
+    as_std: np.ndarray
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def t0(self) -> float:
+        """Alias of ``t`` (the strapdown's name of the initial time)."""
+        return self.t
+
+    @property
+    def pos(self) -> np.ndarray:
+        """(lat, lon, h) [rad, rad, m]."""
+        return np.array([self.lat, self.lon, self.h], float)
+
+    @classmethod
+    def from_truth(cls, flight, pos_std, vel_std, att_std) -> "InitialState":
+        """A simulated ``flight``'s true first state with the given NED sigmas [m, m/s, rad]
+        and its error model's turn-on sensor-error sigmas (``meta["error_model"]``)."""
+        tr, ini = flight.truth, flight.meta["error_model"].init_std()
+        return cls(float(flight.imu.t0), tr.lat[0], tr.lon[0], tr.h[0], tr.vel_n[0], tr.euler[0],
+                   np.asarray(pos_std, float), np.broadcast_to(np.asarray(vel_std, float), (3,)).copy(),
+                   np.asarray(att_std, float), ini["gyro_bias"], ini["accel_bias"], ini["gyro_scale"],
+                   ini["accel_scale"])
+
+    @classmethod
+    def from_config(cls, cfg, t: Optional[float] = None) -> "InitialState":
+        """A :class:`~fusion.config.Config`'s initial state (``init_*``) at its
+        ``start_time`` (or ``t``)."""
+        p = np.asarray(cfg.init_pos, float)
+        return cls(float(cfg.start_time if t is None else t), float(p[0]), float(p[1]), float(p[2]),
+                   np.asarray(cfg.init_vel, float), np.asarray(cfg.init_att, float),
+                   np.asarray(cfg.init_pos_std, float), np.asarray(cfg.init_vel_std, float),
+                   np.asarray(cfg.init_att_std, float), np.asarray(cfg.init_gyro_bias_std, float),
+                   np.asarray(cfg.init_accel_bias_std, float), np.asarray(cfg.init_gyro_scale_std, float),
+                   np.asarray(cfg.init_accel_scale_std, float), np.asarray(cfg.init_gyro_bias, float),
+                   np.asarray(cfg.init_accel_bias, float), np.asarray(cfg.init_gyro_scale, float),
+                   np.asarray(cfg.init_accel_scale, float))
+
+    def to_config(self, cfg) -> None:
+        """Write this state into ``cfg``'s ``init_*`` fields and ``start_time`` (in place)."""
+        cfg.start_time = float(self.t)
+        cfg.init_pos = self.pos
+        cfg.init_vel, cfg.init_att = np.asarray(self.v_n, float), np.asarray(self.euler, float)
+        cfg.init_pos_std, cfg.init_vel_std = np.asarray(self.pos_std, float), np.asarray(self.vel_std, float)
+        cfg.init_att_std = np.asarray(self.att_std, float)
+        cfg.init_gyro_bias, cfg.init_accel_bias = np.asarray(self.gyro_bias, float), np.asarray(self.accel_bias, float)
+        cfg.init_gyro_scale, cfg.init_accel_scale = (np.asarray(self.gyro_scale, float),
+                                                     np.asarray(self.accel_scale, float))
+        cfg.init_gyro_bias_std, cfg.init_accel_bias_std = (np.asarray(self.gb_std, float),
+                                                           np.asarray(self.ab_std, float))
+        cfg.init_gyro_scale_std, cfg.init_accel_scale_std = (np.asarray(self.gs_std, float),
+                                                             np.asarray(self.as_std, float))
+
+    def compensate(self, imu: ImuData) -> ImuData:
+        """``imu`` with this state's sensor-error estimates removed (KF-GINS ``imuCompensate``):
+        ``dtheta = (dtheta - b_g dt) / (1 + s_g)``, ``dvel = (dvel - b_a dt) / (1 + s_a)``;
+        ``imu`` itself when they are all zero."""
+        bg, ba = np.asarray(self.gyro_bias, float), np.asarray(self.accel_bias, float)
+        sg, sa = np.asarray(self.gyro_scale, float), np.asarray(self.accel_scale, float)
+        if not (np.any(bg) or np.any(ba) or np.any(sg) or np.any(sa)):
+            return imu
+        dt = imu.dt[:, None]
+        return ImuData(imu.t, (imu.dtheta - bg * dt) / (1.0 + sg), (imu.dvel - ba * dt) / (1.0 + sa),
+                       imu.odometer, imu.t0)

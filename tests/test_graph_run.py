@@ -114,7 +114,8 @@ def test_graph_section_options(drive, tmp_path):
     ("graph", "  lag: 5\n  bogus_option: 3\n", "graph.bogus_option: unknown graph option", "fixed_lag"),
     ("graph", "  lag: fast\n", "graph.lag: expected float like 10.0, got 'fast'", "batch"),
     ("graph", "  scale_states: maybe\n", "graph.scale_states: expected", "batch"),
-    ("ekf", "  zupt_vmax: [1, 2]\n  zupt: maybe\n", "ekf.zupt: expected bool", "filter"),
+    ("ekf", "  zupt_vmax: 1\n  zupt: maybe\n", "ekf.zupt: expected bool", "filter"),
+    ("ekf", "  zupt_vmax: [1, 2]\n", "ekf.zupt_vmax: expected float", "filter"),
 ])
 def test_bad_section_options_name_file_and_line(drive, tmp_path, section, text, message, estimator):
     # an estimator option a user got wrong: an InputError at the option's own line, and

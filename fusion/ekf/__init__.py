@@ -5,13 +5,15 @@
   lever arm, ``EkfOptions.estimate_lever``), numba loop over every IMU sample with
   the strapdown kernel of :mod:`fusion.strapdown`; GNSS position/velocity with lever arm
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
-* :func:`smooth` — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
-* :func:`run_filter` — ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]``.
+* :func:`rts_smooth` (formerly ``smooth``) — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
+* :func:`run_filter` — ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` (a thin wrapper of
+  :func:`fusion.pipeline.run`).
 """
 from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements, chi2_quantile,
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
-from fusion.ekf.rts import SmoothedResult, smooth
+from fusion.ekf.rts import SmoothedResult, rts_smooth, smooth
 from fusion.ekf.run import run_filter, std_path
 
 __all__ = ["EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
-           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "smooth", "std_path"]
+           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth", "smooth",
+           "std_path"]

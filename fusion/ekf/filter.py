@@ -4,7 +4,7 @@ Closed-loop (feedback) EKF with 21 error states in ECEF (see :mod:`fusion.ekf.mo
 the optional GNSS lever-arm states (``EkfOptions.estimate_lever``),
 driven by the numba loop of :mod:`fusion.ekf.loop`. Measurements: GNSS antenna position
 and velocity (lever arm), height, and zero-velocity / zero-angular-rate updates on
-standstills found by :func:`detect_standstill`; all with chi-square innovation gating.
+standstills found by :func:`fusion.standstill.detect_standstill`; all with chi-square innovation gating.
 """
 from __future__ import annotations
 
@@ -13,66 +13,17 @@ from dataclasses import dataclass, field
 from typing import Optional, Sequence, Union
 
 import numpy as np
-from numba import njit
 
 from fusion import earth
-from fusion.config import Config, ImuNoise
+from fusion.config import ImuNoise
 from fusion.ekf import loop as _L
 from fusion.ekf.model import IL, NL, NX
 from fusion import strapdown as _sd
 from fusion.strapdown import StrapdownOutputs, StrapdownState
-from fusion.types import GnssData, ImuData, Trajectory
+from fusion.standstill import detect_standstill, noise_thresholds  # noqa: F401 (re-exported)
+from fusion.types import GnssData, ImuData, InitialState, Trajectory  # noqa: F401 (InitialState re-exported)
 
 KINDS = ("gnss_pos", "gnss_vel", "height", "zupt", "zaru")
-
-
-@dataclass
-class InitialState:
-    """Initial navigation state, sensor errors and their standard deviations (SI, rad).
-
-    ``pos_std``/``vel_std`` are NED [m, m/s], ``att_std`` roll/pitch/yaw [rad] (taken as
-    north/east/down tilt std), sensor-error std per body axis.
-    """
-    t: float
-    lat: float
-    lon: float
-    h: float
-    v_n: np.ndarray
-    euler: np.ndarray
-    pos_std: np.ndarray
-    vel_std: np.ndarray
-    att_std: np.ndarray
-    gb_std: np.ndarray
-    ab_std: np.ndarray
-    gs_std: np.ndarray
-    as_std: np.ndarray
-    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    gyro_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    @classmethod
-    def from_truth(cls, flight, pos_std, vel_std, att_std) -> "InitialState":
-        """A simulated ``flight``'s true first state with the given NED sigmas [m, m/s, rad]
-        and its error model's turn-on sensor-error sigmas (``meta["error_model"]``)."""
-        tr, ini = flight.truth, flight.meta["error_model"].init_std()
-        return cls(float(flight.imu.t0), tr.lat[0], tr.lon[0], tr.h[0], tr.vel_n[0], tr.euler[0],
-                   np.asarray(pos_std, float), np.broadcast_to(np.asarray(vel_std, float), (3,)).copy(),
-                   np.asarray(att_std, float), ini["gyro_bias"], ini["accel_bias"], ini["gyro_scale"],
-                   ini["accel_scale"])
-
-    @classmethod
-    def from_config(cls, cfg: Config, t: Optional[float] = None) -> "InitialState":
-        """The config's initial state (``init_*``) at its ``start_time`` (or ``t``)."""
-        p = np.asarray(cfg.init_pos, float)
-        return cls(float(cfg.start_time if t is None else t), float(p[0]), float(p[1]), float(p[2]),
-                   np.asarray(cfg.init_vel, float), np.asarray(cfg.init_att, float),
-                   np.asarray(cfg.init_pos_std, float), np.asarray(cfg.init_vel_std, float),
-                   np.asarray(cfg.init_att_std, float), np.asarray(cfg.init_gyro_bias_std, float),
-                   np.asarray(cfg.init_accel_bias_std, float), np.asarray(cfg.init_gyro_scale_std, float),
-                   np.asarray(cfg.init_accel_scale_std, float), np.asarray(cfg.init_gyro_bias, float),
-                   np.asarray(cfg.init_accel_bias, float), np.asarray(cfg.init_gyro_scale, float),
-                   np.asarray(cfg.init_accel_scale, float))
 
 
 @dataclass
@@ -260,55 +211,6 @@ def outage_keep(t, t0: float, length: float, period: float) -> np.ndarray:
     return ~outage_mask(t, t0, length, period)
 
 
-@njit(cache=True, nogil=True)
-def _moving_variance_flags(dt, dth, dvl, w, acc_thr2, gyr_thr2, flags):
-    """flags[k] = summed per-axis variance of the rates over samples k-w+1..k below both thresholds."""
-    n = dt.shape[0]
-    s1 = np.zeros(6)
-    s2 = np.zeros(6)
-    ref = np.zeros(6)            # first sample as offset: conditioning of the running sums
-    for a in range(3):
-        ref[a] = dvl[0, a] / dt[0]
-        ref[3 + a] = dth[0, a] / dt[0]
-    x = np.zeros(6)
-    for k in range(n):
-        for a in range(3):
-            x[a] = dvl[k, a] / dt[k] - ref[a]
-            x[3 + a] = dth[k, a] / dt[k] - ref[3 + a]
-        for a in range(6):
-            s1[a] += x[a]
-            s2[a] += x[a] * x[a]
-        if k >= w:
-            for a in range(3):
-                y = dvl[k - w, a] / dt[k - w] - ref[a]
-                s1[a] -= y
-                s2[a] -= y * y
-                y = dth[k - w, a] / dt[k - w] - ref[3 + a]
-                s1[3 + a] -= y
-                s2[3 + a] -= y * y
-        if k >= w - 1:
-            va = 0.0
-            vg = 0.0
-            for a in range(3):
-                va += (s2[a] - s1[a] * s1[a] / w) / (w - 1.0)
-                vg += (s2[3 + a] - s1[3 + a] * s1[3 + a] / w) / (w - 1.0)
-            flags[k] = va < acc_thr2 and vg < gyr_thr2
-
-
-def detect_standstill(imu: ImuData, window: float, acc_std: float, gyro_std: float) -> np.ndarray:
-    """Standstill flags per IMU sample: the trailing ``window`` [s] of rates has specific
-    force and angular rate standard deviations (root of summed per-axis variances) below
-    ``acc_std`` [m/s^2] and ``gyro_std`` [rad/s] (a moving-variance detector)."""
-    dt = np.ascontiguousarray(imu.dt, float)
-    n = len(dt)
-    w = max(2, int(round(window * imu.rate)))
-    flags = np.zeros(n, np.bool_)
-    if n >= w:
-        _moving_variance_flags(dt, np.ascontiguousarray(imu.dtheta, float), np.ascontiguousarray(imu.dvel, float),
-                               w, acc_std * acc_std, gyro_std * gyro_std, flags)
-    return flags
-
-
 def _noise_vectors(noise: ImuNoise):
     tau = float(noise.corr_time)
     gm = np.isfinite(tau) and tau > 0
@@ -436,11 +338,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
 
     if static is None:
         if o.zupt:
-            rate = imu_w.rate
-            acc_thr = o.zupt_acc_std if o.zupt_acc_std is not None else max(
-                o.zupt_factor * math.sqrt(3 * float(np.mean(vrw2)) * rate), 0.02)
-            gyr_thr = o.zupt_gyro_std if o.zupt_gyro_std is not None else max(
-                o.zupt_factor * math.sqrt(3 * float(np.mean(arw2)) * rate), 2e-4)
+            acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.zupt_factor,
+                                                o.zupt_acc_std, o.zupt_gyro_std)
             static = detect_standstill(imu_w, o.zupt_window, acc_thr, gyr_thr)
         else:
             static = np.zeros(n, bool)

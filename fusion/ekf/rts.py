@@ -143,7 +143,7 @@ class SmoothedResult:
                           accel_scale=x[:, 9:12], meta=dict(source="ekf-rts"))
 
 
-def smooth(result) -> SmoothedResult:
+def rts_smooth(result) -> SmoothedResult:
     """RTS-smooth a forward :class:`~fusion.ekf.filter.EkfResult` run with ``store_nodes=True``."""
     nodes = result.nodes
     if nodes is None:
@@ -166,3 +166,8 @@ def smooth(result) -> SmoothedResult:
     _node_std(ps, np.ascontiguousarray(out_p[k]), node_std)
     node_x = nodes["x"] - s[:, 9:nx]
     return SmoothedResult(result.t, out_p, out_v, out_q, nodes["t"], node_x, node_std, result.mech, result.week)
+
+
+#: the former name of :func:`rts_smooth` (kept for a short while: "smooth" also names the
+#: graph's estimator)
+smooth = rts_smooth

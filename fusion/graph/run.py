@@ -1,12 +1,14 @@
-"""``fusion smooth`` / ``fusion online``: the factor graph from a KF-GINS config.
+"""The factor-graph estimators' entry (:func:`estimate`: ``(flight, init, config)`` in, a
+:class:`~fusion.types.Trajectory` out) and ``fusion smooth`` / ``fusion online``.
 
-:func:`run_graph` mirrors :func:`fusion.ekf.run.run_filter`: it reads the config
+:func:`run_graph` (a thin wrapper of :func:`fusion.pipeline.run`, kept for existing
+callers) mirrors :func:`fusion.ekf.run.run_filter`: it reads the config
 (:func:`fusion.io.kfgins_yaml.load_config`: initial state and its std, IMU noise, lever arm,
 gravity / Earth model, the OB_GINS outage keys ``isuseoutage``/``outagetime``/``outagelen``/
 ``outageperiod`` which drop the GNSS epochs in [T0 + kP, T0 + kP + L)), the IMU and GNSS
-files, detects standstills (:mod:`fusion.graph.standstill`: the EKF's IMU-variance detector,
-confirmed by the GNSS speed) into ``flight.zupt``, runs :func:`fusion.graph.smooth` and
-writes the ``.nav`` at IMU rate.
+files, detects standstills (:mod:`fusion.standstill`: the IMU-variance detector,
+confirmed by the GNSS speed) into ``flight.zupt``, runs :func:`estimate` and
+writes the ``.nav`` at IMU rate with its ``_std.txt`` (:mod:`fusion.io.navfile`).
 
 Estimators and output
 ---------------------
@@ -30,56 +32,24 @@ has them at every epoch (``gyro_scale``, ``accel_scale``).
 
 Optional ``graph:`` section in the YAML: any :class:`~fusion.graph.GraphOptions` field
 (e.g. ``keyframe_dt: 0.5``, ``robust: cauchy``, ``lag: 20``) and the standstill detector's
-:class:`~fusion.graph.standstill.StandstillOptions` fields (``standstill: false``,
+:class:`~fusion.standstill.StandstillOptions` fields (``standstill: false``,
 ``standstill_vmax: 0.3``, ...).
 """
 from __future__ import annotations
 
-import dataclasses
-import time
-
 import numpy as np
 
-from fusion.errors import OptionError, section_error
-
-from fusion.graph.smoother import GraphOptions
-from fusion.graph.standstill import StandstillOptions
+from fusion.config import build_options
+from fusion.graph.smoother import ESTIMATORS, GraphOptions, GraphProblem, smooth
+from fusion.io.navfile import sensor_table, std_path, write_table
+from fusion.standstill import StandstillOptions, standstill_intervals
 
 
 def options_from_dict(d: dict | None, **over):
-    """(:class:`GraphOptions`, :class:`StandstillOptions`) from a ``graph:`` mapping; a bad
-    option raises :class:`~fusion.errors.OptionError` naming it."""
-    go, so = GraphOptions(**over), StandstillOptions()
-    sn = StandstillOptions.names()
-    for k, v in (d or {}).items():
-        o = so if k in sn else go
-        if not hasattr(o, k):
-            raise OptionError(k, "unknown graph option")
-        cur = getattr(o, k)
-        try:
-            if cur is None and v is not None:       # an optional option: its annotated type
-                ann = str(type(o).__dataclass_fields__[k].type)
-                kind = next((t for t in ("bool", "int", "float") if ann.startswith(t)), None)
-                if kind == "bool" and not isinstance(v, (bool, int)):
-                    raise ValueError
-                val = {"bool": bool, "int": int, "float": float}.get(kind, lambda x: x)(v)
-            elif v is None or cur is None or isinstance(v, dict):
-                val = v
-            elif isinstance(cur, bool):
-                if not isinstance(v, (bool, int)):
-                    raise ValueError
-                val = bool(v)
-            elif isinstance(cur, tuple):
-                val = tuple(float(x) for x in v)
-            elif isinstance(cur, (int, float)):
-                val = type(cur)(v)
-            else:
-                val = v
-        except (TypeError, ValueError):
-            want = type(o).__dataclass_fields__[k].type if cur is None else f"{type(cur).__name__} like {cur!r}"
-            raise OptionError(k, f"expected {want}, got {v!r}") from None
-        setattr(o, k, val)
-    return go, so
+    """(:class:`GraphOptions`, :class:`StandstillOptions`) from a ``graph:`` mapping
+    (:func:`fusion.config.build_options`); a bad option raises
+    :class:`~fusion.errors.OptionError` naming it."""
+    return build_options((GraphOptions, StandstillOptions), d, "graph", **over)
 
 
 def latency_stats(update_ms) -> dict:
@@ -91,10 +61,46 @@ def latency_stats(update_ms) -> dict:
                 max=float(a.max()))
 
 
+def std_table(traj):
+    """The ``_std.txt`` rows of a graph trajectory, one per keyframe segment: the
+    sensor-error estimates (bias proper, and the scale factors with scale states) and the
+    NED standard deviations where the run computed them (``marginals``); NaN for what the
+    run did not estimate (:func:`fusion.io.navfile.sensor_table`). None without keyframes."""
+    kf = traj.meta.get("keyframes")
+    if kf is None or len(traj.t) == 0 or traj.gyro_bias is None:
+        return None
+    return sensor_table(traj, np.asarray(kf.t[:-1], float))
+
+
+def estimate(flight, init, config, options: GraphOptions | None = None, estimator: str = "batch",
+             consume: bool = False):
+    """The factor graph on a prepared flight: ``estimator`` "batch", "isam2" or "fixed_lag"
+    (:func:`fusion.graph.smoother.smooth` on a :class:`GraphProblem` started from ``init``,
+    an :class:`~fusion.types.InitialState`), standstill factors on ``flight.zupt`` (the
+    detector is not re-run here).
+
+    Returns the :class:`~fusion.types.Trajectory`; ``meta["stats"]`` has the timings,
+    ``update_ms`` and ``latency`` (online), ``meta["std_table"]`` the ``_std.txt`` rows.
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
+    problem = GraphProblem(flight, config, options, estimator=estimator, init=init)
+    traj = smooth(flight, config, options, estimator, problem=problem, consume=consume)
+    st = traj.meta["stats"]
+    if estimator != "batch":
+        st["latency"] = latency_stats(st.get("update_ms", ()))
+    traj.meta["std_table"] = std_table(traj)
+    return traj
+
+
+#: graph ``solve`` under the name the issue tracker asked for (the estimator entry)
+solve = estimate
+
+
 def load_flight(cfg, standstill: StandstillOptions | None = None):
-    """IMU, GNSS (outages dropped), standstill intervals of a config: (Flight, dropped epochs)."""
-    from fusion.graph.standstill import standstill_intervals
-    from fusion.pipeline import read_inputs
+    """IMU, GNSS (outages dropped), standstill intervals of a config: (Flight, dropped epochs).
+    (Older helper; :func:`fusion.pipeline.load` is the pipeline's reader.)"""
+    from fusion.pipeline import read_inputs          # deferred: the pipeline sits above the estimators
     from fusion.types import Flight
 
     imu, gnss, n_out = read_inputs(cfg)
@@ -107,33 +113,20 @@ def load_flight(cfg, standstill: StandstillOptions | None = None):
 
 
 def write_companion(out_path, traj):
-    """``OUT_std.txt`` beside the ``.nav`` in the EKF's layout (:func:`fusion.ekf.run.write_std`),
-    one row per keyframe segment: the sensor-error estimates (bias proper, and the scale
-    factors with scale states) and the NED standard deviations where the run computed them
-    (``marginals``); NaN for what the run did not estimate. ``fusion report`` reads it."""
-    from fusion.ekf.run import std_path, write_std
-    kf = traj.meta.get("keyframes")
-    if kf is None or len(traj.t) == 0 or traj.gyro_bias is None:
+    """``OUT_std.txt`` beside the ``.nav`` from :func:`std_table` (alone; a result goes
+    through :func:`fusion.io.navfile.write_result`, which writes both). Returns its path."""
+    table = std_table(traj)
+    if table is None:
         return None
-    idx = np.clip(np.searchsorted(traj.t, np.asarray(kf.t[:-1], float), side="right"), 0, len(traj.t) - 1)
-    idx = np.unique(idx)
-    K = len(idx)
-    none = np.full((len(traj.t), 3), np.nan)          # no scale states: no estimate
-    gs = traj.gyro_scale if traj.gyro_scale is not None else none
-    sa = traj.accel_scale if traj.accel_scale is not None else none
-    x = np.column_stack([traj.gyro_bias[idx], traj.accel_bias[idx], gs[idx], sa[idx]])
-    std = np.full((K, 21), np.nan)
-    for j, a in enumerate((traj.pos_std, traj.vel_std, traj.att_std)):
-        if a is not None:
-            std[:, 3 * j:3 * j + 3] = np.asarray(a)[idx]
     path = std_path(out_path)
-    write_std(path, traj.t[idx], std, x, {}, {})
+    write_table(path, table)
     return path
 
 
 def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None = None, quiet: bool = False,
-              options: GraphOptions | None = None):
-    """Run the factor graph on a KF-GINS-style config and write ``out_path`` (.nav, IMU rate).
+              options: GraphOptions | None = None, overrides: dict | None = None, grade: str | None = None):
+    """Run the factor graph on a config (or a log) and write ``out_path`` (.nav, IMU rate)
+    with its ``_std.txt``: a thin wrapper of :func:`fusion.pipeline.run`.
 
     ``estimator``: "batch", "isam2" or "fixed_lag" (``lag`` [s] overrides the config's
     ``graph: lag``). Online estimators write the causal output (see the module docstring).
@@ -142,53 +135,9 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
     Returns the written :class:`~fusion.types.Trajectory`; ``meta["stats"]`` has the
     timings, ``update_ms`` (per-update times, online) and ``latency`` (their statistics).
     """
-    t_wall = time.perf_counter()
-    from fusion.graph.smoother import ESTIMATORS, release_heap, smooth
-    from fusion.io.i2nav import write_nav
-    from fusion.io.kfgins_yaml import load_config
-
+    from fusion.pipeline import run
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
-    cfg = load_config(config_path)
-    try:
-        go, so = options_from_dict(cfg.extra.get("sections", {}).get("graph", {}))
-    except OptionError as err:
-        raise section_error(err, cfg, "graph") from None
-    if options is not None:
-        go = options
-    go = dataclasses.replace(go)
-    if lag is not None:
-        go.lag = float(lag)
-    if estimator != "batch":
-        go.output = "causal"
-    flight, n_out = load_flight(cfg, so)
-    traj = smooth(flight, cfg, go, estimator, consume=True)
-    st = traj.meta["stats"]
-    st["gnss_outage_epochs"] = n_out
-    st["standstills"] = zs = flight.zupt
-    del flight                      # the IMU data is not needed for writing: lower peak memory
-    release_heap()
-    if estimator != "batch":
-        st["latency"] = latency_stats(st.get("update_ms", ()))
-    write_nav(out_path, traj)
-    write_companion(out_path, traj)
-    wall = time.perf_counter() - t_wall
-    st["t_wall"] = wall
-    if not quiet:
-        n = len(traj.t)
-        name = {"batch": "batch smoother", "isam2": "iSAM2 (causal)",
-                "fixed_lag": f"fixed-lag {go.lag:g} s (causal)"}[estimator]
-        msg = (f"{name}: {n} IMU samples, {st['keyframes']} keyframes in {wall:.2f} s ({n / wall:,.0f} samples/s)"
-               + (f"; {len(zs)} standstills ({float(np.sum(zs[:, 1] - zs[:, 0])):.0f} s)" if len(zs) else "")
-               + (f"; {n_out} GNSS epochs dropped (outages)" if n_out else "")
-               + (f"; recoveries {len(st['recoveries'])}" if st.get("recoveries") else ""))
-        if estimator != "batch":
-            la = st["latency"]
-            msg += (f"\n  update latency [ms]: mean {la['mean']:.3f}, p50 {la['p50']:.3f}, p99 {la['p99']:.3f}, "
-                    f"max {la['max']:.3f}")
-        if traj.gyro_scale is not None and len(traj.t):
-            f = lambda a: " ".join(f"{x * 1e6:.0f}" for x in a)  # noqa: E731
-            msg += (f"\n  scale factors at the end [ppm]: accel {f(traj.accel_scale[-1])}, "
-                    f"gyro {f(traj.gyro_scale[-1])}")
-        print(msg + f" -> {out_path}")
-    return traj
+    name = {"batch": "smooth", "isam2": "isam2", "fixed_lag": "fixed_lag"}[estimator]
+    return run(config_path, name, out_path, grade=grade, overrides=overrides, quiet=quiet, lag=lag,
+               graph_options=options)

@@ -228,9 +228,12 @@ class GraphProblem:
     options : :class:`GraphOptions`.
     estimator : the estimator the problem is for ("batch", "isam2", "fixed_lag"): it picks
         the default of ``options.scale_states``.
+    init : the :class:`~fusion.types.InitialState` to start from (default: the config's
+        ``init_*``).
     """
 
-    def __init__(self, flight, config, options: GraphOptions | None = None, estimator: str = "batch"):
+    def __init__(self, flight, config, options: GraphOptions | None = None, estimator: str = "batch",
+                 init=None):
         self.options = opt = options or GraphOptions()
         self.flight, self.config = flight, config
         imu = flight.imu
@@ -262,7 +265,7 @@ class GraphProblem:
         self.scale_states = self._use_scale_states(config, estimator)
         if opt.scale_noise:
             self.model = self.model.with_scale_noise(config.noise)
-        self._init_state(config)
+        self._init_state(config, init)
         method = opt.preint_method
         if method == "auto":
             method = "loop" if self.earth_rotation else "numba"
@@ -352,7 +355,10 @@ class GraphProblem:
         h = float(np.median(self.stream.dt)) if len(self.stream) else 1.0
         return max(1, int(np.floor(opt.preint_step / h + 1e-6)))
 
-    def _init_state(self, c):
+    def _init_state(self, c, init=None):
+        if init is not None:
+            self._init_from(init)
+            return
         lat, lon, h = (float(x) for x in np.asarray(c.init_pos, float))
         R_ne = earth.rot_ne(lat, lon)
         R_nb = euler_to_dcm(*np.asarray(c.init_att, float))
@@ -366,6 +372,21 @@ class GraphProblem:
         self.vel_std0 = np.maximum(np.asarray(c.init_vel_std, float), 1e-5)
         bstd = np.r_[np.asarray(_cfg(c, "init_accel_bias_std", c.noise.ab_std), float),
                      np.asarray(_cfg(c, "init_gyro_bias_std", c.noise.gb_std), float)]
+        self.bias_std0 = np.maximum(bstd, np.r_[np.full(3, 1e-6), np.full(3, 1e-9)])
+
+    def _init_from(self, s):
+        """Prior of keyframe 0 from an :class:`~fusion.types.InitialState`."""
+        lat, lon, h = float(s.lat), float(s.lon), float(s.h)
+        R_ne = earth.rot_ne(lat, lon)
+        self.R0 = R_ne.T @ euler_to_dcm(*np.asarray(s.euler, float))
+        self.p0 = earth.geodetic_to_ecef(lat, lon, h)
+        self.v0 = R_ne.T @ np.asarray(s.v_n, float)
+        self.lat0, self.lon0 = lat, lon
+        self.bias0 = np.r_[np.asarray(s.accel_bias, float), np.asarray(s.gyro_bias, float)]
+        self.att_std0 = np.maximum(np.asarray(s.att_std, float), 1e-6)
+        self.pos_std0 = np.maximum(np.asarray(s.pos_std, float), 1e-4)
+        self.vel_std0 = np.maximum(np.asarray(s.vel_std, float), 1e-5)
+        bstd = np.r_[np.asarray(s.ab_std, float), np.asarray(s.gb_std, float)]
         self.bias_std0 = np.maximum(bstd, np.r_[np.full(3, 1e-6), np.full(3, 1e-9)])
 
     def _gnss_tables(self):
@@ -406,8 +427,7 @@ class GraphProblem:
         """(K,) keyframes that the IMU moving-variance detector (the EKF's thresholds) flags
         as at rest, that are not already standstills, and that have no GNSS epoch within
         ``slack`` [s] (outages): candidates of the online estimators' gated ZUPT."""
-        from fusion.ekf.filter import detect_standstill
-        from fusion.graph.standstill import StandstillOptions, thresholds
+        from fusion.standstill import StandstillOptions, detect_standstill, thresholds
         imu = self.flight.imu
         if len(imu.t) < 2:
             return np.zeros(self.K, bool)
@@ -567,7 +587,7 @@ class GraphProblem:
             est.R_eb, est.p_e, est.v_e, np.ascontiguousarray(bias), scale, self.kf_index, grav, st.acc, st.gyr,
             st.dt, st.is_end, earth.W_IE_E, self.earth_rotation)
         b = bias[seg]
-        traj = Trajectory(st.t[st.is_end], lat, lon, h, v_n, eul, week=int(self.flight.meta.get("week", 0)),
+        traj = Trajectory(st.t[st.is_end], lat, lon, h, v_n, eul, week=int(self.flight.meta.get("gps_week", self.flight.meta.get("week", 0)) or 0),
                           gyro_bias=b[:, 3:], accel_bias=b[:, :3], meta=dict(meta or {}))
         if self.scale_states and est.scale is not None:
             traj.gyro_scale, traj.accel_scale = est.scale[seg, 3:], est.scale[seg, :3]

@@ -24,10 +24,9 @@ from typing import Optional
 
 import numpy as np
 
-from fusion.attitude import wrap_angle
 from fusion.errors import InputError
-from fusion.io._textparse import _CHUNK, parse_table, write_blocks, write_columns
-from fusion.types import GnssData, ImuData, Trajectory
+from fusion.io._textparse import parse_table, write_columns
+from fusion.types import GnssData, ImuData
 
 SECONDS_PER_WEEK = 604800.0
 
@@ -208,49 +207,10 @@ def write_gnss(path, gnss: GnssData) -> None:
     write_columns(path, cols, fmt)
 
 
-# --- .nav trajectory ------------------------------------------------------------------
-def read_nav(path) -> Trajectory:
-    """Read a KF-GINS ``.nav`` trajectory (11 columns).
-
-    ``Trajectory.week`` is the first line's GPS week and ``t`` counts seconds from the
-    start of that week (so a week rollover keeps ``t`` increasing). Angles become
-    radians, yaw wrapped to (-pi, pi].
-    """
-    vals, lines, probs = _table(path, (11,), "nav")
-    week = vals[:, 0]
-    bad = np.flatnonzero((week != np.round(week)) | (week < 0))
-    if len(bad):
-        probs.add(lines[bad[0]], f"GPS week must be a non-negative integer, got {week[bad[0]]:g}")
-    week0 = int(week[0]) if np.isfinite(week[0]) else 0
-    t = vals[:, 1] + (week - week0) * SECONDS_PER_WEEK
-    _check_increasing(t, lines, probs)
-    probs.raise_first()
-    euler = np.radians(vals[:, 8:11])
-    euler[:, 2] = wrap_angle(euler[:, 2])
-    return Trajectory(t, np.radians(vals[:, 2]), np.radians(vals[:, 3]), vals[:, 4].copy(),
-                      np.ascontiguousarray(vals[:, 5:8]), euler, week=week0, meta={"source": str(path)})
-
-
-def write_nav(path, traj: Trajectory) -> None:
-    """Write ``traj`` as a KF-GINS ``.nav`` file; times past the week end roll the week over.
-
-    The columns are computed and formatted ``_CHUNK`` rows at a time (small temporaries).
-    """
-    n = len(traj.t)
-    t = np.asarray(traj.t, float)
-    lat, lon, h = np.asarray(traj.lat, float), np.asarray(traj.lon, float), np.asarray(traj.h, float)
-    euler_all = _col3(traj.euler, n, "euler")
-    vel_all = _col3(traj.vel_n, n, "vel_n")
-
-    def blocks():
-        for a in range(0, n, _CHUNK):
-            s = slice(a, a + _CHUNK)
-            ts = t[s]
-            dweek = np.floor(ts / SECONDS_PER_WEEK)
-            euler = np.degrees(euler_all[s])
-            yaw = np.mod(euler[:, 2], 360.0)
-            yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
-            yield [traj.week + dweek, ts - dweek * SECONDS_PER_WEEK, np.degrees(lat[s]), np.degrees(lon[s]),
-                   h[s], *vel_all[s].T, euler[:, 0], euler[:, 1], yaw]
-
-    write_blocks(path, (np.array(b, dtype=np.float64) for b in blocks()), NAV_FMT, 11)
+# --- .nav trajectory: fusion.io.navfile owns the format (reader and writer) -------------
+def __getattr__(name):
+    """``read_nav`` / ``write_nav`` re-exported from :mod:`fusion.io.navfile` (their home)."""
+    if name in ("read_nav", "write_nav"):
+        from fusion.io import navfile
+        return getattr(navfile, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -213,12 +213,36 @@ def _path(sec, key, folder, required, must_exist):
     return p
 
 
-def load_config(path) -> Config:
+#: the top-level keys :func:`load_config` reads (KF-GINS, OB_GINS, fusion's own)
+KNOWN_KEYS = ("imupath", "gnsspath", "outputpath", "imudatalen", "imudatarate", "starttime", "endtime", "initpos",
+              "initvel", "initatt", "initposstd", "initvelstd", "initattstd", "imunoise", *_INIT_ERR, *_INIT_ERR_STD,
+              "antlever", "isuseoutage", "outagetime", "outagelen", "outageperiod", "gravity", "earth_model",
+              "ekf", "graph")
+#: keys that belong to a section, not to the top level: the section they belong to
+_MISPLACED = {"earth_rotation": "graph", "keyframe_dt": "graph", "robust": "graph", "lag": "graph",
+              "zupt": "ekf", "cov_dt": "ekf", "estimate_lever": "ekf"}
+
+
+def _unknown_message(name: str, known) -> str:
+    import difflib
+    base = name.rsplit(".", 1)[-1]
+    if name in _MISPLACED:
+        sec = _MISPLACED[name]
+        return f"'{name}' is a {sec} option: put it under '{sec}:' ({sec}: then '  {name}: ...' below it)"
+    close = difflib.get_close_matches(base, sorted(known), n=3, cutoff=0.6)
+    return f"unknown key '{name}'" + (f"; did you mean {', '.join(close)}?" if close else "")
+
+
+def load_config(path, unknown: str = "warn") -> Config:
     """Read a KF-GINS YAML config (plus the OB_GINS outage keys and fusion's own keys).
 
     Parameters
     ----------
     path : the YAML file. Relative data paths resolve against its folder.
+    unknown : ``"warn"`` (a warning per unknown key, with its line) or ``"error"`` (an
+        :class:`~fusion.errors.InputError` at the first one, with the nearest known names;
+        ``fusion`` does this unless ``--allow-unknown-keys``). A section key at the top
+        level (``earth_rotation``: it belongs under ``graph:``) is always an error.
 
     Returns
     -------
@@ -232,6 +256,9 @@ def load_config(path) -> Config:
     InputError
         naming the file and the line of the offending key.
     """
+    unknown_mode = unknown
+    if unknown_mode not in ("warn", "error"):
+        raise ValueError(f"unknown must be 'warn' or 'error', got {unknown!r}")
     root = _compose(path)
     folder = Path(os.path.abspath(path)).parent
     top = _Section(path, root)
@@ -319,7 +346,10 @@ def load_config(path) -> Config:
     extra = {"sections": sections, "section_lines": section_lines} if sections else {}
     if unknown:
         extra["unknown_keys"] = [name for name, _ in unknown]
-    for name, line in unknown:
+    for name, line in sorted(unknown, key=lambda u: u[1]):
+        known = KNOWN_KEYS if "." not in name else (*_NOISE, "corrtime")
+        if unknown_mode == "error" or name in _MISPLACED:
+            raise InputError(_unknown_message(name, known), path, line)
         warnings.warn(f"{path}:{line}: unknown key '{name}' ignored", stacklevel=2)
 
     return Config(

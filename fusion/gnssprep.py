@@ -1,0 +1,147 @@
+"""GNSS preparation, a stage of its own between the readers and the estimators: fixes moved
+to their time of validity, velocity noise from the fixes themselves, the receiver's
+latency behind the IMU clock, barometric heights, OB_GINS outages.
+
+Every function takes the data and returns new data (and what it found, for the set-up
+report); none runs an estimator (the latency estimate takes the smoothed trajectory an
+estimator produced: :func:`latency_from_velocity`).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fusion import earth
+from fusion.metrics import outage_mask
+from fusion.types import GnssData
+
+
+def finite_fixes(g: GnssData | None) -> GnssData | None:
+    """The fixes with finite latitude, longitude and height (None when there are none)."""
+    if g is None or not len(g):
+        return None
+    ok = np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h)
+    g = g.select(ok)
+    return g if len(g) else None
+
+
+def in_window(g: GnssData | None, t_start: float, t_end: float) -> GnssData | None:
+    """Finite fixes in ``(t_start - 1 ns, t_end]`` (None when there are none)."""
+    if g is None or not len(g):
+        return None
+    ok = np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h) & (g.t > t_start - 1e-9) & (g.t <= t_end)
+    g = g.select(ok)
+    return g if len(g) else None
+
+
+def drop_outages(g: GnssData | None, t0: float, length: float, period: float):
+    """OB_GINS outages: the epochs T0 + kP ... T0 + kP + L - 1 dropped
+    (:func:`fusion.metrics.outage_mask`). Returns ``(gnss, number dropped)``."""
+    if g is None:
+        return None, 0
+    drop = outage_mask(g.t, t0, length, period)
+    n = int(np.count_nonzero(drop))
+    return g.select(~drop), n
+
+
+def undelay(g: GnssData, meta: dict):
+    """Fixes moved to their time of validity when the log states the receiver delays
+    (InertialNav ``timing.txt``: ``pos_delay_ms``, ``vel_delay_ms``): positions at
+    ``t - pos_delay``, velocities interpolated to those epochs from ``t - vel_delay``.
+
+    Returns ``(gnss, dict(pos=, vel=) [s] or None)``."""
+    tim = meta.get("timing") or {}
+    dp = float(tim.get("pos_delay_ms", 0.0) or 0.0) / 1000.0
+    dv = float(tim.get("vel_delay_ms", dp * 1000.0) or 0.0) / 1000.0
+    if dp == 0.0 and dv == 0.0:
+        return g, None
+    t = np.asarray(g.t, float) - dp
+    vel = g.vel_n
+    if vel is not None:
+        tv = np.asarray(g.t, float) - dv
+        vel = np.stack([np.interp(t, tv, g.vel_n[:, i]) for i in range(3)], -1)
+    return dataclasses.replace(g, t=t, vel_n=vel), dict(pos=dp, vel=dv)
+
+
+def velocity_noise(g: GnssData, meta: dict, window: float = 1.0):
+    """When the log states no velocity accuracy, the GNSS velocity sigma per NED axis from the
+    fixes themselves: the robust spread (1.4826 MAD) of the reported velocity, averaged over
+    ``window``, against the position difference over the same window (never below the
+    reader's default). A receiver whose vertical velocity disagrees with its own heights
+    gets a wide vertical sigma instead of vetoing whole 3-D updates.
+
+    Returns ``(gnss, the (3,) spread [m/s] or None)``."""
+    if g.vel_n is None or len(g) < 20 or "default" not in str(meta.get("gnss_std_source", "")):
+        return g, None
+    rate = float(meta.get("gnss_rate_median", 1.0 / max(np.median(np.diff(g.t)), 1e-3)))
+    n = max(1, int(round(window * rate)))
+    p = earth.geodetic_to_ecef(g.lat, g.lon, g.h)
+    R = earth.rot_ne(g.lat[0], g.lon[0])
+    pn = (p - p[0]) @ R.T
+    dt = g.t[n:] - g.t[:-n]
+    ok = dt > 0.5 * window
+    dv = (pn[n:] - pn[:-n])[ok] / dt[ok, None]
+    c = np.cumsum(np.vstack([np.zeros(3), g.vel_n]), 0)
+    vm = ((c[n + 1:] - c[1:-n]) / n)[ok]             # mean reported velocity over the window's fixes
+    r = vm - dv
+    mad = 1.4826 * np.median(np.abs(r - np.median(r, 0)), 0)
+    std = np.maximum(np.asarray(g.vel_std if g.vel_std is not None else np.full((len(g), 3), 0.3), float),
+                     mad[None, :])
+    return dataclasses.replace(g, vel_std=std), mad.copy()
+
+
+def baro_heights(aux: dict | None, g: GnssData | None, meta: dict, t_start: float, t_end: float,
+                 std: float = 1.0, rate: float = 5.0):
+    """Barometric heights as the height measurement (autopilot practice: GNSS heights of
+    these receivers wander by tens of metres): ``(t, h, std)`` in ``(t_start, t_end]``, the
+    baro offset to the mean GNSS height over the first 10 s of fixes after ``t_start``,
+    the log's stated baro delay (``timing.hgt_delay_ms``) removed, at most ``rate``
+    heights per second.
+
+    ``aux`` : the log's ``meta["aux"]["baro_height"]`` (``t``, ``value``). Returns
+    ``(heights or None, dict(offset=, delay=, n=) or None)``."""
+    if aux is None or g is None or len(g) < 2:
+        return None, None
+    tb = np.asarray(aux["t"], float)
+    hb = np.asarray(aux["value"], float)
+    ok = np.isfinite(tb) & np.isfinite(hb)
+    tb, hb = tb[ok], hb[ok]
+    if len(tb) < 2:
+        return None, None
+    delay = float((meta.get("timing") or {}).get("hgt_delay_ms", 0.0) or 0.0) / 1000.0
+    tb = tb - delay
+    keep = np.r_[True, np.diff(np.floor(tb * rate)) > 0]
+    tb, hb = tb[keep], hb[keep]
+    t0 = max(t_start, float(g.t[0]))
+    sel = (g.t >= t0) & (g.t <= t0 + 10.0)
+    if not sel.any():
+        return None, None
+    off = float(np.mean(g.h[sel]) - np.mean(np.interp(g.t[sel], tb, hb)))
+    w = (tb > t_start) & (tb <= t_end)
+    return (tb[w], hb[w] + off, np.full(int(w.sum()), float(std))), dict(offset=off, delay=delay, n=int(w.sum()))
+
+
+def latency_from_velocity(g: GnssData, traj, lags=np.arange(-0.1, 0.61, 0.02), min_speed: float = 3.0):
+    """GNSS latency behind the IMU clock [s]: the lag at which the receiver's velocity best
+    matches ``traj``'s (a trajectory smoothed from GNSS positions only, so its velocity
+    follows the IMU's timing), by the median squared velocity residual over the epochs
+    above ``min_speed``. None with too little motion or no clear minimum inside ``lags``."""
+    sp = np.hypot(g.vel_n[:, 0], g.vel_n[:, 1])
+    k = (sp > min_speed) & (g.t > traj.t[0] + 2.0) & (g.t < traj.t[-1] - 2.0)
+    if k.sum() < 50:
+        return None
+    cost = []
+    for lag in lags:
+        v = np.stack([np.interp(g.t[k] - lag, traj.t, traj.vel_n[:, i]) for i in range(3)], -1)
+        r = g.vel_n[k] - v
+        cost.append(float(np.median(np.sum(r * r, 1))))
+    j = int(np.argmin(cost))
+    if j == 0 or j == len(lags) - 1:
+        return None
+    return float(lags[j])
+
+
+def shift(g: GnssData, latency: float) -> GnssData:
+    """The fixes moved ``latency`` [s] earlier (to the IMU clock)."""
+    return dataclasses.replace(g, t=g.t - latency)

@@ -1,0 +1,226 @@
+"""One estimation result on disk: the KF-GINS ``.nav`` trajectory and its ``_std.txt``
+companion, read and written here and nowhere else.
+
+``OUT.nav`` (11 columns)::
+
+    GPS week  seconds of week  lat [deg]  lon [deg]  h [m]  v_N v_E v_D [m/s]  roll pitch yaw [deg]
+
+``OUT_std.txt`` (:func:`std_path`; one line per covariance step, smoother node or keyframe)::
+
+    t  pos_std N E D [m]  vel_std N E D [m/s]  att_std roll pitch yaw [deg]
+       gyro_bias x y z [deg/h]  accel_bias x y z [mGal]  gyro_scale x y z [ppm]
+       accel_scale x y z [ppm]  and the std of those four, same units
+       [with lever-arm states only: lever x y z [m]  lever_std x y z [m] (body)]
+
+and two last comment lines with the accepted / rejected measurement counts. NaN marks what
+an estimator did not compute (e.g. the free-inertial navigation has no covariance).
+
+The two are one result: :func:`write_result` writes both to temporary files and renames
+them into place together (SIGINT held off during the renames), so a ``.nav`` never sits
+beside a ``_std.txt`` of another run.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fusion.attitude import wrap_angle
+from fusion.errors import InputError
+from fusion.io._textparse import _CHUNK, write_blocks, write_columns
+from fusion.types import Trajectory
+
+DEG = np.pi / 180.0
+SECONDS_PER_WEEK = 604800.0
+NAV_FMT = "%d %.6f %.11f %.11f %.5f %.6f %.6f %.6f %.8f %.8f %.8f"   #: ``.nav`` line
+
+
+@dataclass
+class StdTable:
+    """The rows of an ``_std.txt`` file (SI, rad): ``t`` (K,), ``std`` (K, 21) NED position,
+    velocity, attitude std then sensor-error std (24 with lever-arm states), ``x`` (K, 12)
+    gyro bias, accel bias, gyro scale, accel scale estimates (15 with the lever arm),
+    ``accepted`` / ``rejected`` measurement counts per kind."""
+    t: np.ndarray
+    std: np.ndarray
+    x: np.ndarray
+    accepted: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+
+
+# --- .nav -----------------------------------------------------------------------------
+def read_nav(path) -> Trajectory:
+    """Read a KF-GINS ``.nav`` trajectory (11 columns).
+
+    ``Trajectory.week`` is the first line's GPS week and ``t`` counts seconds from the
+    start of that week (so a week rollover keeps ``t`` increasing). Angles become
+    radians, yaw wrapped to (-pi, pi].
+    """
+    from fusion.io.i2nav import _check_increasing, _table      # the i2Nav text-table checks
+    vals, lines, probs = _table(path, (11,), "nav")
+    week = vals[:, 0]
+    bad = np.flatnonzero((week != np.round(week)) | (week < 0))
+    if len(bad):
+        probs.add(lines[bad[0]], f"GPS week must be a non-negative integer, got {week[bad[0]]:g}")
+    week0 = int(week[0]) if np.isfinite(week[0]) else 0
+    t = vals[:, 1] + (week - week0) * SECONDS_PER_WEEK
+    _check_increasing(t, lines, probs)
+    probs.raise_first()
+    euler = np.radians(vals[:, 8:11])
+    euler[:, 2] = wrap_angle(euler[:, 2])
+    return Trajectory(t, np.radians(vals[:, 2]), np.radians(vals[:, 3]), vals[:, 4].copy(),
+                      np.ascontiguousarray(vals[:, 5:8]), euler, week=week0, meta={"source": str(path)})
+
+
+def _col3(a, n, name):
+    a = np.asarray(a, float)
+    if a.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {a.shape}")
+    return a
+
+
+def write_nav(path, traj: Trajectory) -> None:
+    """Write ``traj`` as a KF-GINS ``.nav`` file (atomically); times past the week end roll
+    the week over. The columns are computed and formatted ``_CHUNK`` rows at a time.
+
+    Writes the ``.nav`` alone: a result goes through :func:`write_result` (with its
+    ``_std.txt``)."""
+    n = len(traj.t)
+    t = np.asarray(traj.t, float)
+    lat, lon, h = np.asarray(traj.lat, float), np.asarray(traj.lon, float), np.asarray(traj.h, float)
+    euler_all = _col3(traj.euler, n, "euler")
+    vel_all = _col3(traj.vel_n, n, "vel_n")
+
+    def blocks():
+        for a in range(0, n, _CHUNK):
+            s = slice(a, a + _CHUNK)
+            ts = t[s]
+            dweek = np.floor(ts / SECONDS_PER_WEEK)
+            euler = np.degrees(euler_all[s])
+            yaw = np.mod(euler[:, 2], 360.0)
+            yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
+            yield [traj.week + dweek, ts - dweek * SECONDS_PER_WEEK, np.degrees(lat[s]), np.degrees(lon[s]),
+                   h[s], *vel_all[s].T, euler[:, 0], euler[:, 1], yaw]
+
+    write_blocks(path, (np.array(b, dtype=np.float64) for b in blocks()), NAV_FMT, 11)
+
+
+# --- _std.txt -------------------------------------------------------------------------
+def std_path(out_path) -> Path:
+    """The companion standard-deviation file of ``out_path`` (``OUT.nav`` -> ``OUT_std.txt``)."""
+    p = Path(out_path)
+    return p.with_name(p.stem + "_std.txt")
+
+
+def write_std(path, t, std, x, accepted, rejected):
+    """Write a companion file (see the module docstring); ``std`` (K, 21) and ``x`` (K, 12),
+    or (K, 24) and (K, 15) with the lever-arm states (six more columns)."""
+    conv = np.concatenate([np.ones(6), np.full(3, 1 / DEG)])
+    sens = np.concatenate([np.full(3, 3600 / DEG), np.full(3, 1e5), np.full(6, 1e6)])
+    cols = [np.asarray(t, float)]
+    cols += list((std[:, :9] * conv).T)
+    cols += list((x[:, :12] * sens).T)
+    cols += list((std[:, 9:21] * sens).T)
+    header = ("t pos_std_N pos_std_E pos_std_D[m] vel_std_N vel_std_E vel_std_D[m/s] att_std_r att_std_p "
+              "att_std_y[deg] bg_x bg_y bg_z[deg/h] ba_x ba_y ba_z[mGal] sg_x sg_y sg_z[ppm] sa_x sa_y sa_z[ppm] "
+              "bg_std(3) ba_std(3) sg_std(3) sa_std(3)")
+    if std.shape[1] > 21:                       # lever-arm states
+        cols += list(x[:, 12:15].T)
+        cols += list(std[:, 21:24].T)
+        header += " lever_x lever_y lever_z[m] lever_std(3)[m]"
+    fmt = "%.6f" + " %.6e" * (len(cols) - 1)
+    tail = ("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n"
+            + "# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n")
+    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.body")
+    try:
+        write_columns(tmp, cols, fmt, header=header)
+        with open(tmp, "a") as fh:
+            fh.write(tail)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_table(path, table: StdTable) -> None:
+    """:func:`write_std` of a :class:`StdTable`."""
+    write_std(path, table.t, table.std, table.x, table.accepted, table.rejected)
+
+
+def sensor_table(traj: Trajectory, t_rows, accepted=None, rejected=None) -> StdTable:
+    """A :class:`StdTable` sampled from ``traj`` at the first epoch after each of ``t_rows``:
+    its std and sensor-error members where it has them, NaN where not."""
+    idx = np.unique(np.clip(np.searchsorted(traj.t, np.asarray(t_rows, float), side="right"), 0, len(traj.t) - 1))
+    K = len(idx)
+    none = np.full((len(traj.t), 3), np.nan)
+    x = np.column_stack([a[idx] if a is not None else none[idx] for a in
+                         (traj.gyro_bias, traj.accel_bias, traj.gyro_scale, traj.accel_scale)])
+    std = np.full((K, 21), np.nan)
+    for j, a in enumerate((traj.pos_std, traj.vel_std, traj.att_std)):
+        if a is not None:
+            std[:, 3 * j:3 * j + 3] = np.asarray(a)[idx]
+    return StdTable(traj.t[idx], std, x, dict(accepted or {}), dict(rejected or {}))
+
+
+# --- the pair -------------------------------------------------------------------------
+def _check_out(path: Path) -> None:
+    if path.exists() and not path.is_file():
+        raise InputError("output exists and is not a regular file (a folder, device or FIFO?)", path)
+
+
+def check_output(out_path) -> None:
+    """Fail before any work when ``out_path`` or its companion cannot be a result file
+    (exists as a folder, device or FIFO), or its folder exists but cannot be written."""
+    out = Path(out_path)
+    for p in (out, std_path(out)):
+        _check_out(p)
+    folder = out.parent if str(out.parent) else Path(".")
+    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError("cannot write in the output folder (permission denied)", folder)
+
+
+def write_result(out_path, traj: Trajectory, table: StdTable | None = None) -> Path:
+    """Write one result: ``out_path`` (.nav) and :func:`std_path` (``table``, or
+    ``traj.meta["std_table"]``) together.
+
+    Both are written to temporary files in the output folder first; only when both are
+    complete are they renamed into place (SIGINT held off between the renames), so an
+    interrupted or failed run leaves the previous pair untouched. Without a table the
+    stale companion of an earlier run is removed (it would not describe this ``.nav``).
+    Returns the companion's path (or None).
+    """
+    out = Path(out_path)
+    comp = std_path(out)
+    _check_out(out)
+    _check_out(comp)
+    table = table if table is not None else traj.meta.get("std_table")
+    tag = f"{os.getpid()}.part"
+    tmp_nav = out.with_name(f".{out.name}.{tag}")
+    tmp_std = comp.with_name(f".{comp.name}.{tag}")
+    try:
+        write_nav(tmp_nav, traj)
+        if table is not None:
+            write_table(tmp_std, table)
+        main = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
+        if main:
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            if table is not None:
+                os.replace(tmp_std, comp)
+            elif comp.exists():
+                comp.unlink()
+            os.replace(tmp_nav, out)
+        finally:
+            if main:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    except OSError as e:
+        raise InputError(f"cannot write the result: {e.strerror or e}", out) from None
+    finally:
+        for p in (tmp_nav, tmp_std):
+            if p.exists():
+                p.unlink()
+    return comp if table is not None else None
