@@ -69,9 +69,10 @@ from fusion.ekf.filter import EkfOptions, Measurements, run_ekf
 from fusion.ekf.rts import rts_smooth
 from fusion.errors import InputError, OptionError
 from fusion.io import navfile
+from fusion.io.detect import read_log
 from fusion.io.i2nav import read_gnss, read_imu
-from fusion.io.kfgins_yaml import (_INIT_ERR, _INIT_ERR_STD, _NOISE, DEG, EARTH_MODELS, HOUR, KNOWN_KEYS,
-                                   load_config)
+from fusion.io.kfgins_yaml import _INIT_ERR, _INIT_ERR_STD, _NOISE, DEG, EARTH_MODELS, HOUR, load_config
+from fusion.sensors import GRADE_DATASHEETS, preset
 from fusion.standstill import StandstillOptions
 from fusion.types import Flight, InitialState, Trajectory
 
@@ -393,8 +394,6 @@ def _load_config(path, overrides, allow_unknown_keys):
 
 
 def _load_log(path, grade, overrides):
-    from fusion.io.detect import read_log
-    from fusion.sensors import preset
     fields, sections, knob_ov = split_overrides(overrides, log=True)
     knobs = {**SETUP_DEFAULTS, **knob_ov}
     if grade not in _grades():
@@ -494,7 +493,6 @@ def _load_log(path, grade, overrides):
 
 
 def _grades():
-    from fusion.sensors import GRADE_DATASHEETS
     return tuple(GRADE_DATASHEETS)
 
 
@@ -641,20 +639,56 @@ LABELS = dict(navigate="navigate (free inertial)", filter="filter", filter_rts="
               smooth="batch smoother", isam2="iSAM2 (causal)", fixed_lag="fixed-lag (causal)")
 
 
+class _Progress:
+    """Stage progress (tqdm) on stderr when it is a terminal: read, estimate, write."""
+
+    def __init__(self, name: str, enabled):
+        import sys
+        self.bar = None
+        if enabled is None:
+            enabled = sys.stderr.isatty()
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:                       # progress is a nicety, never a failure
+                return
+            self.bar = tqdm(total=3, desc=f"fusion {name}", unit="stage", leave=False, file=sys.stderr,
+                            bar_format="{desc}: {n_fmt}/{total_fmt} {postfix} [{elapsed}]")
+
+    def stage(self, text: str, done: bool = True):
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+            if done:
+                self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
 def run(path, name: str, out_path, grade: str | None = None, overrides: dict | None = None,
-        allow_unknown_keys: bool = False, quiet: bool = False, **opts) -> Trajectory:
+        allow_unknown_keys: bool = False, quiet: bool = False, progress: bool | None = None,
+        **opts) -> Trajectory:
     """:func:`load`, :func:`estimate` and :func:`fusion.io.navfile.write_result`: the job of
-    one ``fusion`` command. Prints one summary line (stdout) unless ``quiet``.
+    one ``fusion`` command. Prints one summary line (stdout) unless ``quiet``; ``progress``
+    (tqdm on stderr) by default only when stderr is a terminal (never with ``quiet``).
     Returns the written trajectory (``meta["t_wall"]``)."""
     t_wall = time.perf_counter()
     if name not in ESTIMATORS:
         raise OptionError("estimator", f"unknown estimator {name!r}{suggest(name, ESTIMATORS)}")
     navfile.check_output(out_path)
     log.info("%s: reading %s", name, path)
-    flight, init, cfg = load(path, grade, overrides, allow_unknown_keys)
-    log.info("%s: %d IMU samples, %d GNSS fixes, start %.3f s", name, len(flight.imu),
-             0 if flight.gnss is None else len(flight.gnss), init.t)
-    traj = estimate(name, flight, init, cfg, consume=True, **opts)
+    bar = _Progress(name, False if quiet else progress)
+    try:
+        bar.stage("reading", done=False)
+        flight, init, cfg = load(path, grade, overrides, allow_unknown_keys)
+        log.info("%s: %d IMU samples, %d GNSS fixes, start %.3f s", name, len(flight.imu),
+                 0 if flight.gnss is None else len(flight.gnss), init.t)
+        bar.stage(f"{LABELS[name]}")
+        traj = estimate(name, flight, init, cfg, consume=True, **opts)
+        bar.stage("writing")
+    finally:
+        bar.close()
     log.info("%s: writing %s and %s", name, out_path, navfile.std_path(out_path))
     n_out = flight.meta.get("gnss_outage_epochs", 0)
     del flight

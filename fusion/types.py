@@ -229,3 +229,31 @@ class InitialState:
         dt = imu.dt[:, None]
         return ImuData(imu.t, (imu.dtheta - bg * dt) / (1.0 + sg), (imu.dvel - ba * dt) / (1.0 + sa),
                        imu.odometer, imu.t0)
+
+
+@dataclass
+class StdTable:
+    """The rows of a result's ``_std.txt`` (:mod:`fusion.io.navfile`) (SI, rad): ``t`` (K,), ``std`` (K, 21) NED position,
+    velocity, attitude std then sensor-error std (24 with lever-arm states), ``x`` (K, 12)
+    gyro bias, accel bias, gyro scale, accel scale estimates (15 with the lever arm),
+    ``accepted`` / ``rejected`` measurement counts per kind."""
+    t: np.ndarray
+    std: np.ndarray
+    x: np.ndarray
+    accepted: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+
+
+def sensor_table(traj: Trajectory, t_rows, accepted=None, rejected=None) -> StdTable:
+    """A :class:`StdTable` sampled from ``traj`` at the first epoch after each of ``t_rows``:
+    its std and sensor-error members where it has them, NaN where not."""
+    idx = np.unique(np.clip(np.searchsorted(traj.t, np.asarray(t_rows, float), side="right"), 0, len(traj.t) - 1))
+    K = len(idx)
+    none = np.full((len(traj.t), 3), np.nan)
+    x = np.column_stack([a[idx] if a is not None else none[idx] for a in
+                         (traj.gyro_bias, traj.accel_bias, traj.gyro_scale, traj.accel_scale)])
+    std = np.full((K, 21), np.nan)
+    for j, a in enumerate((traj.pos_std, traj.vel_std, traj.att_std)):
+        if a is not None:
+            std[:, 3 * j:3 * j + 3] = np.asarray(a)[idx]
+    return StdTable(traj.t[idx], std, x, dict(accepted or {}), dict(rejected or {}))

@@ -12,7 +12,15 @@
 from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements, chi2_quantile,
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
 from fusion.ekf.rts import SmoothedResult, rts_smooth, smooth
-from fusion.ekf.run import run_filter, std_path
+from fusion.ekf.run import run_filter
+
+
+def __getattr__(name):
+    if name == "std_path":                      # its home is fusion.io.navfile
+        from fusion.io.navfile import std_path
+        return std_path
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
            "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth", "smooth",

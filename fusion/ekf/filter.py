@@ -15,7 +15,7 @@ from typing import Optional, Sequence, Union
 import numpy as np
 
 from fusion import earth
-from fusion.config import ImuNoise
+from fusion.config import ImuNoise, build_options
 from fusion.ekf import loop as _L
 from fusion.ekf.model import IL, NL, NX
 from fusion import strapdown as _sd
@@ -104,23 +104,10 @@ class EkfOptions:
 
     @classmethod
     def from_dict(cls, d: Optional[dict], **over) -> "EkfOptions":
-        from fusion.errors import OptionError
-        o = cls(**over)
-        for k, v in (d or {}).items():
-            if not hasattr(o, k):
-                raise OptionError(k, "unknown EKF option")
-            cur = getattr(o, k)
-            try:
-                if isinstance(cur, float) and isinstance(v, (list, tuple)):       # lever_std per axis
-                    setattr(o, k, tuple(float(a) for a in v))
-                    continue
-                if isinstance(cur, bool) and v is not None and not isinstance(v, (bool, int)):
-                    raise ValueError
-                setattr(o, k, type(cur)(v) if cur is not None and v is not None and not isinstance(cur, bool)
-                        else (bool(v) if isinstance(cur, bool) else v))
-            except (TypeError, ValueError):
-                raise OptionError(k, f"expected {type(cur).__name__} like {cur!r}, got {v!r}") from None
-        return o
+        """Options from an ``ekf:`` mapping: the one generic loader
+        (:func:`fusion.config.build_options`; a bad key or value is an
+        :class:`~fusion.errors.OptionError` naming it and the nearest known names)."""
+        return build_options((cls,), d, "ekf", **over)[0]
 
 
 @dataclass

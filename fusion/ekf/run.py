@@ -18,7 +18,15 @@ Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions
 """
 from __future__ import annotations
 
-from fusion.io.navfile import std_path, write_std  # noqa: F401 (their home is fusion.io.navfile)
+
+
+def __getattr__(name):
+    """``std_path`` / ``write_std`` re-exported from :mod:`fusion.io.navfile` (their home;
+    deferred so that the estimators import nothing from ``io``)."""
+    if name in ("std_path", "write_std"):
+        from fusion.io import navfile
+        return getattr(navfile, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False, std_rate: float = 10.0,

@@ -41,8 +41,8 @@ import numpy as np
 
 from fusion.config import build_options
 from fusion.graph.smoother import ESTIMATORS, GraphOptions, GraphProblem, smooth
-from fusion.io.navfile import sensor_table, std_path, write_table
 from fusion.standstill import StandstillOptions, standstill_intervals
+from fusion.types import sensor_table
 
 
 def options_from_dict(d: dict | None, **over):
@@ -115,6 +115,7 @@ def load_flight(cfg, standstill: StandstillOptions | None = None):
 def write_companion(out_path, traj):
     """``OUT_std.txt`` beside the ``.nav`` from :func:`std_table` (alone; a result goes
     through :func:`fusion.io.navfile.write_result`, which writes both). Returns its path."""
+    from fusion.io.navfile import std_path, write_table      # deferred: estimators import no io
     table = std_table(traj)
     if table is None:
         return None

@@ -24,7 +24,6 @@ from __future__ import annotations
 import os
 import signal
 import threading
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,24 +31,11 @@ import numpy as np
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError
 from fusion.io._textparse import _CHUNK, write_blocks, write_columns
-from fusion.types import Trajectory
+from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
 DEG = np.pi / 180.0
 SECONDS_PER_WEEK = 604800.0
 NAV_FMT = "%d %.6f %.11f %.11f %.5f %.6f %.6f %.6f %.8f %.8f %.8f"   #: ``.nav`` line
-
-
-@dataclass
-class StdTable:
-    """The rows of an ``_std.txt`` file (SI, rad): ``t`` (K,), ``std`` (K, 21) NED position,
-    velocity, attitude std then sensor-error std (24 with lever-arm states), ``x`` (K, 12)
-    gyro bias, accel bias, gyro scale, accel scale estimates (15 with the lever arm),
-    ``accepted`` / ``rejected`` measurement counts per kind."""
-    t: np.ndarray
-    std: np.ndarray
-    x: np.ndarray
-    accepted: dict = field(default_factory=dict)
-    rejected: dict = field(default_factory=dict)
 
 
 # --- .nav -----------------------------------------------------------------------------
@@ -149,21 +135,6 @@ def write_std(path, t, std, x, accepted, rejected):
 def write_table(path, table: StdTable) -> None:
     """:func:`write_std` of a :class:`StdTable`."""
     write_std(path, table.t, table.std, table.x, table.accepted, table.rejected)
-
-
-def sensor_table(traj: Trajectory, t_rows, accepted=None, rejected=None) -> StdTable:
-    """A :class:`StdTable` sampled from ``traj`` at the first epoch after each of ``t_rows``:
-    its std and sensor-error members where it has them, NaN where not."""
-    idx = np.unique(np.clip(np.searchsorted(traj.t, np.asarray(t_rows, float), side="right"), 0, len(traj.t) - 1))
-    K = len(idx)
-    none = np.full((len(traj.t), 3), np.nan)
-    x = np.column_stack([a[idx] if a is not None else none[idx] for a in
-                         (traj.gyro_bias, traj.accel_bias, traj.gyro_scale, traj.accel_scale)])
-    std = np.full((K, 21), np.nan)
-    for j, a in enumerate((traj.pos_std, traj.vel_std, traj.att_std)):
-        if a is not None:
-            std[:, 3 * j:3 * j + 3] = np.asarray(a)[idx]
-    return StdTable(traj.t[idx], std, x, dict(accepted or {}), dict(rejected or {}))
 
 
 # --- the pair -------------------------------------------------------------------------
