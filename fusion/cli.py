@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grade", choices=["navigation", "tactical", "industrial", "consumer", "perfect"],
                    default="tactical")
     s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
+    s.add_argument("--duration", type=_positive_seconds, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
     return p

@@ -17,6 +17,8 @@ describes how a log is set up.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from fusion import pipeline
@@ -72,7 +74,6 @@ def run_ekf_on_log(flight, cfg, smooth: bool = False):
 def estimate_gnss_latency(flight, cfg, lags=np.arange(-0.1, 0.61, 0.02), min_speed: float = 3.0):
     """GNSS latency behind the IMU clock [s] from the log itself (an EKF + RTS on GNSS
     positions only, then :func:`fusion.gnssprep.latency_from_velocity`)."""
-    import dataclasses
     g = flight.gnss
     if g is None or g.vel_n is None or len(g) < 50:
         return None

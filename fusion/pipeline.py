@@ -61,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion import gnssprep, standstill
+from fusion import gnssprep, standstill, strapdown
 from fusion.alignment import align_log
 from fusion.config import Config, build_options, suggest
 from fusion.earth import GRAVITY_MODELS
@@ -390,6 +390,7 @@ def _load_config(path, overrides, allow_unknown_keys):
         imu, cfg.noise, gnss, cfg.standstill, t_start=cfg.start_time, t_end=t1,
         lat=float(np.asarray(cfg.init_pos, float)[0]),
         gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
+    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
     return flight, InitialState.from_config(cfg), cfg
 
 
@@ -475,6 +476,7 @@ def _load_log(path, grade, overrides):
             flight.meta["gnss_down_std_with_heights"] = float(knobs["gnss_down_std_with_baro"])
             info["baro"] = binfo
     info["t_init"] = cfg.start_time
+    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
     init = InitialState.from_config(cfg)
     if flight.gnss is not None and cfg.use_outage:
         flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,
@@ -570,7 +572,6 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
 
 
 def _navigate(flight, init, config):
-    from fusion import strapdown
     imu = init.compensate(flight.imu.slice(init.t, config.end_time))
     traj = strapdown.navigate(imu, init, earth_model=config.earth_model, gravity_model=config.gravity_model)
     t_rows = np.arange(traj.t[0], traj.t[-1] + 1e-9, 1.0) if len(traj.t) else traj.t

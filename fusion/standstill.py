@@ -135,6 +135,17 @@ def runs_to_intervals(flags, t, min_len: float = 0.0) -> np.ndarray:
     return np.asarray(out, float).reshape(-1, 2)
 
 
+def imu_still_intervals(imu: ImuData, noise, options: "StandstillOptions | None" = None) -> np.ndarray:
+    """Intervals (of sample end times) in which the IMU alone looks at rest: the trailing-window
+    detector at the thresholds of ``noise`` (:func:`thresholds`), no GNSS test, no trimming.
+    The online graph's candidates for gated zero-velocity factors inside GNSS outages."""
+    o = options or StandstillOptions()
+    if len(imu.t) < 2:
+        return np.zeros((0, 2))
+    acc, gyr = thresholds(noise, imu.rate, o)
+    return runs_to_intervals(detect_standstill(imu, o.standstill_window, acc, gyr), np.asarray(imu.t, float))
+
+
 def imu_gnss_flags(imu: ImuData, gnss, acc_std: float, gyro_std: float, vmax: float,
                    window: float = 1.0) -> np.ndarray:
     """Per-sample standstill flags of a recorded log: a still IMU (:func:`detect_standstill`

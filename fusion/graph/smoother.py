@@ -427,15 +427,17 @@ class GraphProblem:
         """(K,) keyframes that the IMU moving-variance detector (the EKF's thresholds) flags
         as at rest, that are not already standstills, and that have no GNSS epoch within
         ``slack`` [s] (outages): candidates of the online estimators' gated ZUPT."""
-        from fusion.standstill import StandstillOptions, detect_standstill, thresholds
+        from fusion.standstill import flags_from_intervals, imu_still_intervals
         imu = self.flight.imu
         if len(imu.t) < 2:
             return np.zeros(self.K, bool)
-        o = StandstillOptions()
-        acc, gyr = thresholds(self.config.noise, imu.rate, o)
-        flags = detect_standstill(imu, o.standstill_window, acc, gyr)
-        i = np.clip(np.searchsorted(np.asarray(imu.t, float), self.kf_t - 1e-9), 0, len(flags) - 1)
-        cand = flags[i] & ~self.static
+        # the IMU-only rest intervals of the standstill stage (fusion.pipeline.load), or found here
+        still = self.flight.meta.get("still_intervals")
+        if still is None:
+            still = imu_still_intervals(imu, self.config.noise)
+        t = np.asarray(imu.t, float)
+        i = np.clip(np.searchsorted(t, self.kf_t - 1e-9), 0, len(t) - 1)
+        cand = flags_from_intervals(t[i], still) & ~self.static
         if self.gnss is not None:
             g = np.asarray(self.gnss.t, float)
             j = np.clip(np.searchsorted(g, self.kf_t), 1, len(g) - 1) if len(g) > 1 else np.zeros(self.K, int)
