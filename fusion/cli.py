@@ -113,14 +113,13 @@ def _setup_logging(args) -> None:
         h._fusion_cli = True
         logger.addHandler(h)
     logger.propagate = False
-    logging.captureWarnings(True)
-    wl = logging.getLogger("py.warnings")
-    wl.setLevel(level)
-    if not wl.handlers:
-        wh = logging.StreamHandler(sys.stderr)
-        wh.setFormatter(logging.Formatter("fusion: warning: %(message)s"))
-        wl.addHandler(wh)
-    wl.propagate = False
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        # library warnings (e.g. an unknown config key with --allow-unknown-keys): the message only
+        logger.warning("%s", message)
+
+    warnings.showwarning = show
 
 
 def _cmd_simulate(args):

@@ -85,3 +85,21 @@ def test_standstill_intervals_round_trip_flags():
     flags = np.repeat(rng.random(40) < 0.5, 50)
     iv = runs_to_intervals(flags, t)
     assert np.array_equal(flags_from_intervals(t, iv), flags)
+
+
+def test_outage_keys_act_on_a_log():
+    # OB_GINS outages on a log (used to be ignored): 20 s every 40 s from 30 s of the 5 Hz
+    # PX4 fixes -> half of the epochs after 30 s are dropped
+    px4 = ROOT / "data" / "px4_fixedwing" / "InputFilesPX4_flow.zip"
+    kw = dict(gnss_latency=0.0)
+    full, _, _ = pipeline.load(px4, overrides=kw)
+    cut, init, cfg = pipeline.load(px4, overrides={**kw, "isuseoutage": True, "outagetime": 30, "outagelen": 20,
+                                                   "outageperiod": 40})
+    n_out = cut.meta["gnss_outage_epochs"]
+    assert cfg.use_outage and n_out == len(full.gnss) - len(cut.gnss) > 0
+    t = full.gnss.t
+    after = t[t >= 30.0 - 1e-3]
+    k = np.floor((after - 30.0 + 1e-3) / 40.0)
+    assert n_out == int(np.count_nonzero(after - 30.0 - k * 40.0 < 20.0 - 1e-3))
+    assert not np.any(np.isin(cut.gnss.t, after[after - 30.0 - k * 40.0 < 20.0 - 1e-3]))
+    assert abs(n_out / len(after) - 0.5) < 0.05
