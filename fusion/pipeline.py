@@ -64,8 +64,8 @@ import numpy as np
 from fusion import gnssprep, standstill, strapdown
 from fusion.alignment import align_log
 from fusion.config import Config, build_options, suggest
-from fusion.ekf.filter import EkfOptions, Measurements, run_ekf
-from fusion.ekf.rts import rts_smooth
+from fusion.ekf.filter import EkfOptions
+from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
 from fusion.errors import InputError, OptionError
 from fusion.io import navfile
 from fusion.io.detect import read_log
@@ -344,6 +344,10 @@ def _is_log(flight) -> bool:
     return flight.meta.get("input") == "log"
 
 
+#: the EKF entry under its former name here
+run_filter_on = ekf_estimate
+
+
 def _week(flight) -> int:
     return int(flight.meta.get("gps_week", flight.meta.get("week", 0)) or 0)
 
@@ -410,41 +414,8 @@ def _navigate(flight, init, config):
     return traj
 
 
-def ekf_measurements(flight, config):
-    """The EKF's measurements: GNSS in the window (outages already dropped), and the baro
-    heights with the GNSS vertical sigma widened (``meta["gnss_down_std_with_heights"]``)."""
-    if _is_log(flight):
-        g = gnssprep.in_window(flight.gnss, config.start_time, config.end_time)
-    else:
-        g = flight.gnss
-    heights = flight.heights
-    if heights is not None and g is not None:
-        ps = np.array(g.pos_std, float)
-        ps[:, 2] = np.maximum(ps[:, 2], flight.meta.get("gnss_down_std_with_heights", 0.0))
-        g = dataclasses.replace(g, pos_std=ps)
-    return Measurements.build(g, heights=heights)
-
-
-def run_filter_on(flight, init, config, smooth: bool = False):
-    """The EKF (and RTS with ``smooth``) on a prepared flight: the
-    :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
-
-    Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
-    config's by the EKF's own detector rule (``ekf: zupt_*``, :mod:`fusion.standstill`)."""
-    opts = config.ekf if config.ekf is not None else EkfOptions(gravity_model=config.gravity_model,
-                                                                earth_model=config.earth_model)
-    static = None
-    if opts.zupt and _is_log(flight):
-        static = standstill.flags_from_intervals(flight.imu.t, flight.zupt)
-    res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
-                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static)
-    res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
-    res.smoothed = rts_smooth(res) if smooth else None
-    return res
-
-
 def _filter(flight, init, config, smooth, std_rate):
-    res = run_filter_on(flight, init, config, smooth)
+    res = ekf_estimate(flight, init, config, smooth)
     if smooth:
         sm = res.smoothed
         traj = sm.trajectory(with_std=False)

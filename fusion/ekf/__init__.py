@@ -6,13 +6,14 @@
   the strapdown kernel of :mod:`fusion.strapdown`; GNSS position/velocity with lever arm
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
 * :func:`rts_smooth` (formerly ``smooth``) — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
+* :func:`estimate` — the estimator entry ``(flight, init, config, smooth)`` on a prepared flight.
 * :func:`run_filter` — ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` (a thin wrapper of
   :func:`fusion.pipeline.run`).
 """
 from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements, chi2_quantile,
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
 from fusion.ekf.rts import SmoothedResult, rts_smooth, smooth
-from fusion.ekf.run import run_filter
+from fusion.ekf.run import estimate, run_filter
 
 
 def __getattr__(name):
@@ -22,6 +23,6 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
+__all__ = ["estimate", "EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
            "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth", "smooth",
            "std_path"]

@@ -1,7 +1,9 @@
 """``fusion filter CONFIG.yaml --out OUT.nav [--smooth]``: the EKF from a KF-GINS config.
 
-A thin wrapper of :func:`fusion.pipeline.run` (``"filter"`` / ``"filter_rts"``), kept for
-existing callers; the pipeline reads, prepares, estimates and writes.
+:func:`estimate` is the EKF's estimator entry (``(flight, init, config)`` of
+:func:`fusion.pipeline.load` in, the :class:`~fusion.ekf.filter.EkfResult` out);
+:func:`run_filter` a thin wrapper of :func:`fusion.pipeline.run` (``"filter"`` /
+``"filter_rts"``), kept for existing callers.
 
 Outputs
 -------
@@ -18,6 +20,15 @@ Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions
 """
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
+
+from fusion.ekf.filter import EkfOptions, Measurements, run_ekf
+from fusion.ekf.rts import rts_smooth
+from fusion.gnssprep import in_window
+from fusion.standstill import flags_from_intervals
+
 
 
 def __getattr__(name):
@@ -27,6 +38,39 @@ def __getattr__(name):
         from fusion.io import navfile
         return getattr(navfile, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def ekf_measurements(flight, config):
+    """The EKF's measurements: GNSS in the window (outages already dropped), and the baro
+    heights with the GNSS vertical sigma widened (``meta["gnss_down_std_with_heights"]``)."""
+    if flight.meta.get("input") == "log":
+        g = in_window(flight.gnss, config.start_time, config.end_time)
+    else:
+        g = flight.gnss
+    heights = flight.heights
+    if heights is not None and g is not None:
+        ps = np.array(g.pos_std, float)
+        ps[:, 2] = np.maximum(ps[:, 2], flight.meta.get("gnss_down_std_with_heights", 0.0))
+        g = dataclasses.replace(g, pos_std=ps)
+    return Measurements.build(g, heights=heights)
+
+
+def estimate(flight, init, config, smooth: bool = False):
+    """The EKF (and RTS with ``smooth``) on a prepared flight: the
+    :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
+
+    Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
+    config's by the EKF's own detector rule (``ekf: zupt_*``, :mod:`fusion.standstill`)."""
+    opts = config.ekf if config.ekf is not None else EkfOptions(gravity_model=config.gravity_model,
+                                                                earth_model=config.earth_model)
+    static = None
+    if opts.zupt and flight.meta.get("input") == "log":
+        static = flags_from_intervals(flight.imu.t, flight.zupt)
+    res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
+                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static)
+    res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
+    res.smoothed = rts_smooth(res) if smooth else None
+    return res
 
 
 def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False, std_rate: float = 10.0,
