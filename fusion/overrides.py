@@ -174,7 +174,7 @@ def split_overrides(overrides: dict | None, log: bool):
             if not (isinstance(v, bool) or v in (0, 1)):
                 raise OptionError(k, f"must be true or false, got {v!r}")
             continue
-        x = _finite(k, v, nonneg=True)
+        x = _finite(k, v, nonneg=k != "gnss_latency")
         if k in ("static_min", "level_window", "move_hold", "heading_window", "heading_dt", "baro_rate") and x <= 0:
             raise OptionError(k, f"must be positive, got {v!r}")
         knobs[k] = x

@@ -220,6 +220,8 @@ def _load_config(path, overrides, allow_unknown_keys):
 
 
 def _load_log(path, grade, overrides):
+    """A log's stages: GNSS preparation, standstills, alignment, then the config (grade
+    noise, overrides, typed options), baro heights, outages and the GNSS latency."""
     fields, sections, knob_ov = split_overrides(overrides, log=True)
     knobs = {**SETUP_DEFAULTS, **knob_ov}
     if grade not in _grades():
@@ -231,20 +233,55 @@ def _load_log(path, grade, overrides):
     imu = flight.imu
     model = preset(grade)
     noise, istd = model.to_noise(), model.init_std()
-
-    t_start = float(imu.t0)
-    if "start_time" in fields:
-        t_start = _finite(*fields["start_time"][:2])
-    t_end = np.inf
-    if "end_time" in fields:
-        t_end = _finite(*fields["end_time"][:2])
-        t_end = np.inf if t_end < 0 else t_end
-    where = (path, None)
-    _check_window(imu, t_start, t_end, where)
-    t_start = max(t_start, float(imu.t0))
+    t_start, t_end = _log_window(imu, fields, path)
     fields = {k: v for k, v in fields.items() if k not in ("start_time", "end_time")}
 
-    # GNSS preparation
+    g = _log_gnss(flight, info, msgs)
+    _warn_gnss_window(flight, t_start, t_end, msgs)
+    rate = float(flight.meta.get("imu_rate_median", imu.rate))
+    if rate < knobs["low_imu_rate"]:
+        _warn(msgs, f"IMU rate {rate:.0f} Hz is low: coning / sculling terms from two samples are coarse and "
+                    f"vibration aliases; expect attitude noise")
+    # standstills (IMU still and GNSS slow), then the alignment
+    flight.zupt = zupt = standstill.imu_gnss_intervals(imu, g, knobs["static_acc_std"], knobs["static_gyro_std"],
+                                                       knobs["static_vmax"], 1.0)
+    info["standstills"] = zupt.copy()
+    init, ainfo = align_log(imu, g, zupt, t_start, t_end, grade, knobs, noise, istd,
+                            gnss_rate=float(flight.meta.get("gnss_rate_median", 5.0)),
+                            warn=lambda text: _warn(msgs, text))
+    info.update(ainfo)
+    cfg = _log_config(path, flight, init, t_end, rate, noise, grade)
+    apply_overrides(cfg, fields)
+    _options(cfg, sections, base_ekf=EKF_LOG_DEFAULTS, base_graph=GRAPH_DEFAULTS)
+    # the raw mappings the typed options came from (for older callers reading them)
+    cfg.extra["sections"] = {"graph": {**GRAPH_DEFAULTS, **sections["graph"]}, "ekf": dict(sections["ekf"])}
+    if knobs["baro"]:
+        _log_baro(flight, cfg, knobs, info)
+    info["t_init"] = cfg.start_time
+    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
+    init = InitialState.from_config(cfg)
+    if flight.gnss is not None and cfg.use_outage:
+        flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,
+                                                   cfg.outage_period)
+        flight.meta["gnss_outage_epochs"] = n_out
+    _log_latency(flight, init, cfg, knobs["gnss_latency"], info)
+    return flight, init, cfg
+
+
+def _log_window(imu, fields, path):
+    """``(t_start, t_end)`` of a log run: the whole log, or the ``start_time`` /
+    ``end_time`` overrides (an error when outside the data)."""
+    t_start = _finite(*fields["start_time"][:2]) if "start_time" in fields else float(imu.t0)
+    t_end = _finite(*fields["end_time"][:2]) if "end_time" in fields else np.inf
+    t_end = np.inf if t_end < 0 else t_end
+    _check_window(imu, t_start, t_end, (path, None))
+    return max(t_start, float(imu.t0)), t_end
+
+
+def _log_gnss(flight, info, msgs):
+    """GNSS preparation of a log (:mod:`fusion.gnssprep`): finite fixes, stated delays
+    removed, velocity noise from the fixes; one warning for what is missing. Returns the
+    prepared fixes (None without any); ``flight.gnss`` is set to them."""
     g = flight.gnss
     if g is not None and len(g):
         g = g.select(np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h))
@@ -256,27 +293,18 @@ def _load_log(path, grade, overrides):
             info["gnss_vel_std"] = vstd
         flight.gnss = g
     if g is None or len(g) == 0:
-        g = None
         _warn(msgs, "no GNSS in the log: free-inertial from the initial position override (or 0, 0, 0), "
                     "heading from gyrocompassing or the 'init_att' override")
-    elif g.vel_n is None:
+        return None
+    if g.vel_n is None:
         _warn(msgs, "no GNSS velocity in the log: initial velocity and heading from differenced positions; "
                     "the estimators use positions only")
-    _warn_gnss_window(flight, t_start, t_end, msgs)
-    rate = float(flight.meta.get("imu_rate_median", imu.rate))
-    if rate < knobs["low_imu_rate"]:
-        _warn(msgs, f"IMU rate {rate:.0f} Hz is low: coning / sculling terms from two samples are coarse and "
-                    f"vibration aliases; expect attitude noise")
+    return g
 
-    # standstills (IMU still and GNSS slow), then the alignment
-    zupt = standstill.imu_gnss_intervals(imu, g, knobs["static_acc_std"], knobs["static_gyro_std"],
-                                         knobs["static_vmax"], 1.0)
-    flight.zupt = zupt
-    info["standstills"] = zupt.copy()
-    init, ainfo = align_log(imu, g, zupt, t_start, t_end, grade, knobs, noise, istd,
-                            gnss_rate=float(flight.meta.get("gnss_rate_median", 5.0)),
-                            warn=lambda text: _warn(msgs, text))
-    info.update(ainfo)
+
+def _log_config(path, flight, init, t_end, rate, noise, grade) -> Config:
+    """The :class:`~fusion.config.Config` of a log: the alignment's initial state, the
+    grade's noise, the reader's lever arm."""
     antlever = np.asarray(flight.meta.get("antlever", np.zeros(3)), float)
     z3 = np.zeros(3)
     cfg = Config(imu_path=Path(path), gnss_path=None, output_path=None, imu_columns=7, imu_rate=rate,
@@ -286,37 +314,32 @@ def _load_log(path, grade, overrides):
                  init_accel_scale_std=z3, noise=noise, antlever=antlever, source=Path(path),
                  extra={"grade": grade, "sections": {}})
     init.to_config(cfg)
-    apply_overrides(cfg, fields)
-    _options(cfg, sections, base_ekf=EKF_LOG_DEFAULTS, base_graph=GRAPH_DEFAULTS)
-    # the raw mappings the typed options came from (for older callers reading them)
-    cfg.extra["sections"] = {"graph": {**GRAPH_DEFAULTS, **sections["graph"]}, "ekf": dict(sections["ekf"])}
+    return cfg
 
-    # baro heights, outages, latency
-    if knobs["baro"]:
-        heights, binfo = gnssprep.baro_heights((flight.meta.get("aux") or {}).get("baro_height"), flight.gnss,
-                                               flight.meta, cfg.start_time, cfg.end_time, knobs["baro_std"],
-                                               knobs["baro_rate"])
-        if heights is not None:
-            flight.heights = heights
-            flight.meta["gnss_down_std_with_heights"] = float(knobs["gnss_down_std_with_baro"])
-            info["baro"] = binfo
-    info["t_init"] = cfg.start_time
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
-    init = InitialState.from_config(cfg)
-    if flight.gnss is not None and cfg.use_outage:
-        flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,
-                                                   cfg.outage_period)
-        flight.meta["gnss_outage_epochs"] = n_out
-    lat = knobs["gnss_latency"]
-    if flight.gnss is not None and flight.gnss.vel_n is not None and "gnss_delay" not in info:
-        if lat == "auto":
-            lat = _estimate_latency(flight, init, cfg)
-            info["gnss_latency_estimated"] = lat
-        lat = float(lat or 0.0)
-        if lat:
-            flight.gnss = gnssprep.shift(flight.gnss, lat)
-            info["gnss_delay"] = dict(pos=lat, vel=lat)
-    return flight, init, cfg
+
+def _log_baro(flight, cfg, knobs, info):
+    """The log's barometric heights as ``flight.heights`` (:func:`fusion.gnssprep.baro_heights`)."""
+    heights, binfo = gnssprep.baro_heights((flight.meta.get("aux") or {}).get("baro_height"), flight.gnss,
+                                           flight.meta, cfg.start_time, cfg.end_time, knobs["baro_std"],
+                                           knobs["baro_rate"])
+    if heights is not None:
+        flight.heights = heights
+        flight.meta["gnss_down_std_with_heights"] = float(knobs["gnss_down_std_with_baro"])
+        info["baro"] = binfo
+
+
+def _log_latency(flight, init, cfg, lat, info):
+    """The GNSS latency removed when the log states no delays: ``lat`` [s], or estimated
+    (``"auto"``, :func:`_estimate_latency`)."""
+    if flight.gnss is None or flight.gnss.vel_n is None or "gnss_delay" in info:
+        return
+    if lat == "auto":
+        lat = _estimate_latency(flight, init, cfg)
+        info["gnss_latency_estimated"] = lat
+    lat = float(lat or 0.0)
+    if lat:
+        flight.gnss = gnssprep.shift(flight.gnss, lat)
+        info["gnss_delay"] = dict(pos=lat, vel=lat)
 
 
 def _grades():
