@@ -91,6 +91,37 @@ def _cmd_simulate(args):
                   duration=args.duration)
 
 
+def _cmd_replay(args):
+    """``fusion replay``: a log as a live MAVLink stream (see :mod:`fusion.io.mavlink`)."""
+    from fusion.io.detect import read_log
+    from fusion.io.mavlink import Faults, connection_string, replay
+    if args.speed < 0:
+        raise InputError(f"--speed {args.speed:g}: must be >= 0 (0: as fast as possible)")
+    connection_string(args.to, listen=False)
+    faults = Faults.parse(args.faults)
+    flight = read_log(args.log)
+    res = replay(flight, args.to, speed=args.speed, faults=faults, seed=args.seed, tlog=args.tlog)
+    if not args.quiet:
+        print(f"replay: {res['packets']} packets ({res['imu']} IMU, {res['gnss']} GNSS) to {args.to} "
+              f"in {res['seconds']:.2f} s", file=sys.stderr)
+
+
+def _add_replay(sub):
+    r = sub.add_parser("replay", help="send a log as a live MAVLink stream (UDP/TCP)",
+                       description="Send a log's IMU (HIGHRES_IMU) and GNSS (GPS_RAW_INT) as MAVLink packets at "
+                                   "the log's pace (--speed 1), faster, or as fast as possible (--speed 0), with "
+                                   "optional packet faults; a live consumer (or a .tlog) sees what an autopilot sends.")
+    r.add_argument("log", metavar="LOG", help="any log or config fusion reads")
+    r.add_argument("--to", required=True, metavar="URL", help="udp://HOST:PORT (or udpout:, tcp://HOST:PORT)")
+    r.add_argument("--speed", type=float, default=1.0, help="pace relative to the log's clock (0: no waiting)")
+    r.add_argument("--faults", default=None, metavar="SPEC",
+                   help="packet faults, e.g. drop=0.05,duplicate=0.01,reorder=0.01,gnss_gap=100:120")
+    r.add_argument("--seed", type=int, default=0, help="random draw of the faults")
+    r.add_argument("--tlog", default=None, help="also write the packets sent as a .tlog file")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    r.set_defaults(func=_cmd_replay)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -155,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
+    _add_replay(sub)
     return p
 
 

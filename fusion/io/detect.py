@@ -2,6 +2,7 @@
 :class:`~fusion.types.Flight`.
 
 * ``ulog``: ``.ulg`` suffix or the ``ULog`` magic bytes -> :func:`fusion.io.ulog.read_ulog`
+* ``mavlink_tlog``: ``.tlog`` suffix -> :func:`fusion.io.mavlink.read_tlog`
 * ``dataflash_mat``: ``.mat`` suffix or a ``MATLAB 5.0 MAT-file`` header ->
   :func:`fusion.io.dataflash_mat.read_dataflash_mat`
 * ``inertialnav``: a zip archive or a folder holding ``IMU.txt`` ->
@@ -27,7 +28,7 @@ import numpy as np
 
 from fusion.errors import InputError
 
-FORMATS = ("ulog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu")
+FORMATS = ("ulog", "mavlink_tlog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu")
 _KITTI_FILES = ("kittiequivbiasedimu.txt", "kittigps_converted.txt", "kittiequivbiasedimu_metadata.txt")
 
 
@@ -82,6 +83,8 @@ def detect_format(path) -> str:
         head = fh.read(128)
     if suffix == ".ulg" or head.startswith(b"ULog"):
         return "ulog"
+    if suffix == ".tlog":
+        return "mavlink_tlog"
     if suffix == ".mat" or head.startswith(b"MATLAB"):
         return "dataflash_mat"
     if zipfile.is_zipfile(p):
@@ -152,6 +155,9 @@ def read_log(path, **kwargs):
     if fmt == "ulog":
         from fusion.io.ulog import read_ulog
         return read_ulog(path, **kwargs)
+    if fmt == "mavlink_tlog":
+        from fusion.io.mavlink import read_tlog
+        return read_tlog(path, **kwargs)
     if fmt == "dataflash_mat":
         from fusion.io.dataflash_mat import read_dataflash_mat
         return read_dataflash_mat(path, **kwargs)
