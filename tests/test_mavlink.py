@@ -39,36 +39,35 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _receive(port, out, reorder=0.2, timeout=30.0):
-    """Listen on udp 127.0.0.1:port until the sender has been quiet for 1 s (or ``timeout``)."""
+def _receive(sock, out, reorder=0.2, timeout=30.0):
+    """Read datagrams until the sender has been quiet for 1 s (or ``timeout``)."""
     import time
-    from pymavlink import mavutil
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
-    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
     dec = M.MavlinkDecoder(reorder=reorder)
-    out["ready"].set()
-    recs, idle, t_end = [], 0, time.monotonic() + timeout
-    while time.monotonic() < t_end and not (idle >= 2 and recs):
-        msg = conn.recv_match(blocking=True, timeout=0.5)
-        if msg is None:
-            idle += 1
+    recs, t_end = [], time.monotonic() + timeout
+    sock.settimeout(1.0)
+    while time.monotonic() < t_end:
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            if recs or dec.counts.late or dec._heap:
+                break
             continue
-        idle = 0
-        dec.feed(msg)
+        dec.feed(data)
         recs += dec.ready()
     recs += dec.drain()
-    conn.close()
+    sock.close()
     out["records"], out["counts"] = recs, dec.counts
 
 
 def _stream(flight, faults=None, speed=15.0, seed=1):
-    port = _free_port()
-    out = {"ready": threading.Event()}
-    th = threading.Thread(target=_receive, args=(port, out))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
+    sock.bind(("127.0.0.1", 0))
+    out = {}
+    th = threading.Thread(target=_receive, args=(sock, out))
     th.start()
-    out["ready"].wait(5)
-    sent = M.replay(flight, f"udp://127.0.0.1:{port}", speed=speed, faults=faults, seed=seed)
-    th.join(30)
+    sent = M.replay(flight, f"udp://127.0.0.1:{sock.getsockname()[1]}", speed=speed, faults=faults, seed=seed)
+    th.join(40)
     return sent, out
 
 

@@ -17,7 +17,10 @@ Messages used (MAVLink common dialect, read and written with `pymavlink
 * Clock: ``time_usec`` of the messages. Times after 2001 are Unix time (GPS seconds of week
   after conversion, the week in ``meta["gps_week"]``), smaller ones seconds since boot.
 
-A live link delivers packets late, twice, out of order or never: :class:`MavlinkDecoder`
+Frames are found, checksummed and decoded in bulk by :mod:`fusion.io.mavframes` (numba and
+numpy; pymavlink only encodes and provides the message definitions), so a long ``.tlog`` reads
+at ~2 million frames per second. A live link delivers packets late, twice, out of order or
+never: :class:`MavlinkDecoder`
 drops duplicates (same message type and time), holds records for ``reorder`` seconds and
 releases them in time order, and counts every late or duplicate packet
 (``meta["stream"]``).
@@ -48,48 +51,62 @@ IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 
 
 # --- decoding --------------------------------------------------------------------------
-def decode_imu(msg):
-    """``(t [s], w_ib_b [rad/s] (3,), f_b [m/s^2] (3,))`` of an IMU message, or None."""
-    kind = msg.get_type()
-    if kind == "HIGHRES_IMU":
-        t, k_w, k_f = msg.time_usec * 1e-6, 1.0, 1.0
-    elif kind == "RAW_IMU":
-        t, k_w, k_f = msg.time_usec * 1e-6, 1e-3, 1e-3 * G0
-    elif kind == "SCALED_IMU":
-        t, k_w, k_f = msg.time_boot_ms * 1e-3, 1e-3, 1e-3 * G0
-    else:
-        return None
-    w = (msg.xgyro * k_w, msg.ygyro * k_w, msg.zgyro * k_w)
-    f = (msg.xacc * k_f, msg.yacc * k_f, msg.zacc * k_f)
-    return float(t), w, f
+#: (time field, its scale to s, gyro scale to rad/s, accelerometer scale to m/s^2)
+_IMU_UNITS = {"HIGHRES_IMU": ("time_usec", 1e-6, 1.0, 1.0),
+              "RAW_IMU": ("time_usec", 1e-6, 1e-3, 1e-3 * G0),
+              "SCALED_IMU": ("time_boot_ms", 1e-3, 1e-3, 1e-3 * G0)}
 
 
-def decode_gps(msg):
-    """One GNSS row ``(t, lat, lon, h, sN, sE, sD, vN, vE, vD, svN, svE, svD)`` (SI, radians)
-    of a ``GPS_RAW_INT`` message with a 3-D fix, or None."""
-    if msg.get_type() != "GPS_RAW_INT" or msg.fix_type < 3:
-        return None
+def decode_imu(rec, kind: str):
+    """``t`` (n,) [s], ``w_ib_b`` (n, 3) [rad/s], ``f_b`` (n, 3) [m/s^2] of IMU payloads
+    (a structured array from :func:`fusion.io.mavframes.payloads`)."""
+    tf, kt, kw, kf = _IMU_UNITS[kind]
+    t = rec[tf].astype(float) * kt
+    w = np.stack([rec[c].astype(float) for c in ("xgyro", "ygyro", "zgyro")], -1) * kw
+    f = np.stack([rec[c].astype(float) for c in ("xacc", "yacc", "zacc")], -1) * kf
+    return t, w, f
+
+
+def decode_gps(rec) -> np.ndarray:
+    """GNSS rows ``(t, lat, lon, h, sN, sE, sD, vN, vE, vD, svN, svE, svD)`` (SI, radians),
+    (n, 13), of the ``GPS_RAW_INT`` payloads with a 3-D fix (``fix_type >= 3``)."""
+    rec = rec[rec["fix_type"] >= 3]
     deg = np.pi / 180.0
-    h_mm = getattr(msg, "alt_ellipsoid", 0) or msg.alt
-    h_acc, v_acc = getattr(msg, "h_acc", 0), getattr(msg, "v_acc", 0)
-    s_h = h_acc * 1e-3 / np.sqrt(2.0) if h_acc else DEFAULT_POS_STD[0]
-    s_v = v_acc * 1e-3 if v_acc else DEFAULT_POS_STD[2]
-    vel_acc = getattr(msg, "vel_acc", 0)
-    s_vel = vel_acc * 1e-3 / np.sqrt(2.0) if vel_acc else DEFAULT_VEL_STD
-    speed, cog = msg.vel * 1e-2, msg.cog * 1e-2 * deg
-    if msg.vel == 65535:
-        speed, s_vel = 0.0, UNKNOWN_VD_STD
-    return (msg.time_usec * 1e-6, msg.lat * 1e-7 * deg, msg.lon * 1e-7 * deg, h_mm * 1e-3,
-            s_h, s_h, s_v, speed * np.cos(cog), speed * np.sin(cog), 0.0, s_vel, s_vel, UNKNOWN_VD_STD)
+    h_mm = np.where(rec["alt_ellipsoid"] != 0, rec["alt_ellipsoid"], rec["alt"]).astype(float)
+    s_h = np.where(rec["h_acc"] > 0, rec["h_acc"] * 1e-3 / np.sqrt(2.0), DEFAULT_POS_STD[0])
+    s_v = np.where(rec["v_acc"] > 0, rec["v_acc"] * 1e-3, DEFAULT_POS_STD[2])
+    s_vel = np.where(rec["vel_acc"] > 0, rec["vel_acc"] * 1e-3 / np.sqrt(2.0), DEFAULT_VEL_STD)
+    known = rec["vel"] != 65535
+    speed = np.where(known, rec["vel"] * 1e-2, 0.0)
+    s_vel = np.where(known, s_vel, UNKNOWN_VD_STD)
+    cog = rec["cog"] * 1e-2 * deg
+    n = len(rec)
+    big = np.full(n, UNKNOWN_VD_STD)
+    return np.stack([rec["time_usec"] * 1e-6, rec["lat"] * 1e-7 * deg, rec["lon"] * 1e-7 * deg, h_mm * 1e-3,
+                     s_h, s_h, s_v, speed * np.cos(cog), speed * np.sin(cog), np.zeros(n), s_vel, s_vel, big], -1)
+
+
+def decode_frames(frames, imu_message: str | None = None):
+    """IMU and GNSS records of scanned frames: ``(imu_message, (t, w, f), gnss rows)``;
+    the IMU message is the first of :data:`IMU_MESSAGES` present unless given."""
+    from fusion.io.mavframes import message_dtype, payloads
+    mid = frames[3]
+    if imu_message is None:
+        imu_message = next((k for k in IMU_MESSAGES if np.any(mid == message_dtype(k)[0])), None)
+    imu = decode_imu(payloads(frames, imu_message), imu_message) if imu_message else \
+        (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+    return imu_message, imu, decode_gps(payloads(frames, "GPS_RAW_INT"))
 
 
 @dataclass
 class StreamCounts:
-    """What a live link did to the packets (``meta["stream"]``)."""
+    """What a link did to the packets (``meta["stream"]``): records released, duplicates and
+    late packets dropped, bytes that were not a valid frame, frames of other messages."""
     imu: int = 0
     gnss: int = 0
     duplicates: int = 0
     late: int = 0
+    junk_bytes: int = 0
     other: int = 0
 
     def as_dict(self) -> dict:
@@ -98,16 +115,17 @@ class StreamCounts:
 
 @dataclass
 class MavlinkDecoder:
-    """IMU samples and GNSS fixes from MAVLink messages, in time order.
+    """IMU samples and GNSS fixes from a live link's datagrams, in time order.
 
-    ``feed(msg)`` takes one message; ``ready()`` releases the records older than the newest
-    one by ``reorder`` seconds, ``drain()`` all of them. A record at a time already released
-    (a late packet) or seen before (a duplicate) is dropped and counted.
+    ``feed(data)`` takes the bytes of one datagram (one or more frames); ``ready()``
+    releases the records older than the newest one by ``reorder`` seconds, ``drain()`` all.
+    A record at a time already released (a late packet) or seen before (a duplicate) is
+    dropped and counted.
 
     Parameters
     ----------
     imu_message : the IMU message to use (default: the first of :data:`IMU_MESSAGES` seen).
-    reorder : jitter buffer [s] (0 for files, whose packets are in order).
+    reorder : jitter buffer [s].
     """
     imu_message: str | None = None
     reorder: float = 0.2
@@ -119,34 +137,28 @@ class MavlinkDecoder:
         self._released = {"imu": -np.inf, "gnss": -np.inf}
         self._newest = -np.inf
 
-    def feed(self, msg) -> None:
-        kind = msg.get_type()
-        if kind in IMU_MESSAGES:
-            if self.imu_message is None:
-                self.imu_message = kind
-            if kind != self.imu_message:
-                return
-            rec = decode_imu(msg)
-            stream = "imu"
-        elif kind == "GPS_RAW_INT":
-            rec = decode_gps(msg)
-            stream = "gnss"
-        else:
-            self.counts.other += 1
-            return
-        if rec is None:
-            return
-        t = rec[0]
+    def feed(self, data: bytes) -> None:
+        from fusion.io.mavframes import scan
+        frames = scan(data)
+        self.counts.junk_bytes += frames[4]
+        kind, (t, w, f), gps = decode_frames(frames, self.imu_message)
+        self.imu_message = self.imu_message or kind
+        self.counts.other += len(frames[3]) - len(t) - len(gps)
+        for k in range(len(t)):
+            self._push("imu", float(t[k]), (float(t[k]), tuple(w[k]), tuple(f[k])))
+        for row in gps:
+            self._push("gnss", float(row[0]), tuple(row))
+
+    def _push(self, stream, t, rec):
         key = (stream, round(t * 1e6))
         if key in self._seen:
             self.counts.duplicates += 1
-            return
-        if t <= self._released[stream]:
+        elif t <= self._released[stream]:
             self.counts.late += 1
-            return
-        self._seen.add(key)
-        heapq.heappush(self._heap, (t, stream, rec))
-        self._newest = max(self._newest, t)
+        else:
+            self._seen.add(key)
+            heapq.heappush(self._heap, (t, stream, rec))
+            self._newest = max(self._newest, t)
 
     def _pop_until(self, t_max):
         out = []
@@ -178,23 +190,28 @@ def _clock(t, meta):
     return t
 
 
-def flight_from_records(records, source: str, counts: StreamCounts | None = None) -> Flight:
-    """A :class:`~fusion.types.Flight` from ``[(stream, record), ...]`` as the decoder gives them."""
-    imu = [r for s, r in records if s == "imu"]
-    gps = [r for s, r in records if s == "gnss"]
-    if len(imu) < 2:
+def _first_of_each_time(t):
+    """Indices of ``t`` sorted (stable), the first of equal times kept: duplicates out."""
+    order = np.argsort(t, kind="stable")
+    ts = t[order]
+    keep = np.r_[True, np.diff(ts) > 0]
+    return order[keep], int(np.count_nonzero(~keep))
+
+
+def flight_from_arrays(imu, gps, source: str, counts: StreamCounts | None = None) -> Flight:
+    """A :class:`~fusion.types.Flight` from IMU ``(t, w, f)`` rates and GNSS rows (n, 13)."""
+    t, w, f = (np.asarray(x, float) for x in imu)
+    if len(t) < 2:
         raise InputError(f"no IMU stream (none of {', '.join(IMU_MESSAGES)}, or fewer than 2 samples)", source)
     meta: dict = {"format": "mavlink", "source": source,
                   "missing": ["reference (a MAVLink stream carries no onboard estimate here)",
                               "GNSS vertical velocity (GPS_RAW_INT has none)"]}
-    t = _clock([r[0] for r in imu], meta)
-    w = np.array([r[1] for r in imu], float)
-    f = np.array([r[2] for r in imu], float)
-    ok = U.strictly_increasing(t)
-    imu_data = U.rates_to_imu(t[ok], w[ok], f[ok], "rectangle")
+    tt = _clock(t, meta)
+    imu_data = U.rates_to_imu(tt, w, f, "rectangle")
     gnss = None
-    if gps:
-        g = np.array(gps, float)
+    g = np.asarray(gps, float).reshape(-1, 13)
+    if len(g):
+        g = g.copy()
         g[:, 0] = _clock(g[:, 0], dict(meta))
         gnss = GnssData(g[:, 0], g[:, 1], g[:, 2], g[:, 3], g[:, 4:7], g[:, 7:10], g[:, 10:13])
         meta.update(U.gnss_meta(gnss.t))
@@ -205,27 +222,59 @@ def flight_from_records(records, source: str, counts: StreamCounts | None = None
     return Flight(imu=imu_data, gnss=gnss, meta=meta)
 
 
+def flight_from_records(records, source: str, counts: StreamCounts | None = None) -> Flight:
+    """A Flight from the ``[(stream, record), ...]`` a :class:`MavlinkDecoder` released."""
+    imu = [r for s, r in records if s == "imu"]
+    gps = [r for s, r in records if s == "gnss"]
+    arrays = (np.array([r[0] for r in imu], float), np.array([r[1] for r in imu], float).reshape(-1, 3),
+              np.array([r[2] for r in imu], float).reshape(-1, 3))
+    return flight_from_arrays(arrays, np.array(gps, float).reshape(-1, 13), source, counts)
+
+
+TLOG_BLOCK = 1 << 26        #: bytes of a .tlog scanned at once
+
+
 def read_tlog(path, imu_message: str | None = None) -> Flight:
-    """A MAVLink telemetry log (``.tlog``: 8-byte big-endian Unix-microsecond stamp before each
-    packet, as QGroundControl and MAVProxy write it) as a :class:`~fusion.types.Flight`."""
-    from pymavlink import mavutil
+    """A MAVLink telemetry log (``.tlog``: an 8-byte big-endian Unix-microsecond stamp before
+    each frame, as QGroundControl and MAVProxy write it) as a :class:`~fusion.types.Flight`.
+
+    Read in blocks of :data:`TLOG_BLOCK` bytes (memory bounded by the records, not the file);
+    frames with a bad checksum and junk are skipped and counted (``meta["stream"]``)."""
+    from fusion.io.mavframes import scan
     p = Path(path)
     if not p.is_file():
         raise InputError("no such file", path)
-    conn = mavutil.mavlink_connection(str(p), dialect="common")
-    dec = MavlinkDecoder(imu_message=imu_message, reorder=0.0)
-    records = []
-    try:
+    counts = StreamCounts()
+    imu_parts, gps_parts = [], []
+    with open(p, "rb") as fh:
+        carry = b""
         while True:
-            msg = conn.recv_match(blocking=False)
-            if msg is None:
+            block = fh.read(TLOG_BLOCK)
+            data = carry + block
+            if not data:
                 break
-            dec.feed(msg)
-            records += dec.ready()
-    finally:
-        conn.close()
-    records += dec.drain()
-    return flight_from_records(records, str(p), dec.counts)
+            final = not block or len(block) < TLOG_BLOCK
+            frames = scan(data, tlog=True, final=final)
+            counts.junk_bytes += frames[4]
+            kind, imu, gps = decode_frames(frames, imu_message)
+            imu_message = imu_message or kind
+            counts.other += len(frames[3]) - len(imu[0]) - len(gps)
+            imu_parts.append(imu)
+            gps_parts.append(gps)
+            if final:
+                break
+            carry = data[max(frames[5] - 8, 0):]
+    t = np.concatenate([x[0] for x in imu_parts]) if imu_parts else np.zeros(0)
+    w = np.concatenate([x[1] for x in imu_parts]) if imu_parts else np.zeros((0, 3))
+    f = np.concatenate([x[2] for x in imu_parts]) if imu_parts else np.zeros((0, 3))
+    g = np.concatenate(gps_parts) if gps_parts else np.zeros((0, 13))
+    k, dup_i = _first_of_each_time(t)
+    j, dup_g = _first_of_each_time(g[:, 0]) if len(g) else (np.zeros(0, int), 0)
+    counts.duplicates = dup_i + dup_g
+    counts.imu, counts.gnss = len(k), len(j)
+    if imu_message is None:
+        raise InputError(f"no IMU messages ({', '.join(IMU_MESSAGES)}) in this .tlog", path)
+    return flight_from_arrays((t[k], w[k], f[k]), g[j], str(p), counts)
 
 
 # --- connections -----------------------------------------------------------------------
