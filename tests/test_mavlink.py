@@ -166,3 +166,31 @@ def test_replay_bad_arguments(argv, message):
                        text=True, cwd=ROOT)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_junk_and_cut_tlogs(short_flight, tmp_path):
+    """Junk is an input error naming the file; a log cut mid-frame reads up to the cut, and
+    bytes of corrupted frames are skipped by their checksum, not decoded."""
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(np.random.default_rng(3).integers(0, 256, 200_000, dtype=np.uint8).tobytes())
+    r = subprocess.run([sys.executable, "-m", "fusion.cli", "filter", str(junk), "--out", str(tmp_path / "j.nav")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "junk.tlog" in r.stderr and "no IMU" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "j.nav").exists()
+    good = tmp_path / "good.tlog"
+    M.replay(short_flight, f"udp://127.0.0.1:{_free_port()}", speed=0, tlog=good)
+    data = bytearray(good.read_bytes())
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(bytes(data[: len(data) // 2 + 17]))
+    half = read_log(cut)
+    assert 0.45 * len(short_flight.imu) < len(half.imu) < 0.55 * len(short_flight.imu)
+    bad = tmp_path / "bad.tlog"
+    for i in range(1000, len(data) - 1000, 997):          # flip one byte every ~1 kB
+        data[i] ^= 0x5A
+    bad.write_bytes(bytes(data))
+    got = read_log(bad)
+    n_bad = len(range(1000, len(data) - 1000, 997))
+    assert len(short_flight.imu) - n_bad - 5 <= len(got.imu) < len(short_flight.imu)
+    assert got.meta["stream"]["junk_bytes"] > 0
+    k = np.searchsorted(short_flight.imu.t, got.imu.t - 5e-7)
+    assert np.all(np.abs(short_flight.imu.t[k] - got.imu.t) <= 1e-6)      # no invented samples

@@ -194,7 +194,7 @@ def _first_of_each_time(t):
     """Indices of ``t`` sorted (stable), the first of equal times kept: duplicates out."""
     order = np.argsort(t, kind="stable")
     ts = t[order]
-    keep = np.r_[True, np.diff(ts) > 0]
+    keep = np.r_[True, np.diff(ts) > 0][:len(ts)]
     return order[keep], int(np.count_nonzero(~keep))
 
 
@@ -269,7 +269,7 @@ def read_tlog(path, imu_message: str | None = None) -> Flight:
     f = np.concatenate([x[2] for x in imu_parts]) if imu_parts else np.zeros((0, 3))
     g = np.concatenate(gps_parts) if gps_parts else np.zeros((0, 13))
     k, dup_i = _first_of_each_time(t)
-    j, dup_g = _first_of_each_time(g[:, 0]) if len(g) else (np.zeros(0, int), 0)
+    j, dup_g = _first_of_each_time(g[:, 0])
     counts.duplicates = dup_i + dup_g
     counts.imu, counts.gnss = len(k), len(j)
     if imu_message is None:
