@@ -91,6 +91,34 @@ def _cmd_simulate(args):
                   duration=args.duration)
 
 
+# --- fusion validate (one self-contained block) ---------------------------------------------
+def _cmd_validate(args):
+    from fusion.validate import validate
+    validate(args.config, args.out, outage=args.outage, estimators=args.estimators, grade=args.grade,
+             overrides=_overrides(args.set), lag=args.lag, quiet=args.quiet)
+
+
+def _add_validate(sub):
+    from fusion.validate import DEFAULT_ESTIMATORS, DEFAULT_OUTAGES, ESTIMATORS
+    dflt = ", ".join(f"{g} {L:g} s every {P:g} s from {T0:g} s" for g, (T0, L, P) in DEFAULT_OUTAGES.items())
+    v = sub.add_parser("validate", help="score estimators on GNSS withheld in outages (real flights: no truth)",
+                       description="Withhold GNSS (position and velocity) in outages (OB_GINS rule: fixes at "
+                                   "T0+kP <= t < T0+kP+LEN, T0 from the start of the data), run the estimators and "
+                                   "score each at the antenna on the fixes it never saw: per outage the largest "
+                                   "horizontal distance and the one at its last fix, mean / max over the outages, "
+                                   "and the RMS residual on the fixes it saw. The GNSS latency is calibrated once "
+                                   "on the seen fixes. Writes validate.md, validate.json and validate.png into OUT.")
+    _input_args(v)
+    v.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    v.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
+                   help=f"outages [s]; default by grade: {dflt}")
+    v.add_argument("--estimators", nargs="+", choices=list(ESTIMATORS), default=list(DEFAULT_ESTIMATORS),
+                   metavar="NAME", help=f"any of {', '.join(ESTIMATORS)} (default: {' '.join(DEFAULT_ESTIMATORS)})")
+    v.add_argument("--lag", type=float, default=10.0, metavar="SECONDS", help="fixed-lag window (default 10 s)")
+    v.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    v.set_defaults(func=_cmd_validate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -155,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
+    _add_validate(sub)
     return p
 
 

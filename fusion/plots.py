@@ -391,5 +391,57 @@ def sensor_figure(kind: str, series: list, truth: Optional[dict], windows, t0: f
 
 
 def save(fig: Figure, path) -> None:
-    """Write ``fig`` as a PNG at :data:`DPI`."""
-    fig.savefig(path, dpi=DPI)
+    """Write ``fig`` as a PNG at :data:`DPI`, atomically (a temporary file in the same
+    folder, then renamed: an existing figure is never left half-written)."""
+    import os
+    from pathlib import Path
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fig.savefig(tmp, dpi=DPI, format="png")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def outage_growth_figure(rows: list, title: str = "horizontal error inside the GNSS outages") -> Figure:
+    """Horizontal error against the time since each outage started, one colour per estimator.
+
+    ``rows``: dicts with ``label`` and ``per_outage`` (each with ``t`` [s since the outage
+    start] and ``d`` [m] at the withheld fixes), as :func:`fusion.validate.score` gives. Each
+    outage is a thin line; the bold line is the mean over the outages on a common time grid
+    (the fixes' median interval), where at least half the outages have a fix.
+    """
+    fig = Figure(figsize=(8.0, 5.0))
+    ax = fig.add_subplot(1, 1, 1)
+    colors = result_colors(len(rows))
+    for r, c in zip(rows, colors):
+        outs = [o for o in r.get("per_outage", []) if len(o["t"])]
+        for o in outs:
+            ax.plot(o["t"], np.maximum(o["d"], 1e-3), color=c, lw=0.6, alpha=0.35)
+        if not outs:
+            continue
+        dts = [np.median(np.diff(o["t"])) for o in outs if len(o["t"]) > 1]
+        step = float(np.median(dts)) if dts else 1.0
+        t_max = max(o["t"][-1] for o in outs)
+        grid = np.arange(0.0, t_max + 0.5 * step, step)
+        vals = np.full((len(outs), len(grid)), np.nan)
+        for i, o in enumerate(outs):
+            ot = np.asarray(o["t"], float)
+            ok = (grid >= ot[0]) & (grid <= ot[-1])
+            vals[i, ok] = np.interp(grid[ok], ot, o["d"])
+        enough = np.sum(np.isfinite(vals), 0) >= max(1, len(outs) / 2)
+        if enough.any():
+            mean = np.nanmean(vals[:, enough], 0)
+            ax.plot(grid[enough], np.maximum(mean, 1e-3), color=c, lw=2.0,
+                    label=f"{r['label']} (mean of {len(outs)})")
+    ax.set_yscale("log")
+    ax.set_xlabel("time since the outage started [s]")
+    ax.set_ylabel("horizontal distance to the withheld fixes [m]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    if rows:
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
