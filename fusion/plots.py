@@ -405,6 +405,31 @@ def save(fig: Figure, path) -> None:
             tmp.unlink()
 
 
+def gnss_residual_figure(series: list, windows=(), t0: float = 0.0, max_points: int = MAX_POINTS) -> Figure:
+    """Horizontal distance of each trajectory from the GNSS fixes against time.
+
+    ``series``: dicts with ``label``, ``color``, ``t`` (fix times [s]) and ``d`` [m]; the
+    onboard estimate of a log is drawn like any other line (it is not truth). Outage
+    windows shaded.
+    """
+    fig = _new_figure(9.0, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    _shade(ax, windows, t0)
+    for s in series:
+        t = np.asarray(s["t"], float) - t0
+        d = np.asarray(s["d"], float)
+        k = decimate_index([d], max_points)
+        ax.plot(t[k], d[k], color=s["color"], lw=0.9,
+                label=f"{s['label']} (RMS {np.sqrt(np.mean(d ** 2)):.2f} m)")
+    ax.set_xlabel(_time_label(t0))
+    ax.set_ylabel("horizontal distance to the GNSS fixes [m]")
+    ax.set_title("Against the GNSS fixes (the independent measurement)")
+    ax.grid(True, alpha=0.3)
+    ax.set_ylim(bottom=0.0)
+    _legend(ax, _extra_handles(windows, None))
+    return fig
+
+
 def outage_growth_figure(rows: list, title: str = "horizontal error inside the GNSS outages") -> Figure:
     """Horizontal error against the time since each outage started, one colour per estimator.
 

@@ -55,8 +55,13 @@ TRUTH_FILES = ("imu_error_truth.txt", "imu_scale_truth.txt")
 
 
 # --- inputs ----------------------------------------------------------------------------------
-def load_reference(reference):
-    """The reference trajectory, the log's GNSS fixes (or None), a description and its folder."""
+def load_reference(reference, meta: dict | None = None):
+    """The reference trajectory, the log's GNSS fixes (or None), a description and its folder.
+
+    ``meta`` (a dict) receives ``onboard`` (True for a log's own estimate) and the log's
+    antenna lever arm ``antlever``."""
+    meta = {} if meta is None else meta
+    meta.setdefault("onboard", False)
     if isinstance(reference, Trajectory):
         return reference, None, "trajectory", None
     p = Path(reference)
@@ -69,8 +74,54 @@ def load_reference(reference):
     flight = read_log(p)
     if flight.truth is None or len(flight.truth.t) < 2:
         raise InputError("this log carries no reference trajectory to compare against", p)
-    kind = f"{flight.meta.get('format', 'log')} log (onboard estimate)"
-    return flight.truth, flight.gnss, kind, (p if p.is_dir() else p.parent)
+    kind = f"onboard estimate of the {flight.meta.get('format', 'log')} log, not truth"
+    meta.update(onboard=True, antlever=np.asarray(flight.meta.get("antlever", np.zeros(3)), float))
+    g = flight.gnss
+    delay = float((flight.meta.get("timing") or {}).get("pos_delay_ms", 0.0) or 0.0) / 1000.0
+    if g is not None and delay:
+        import dataclasses as dc
+        g = dc.replace(g, t=np.asarray(g.t, float) - delay)
+        meta["gnss_delay"] = delay
+    return flight.truth, g, kind, (p if p.is_dir() else p.parent)
+
+
+# --- residuals against the GNSS fixes ---------------------------------------------------------
+#: time shifts [s] searched for the lag of a trajectory behind the fixes (every 0.05 s, then
+#: to 0.01 s around the best)
+LAG_GRID = np.arange(-1.0, 1.0001, 0.01)
+
+
+def gnss_residuals(traj: Trajectory, gnss: GnssData, lever=None) -> Optional[dict]:
+    """Horizontal residuals of ``traj`` against the GNSS fixes (the independent measurement).
+
+    The estimate is moved to the antenna (``lever``, body [m]) and compared with each fix
+    inside its span (:func:`fusion.validate.antenna_distance`), at the fixes' time tags and
+    with the fixes moved by the shift in :data:`LAG_GRID` that fits best (``lag`` > 0: the
+    trajectory lags the fixes, it is where the fixes were ``lag`` seconds earlier).
+
+    Returns None when no fix lies inside the trajectory, else a dict ``n``, ``rms``,
+    ``max``, ``median`` [m] at the tags, ``lag`` [s] and ``rms_at_lag`` [m], and ``t``,
+    ``d`` (the residuals at the tags, for the figure).
+    """
+    from fusion.validate import antenna_distance
+    lever = np.zeros(3) if lever is None else np.asarray(lever, float)
+    ok, d = antenna_distance(traj, gnss, lever)
+    if ok.sum() < 2:
+        return None
+    d = d[ok]
+    t = np.asarray(gnss.t, float)[ok]
+    import dataclasses as dc
+
+    def rms_at(s):
+        k, ds = antenna_distance(traj, dc.replace(gnss, t=np.asarray(gnss.t, float) + s), lever)
+        return float(np.sqrt(np.mean(ds[k] ** 2))) if k.sum() >= 0.9 * ok.sum() else np.inf
+    coarse = LAG_GRID[::5]                                # 0.05 s, then 0.01 s around the best
+    lag = float(coarse[int(np.argmin([rms_at(x) for x in coarse]))])
+    fine = lag + np.arange(-0.05, 0.0501, 0.01)
+    r = [rms_at(x) for x in fine]
+    lag, best = float(fine[int(np.argmin(r))]), float(np.min(r))
+    return dict(n=int(ok.sum()), rms=float(np.sqrt(np.mean(d ** 2))), max=float(d.max()),
+                median=float(np.median(d)), lag=lag, rms_at_lag=best, t=t, d=d)
 
 
 def _table(path, ncols):
@@ -325,11 +376,36 @@ def _fmt(x, nd=4):
 
 def _markdown(s: dict) -> str:
     L = ["# Navigation report", ""]
+    onboard = s.get("reference_is_onboard")
+    rg = s.get("reference_gnss")
     L.append(f"Reference: `{s['reference']}` ({s['reference_kind']}).  ")
+    if onboard:
+        lag = f" By its own fixes it lags them by {rg['lag']:.2f} s." if rg else ""
+        L.append("The reference is the autopilot's onboard estimate: another estimator's output, with its own lag and "
+                 f"errors, not truth.{lag} Differences from it are not errors of the results; the residuals against "
+                 "the GNSS fixes (the independent measurement) come first.")
     L.append(f"Statistics over each result's epochs inside the reference, after skipping the first "
              f"{s['skip']:g} s; attitude errors are roll/pitch/yaw differences.")
     L.append("")
     rows = s["results"]
+    if any(r.get("gnss") for r in rows) or rg:
+        L.extend(["## Against the GNSS fixes (independent measurement) [m]", "",
+                  "Horizontal distance between each trajectory (moved to the antenna) and the fixes inside it, at the "
+                  "fixes' times (their time of validity when the log states the receiver delay); lag: the time shift of the fixes that fits the trajectory best (> 0: the "
+                  "trajectory lags the fixes), and the RMS there.", "",
+                  "| trajectory | fixes | RMS | median | max | lag [s] | RMS at that lag |", "|---|---|---|---|---|---|---|"])
+        gl = [(r["label"], r.get("gnss")) for r in rows]
+        if rg:
+            gl.append(("onboard estimate (not truth)" if onboard else "reference", rg))
+        for lab, g in gl:
+            if g is None:
+                L.append(f"| {lab} | 0 | n/a | n/a | n/a | n/a | n/a |")
+                continue
+            L.append(f"| {lab} | {g['n']} | {_fmt(g['rms'])} | {_fmt(g['median'])} | {_fmt(g['max'])} | "
+                     f"{g['lag']:+.2f} | {_fmt(g['rms_at_lag'])} |")
+        L.append("")
+    if onboard:
+        L.extend(["## Differences from the onboard estimate (not truth)", ""])
 
     def table(title, keys, heads, unit):
         L.extend([f"## {title} [{unit}]", "",
@@ -451,7 +527,9 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
     if not len(results):
         raise ValueError("no results to report")
     out_dir = Path(out_dir)
-    ref, log_gnss, ref_kind, ref_folder = load_reference(reference)
+    ref_meta: dict = {}
+    ref, log_gnss, ref_kind, ref_folder = load_reference(reference, ref_meta)
+    onboard = ref_meta["onboard"]
     ref_name = "trajectory" if isinstance(reference, Trajectory) else str(reference)
     notes = []
     if gnss is not None:
@@ -491,6 +569,36 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
         st = error_stats(err, skip)
         rows.append(dict(label=label, path=path, **st, companion=[] if comp is None else comp.get("files", [])))
         series.append(dict(label=label, color=colors[i], traj=traj, err=err, comp=comp))
+
+    # residuals against the GNSS fixes: the independent measurement, beside every comparison
+    lever = ref_meta.get("antlever")
+    gres = []
+    if gnss is not None and len(gnss.t) > 1:
+        with np.errstate(invalid="ignore"):
+            for r, sr in zip(rows, series):
+                g = gnss_residuals(sr["traj"], gnss, lever)
+                r["gnss"] = None if g is None else {k: v for k, v in g.items() if k not in ("t", "d")}
+                if g is not None:
+                    gres.append(dict(label=sr["label"], color=sr["color"], t=g["t"], d=g["d"]))
+            ref_ok = np.isfinite(ref.lat) & np.isfinite(ref.lon) & np.isfinite(ref.h)
+            gref = None
+            if ref_ok.sum() > 1:
+                import dataclasses as dc
+                rsel = lambda a: None if a is None else np.asarray(a)[ref_ok]  # noqa: E731
+                rt = dc.replace(ref, t=ref.t[ref_ok], lat=ref.lat[ref_ok], lon=ref.lon[ref_ok], h=ref.h[ref_ok],
+                                vel_n=rsel(ref.vel_n), euler=np.nan_to_num(rsel(ref.euler)))
+                gref = gnss_residuals(rt, gnss, lever)
+            ref_gnss = None if gref is None else {k: v for k, v in gref.items() if k not in ("t", "d")}
+            if gref is not None:
+                gres.append(dict(label="onboard estimate (not truth)" if onboard else "reference", color="black",
+                                 t=gref["t"], d=gref["d"]))
+        if ref_meta.get("gnss_delay"):
+            notes.append(f"GNSS fixes moved to their time of validity by the receiver delay the log states "
+                         f"({ref_meta['gnss_delay']:.3f} s)")
+    else:
+        ref_gnss = None
+        if onboard:
+            notes.append("the log has no GNSS fixes: no independent measurement to show beside the onboard estimate")
 
     # what the reference lacks
     ref_pos_ok = np.isfinite(ref.lat) & np.isfinite(ref.lon) & np.isfinite(ref.h)
@@ -586,6 +694,8 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
     if ref_att_ok.any():
         jobs.append(("att_err", lambda: plots.error_figure("att", err_series("att"), windows, t0, skip_until,
                                                            max_points=max_points)))
+    if gres:
+        jobs.append(("gnss_residuals", lambda: plots.gnss_residual_figure(gres, windows, t0, max_points=max_points)))
     for kind, gk, ak in (("bias", "gyro_bias", "accel_bias"), ("scale", "gyro_scale", "accel_scale")):
         sers = [dict(label=s["label"], color=s["color"], t=s["comp"]["sens_t"], gyro=s["comp"][gk],
                      accel=s["comp"][ak], gyro_std=s["comp"].get(gk + "_std"),
@@ -625,7 +735,8 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
         made[name] = str(path)
     figures = made
 
-    summary = dict(reference=ref_name, reference_kind=ref_kind, skip=float(skip), outages=odesc, units=UNITS,
+    summary = dict(reference=ref_name, reference_kind=ref_kind, reference_is_onboard=onboard,
+                   reference_gnss=ref_gnss, skip=float(skip), outages=odesc, units=UNITS,
                    sensor_units=dict(gyro_bias="deg/h", accel_bias="mGal", gyro_scale="ppm", accel_scale="ppm"),
                    sensor_truth=None if sens_truth is None else sens_truth["files"],
                    gnss=None if gnss is None else int(len(gnss.t)), notes=notes, figures=figures, results=rows)
@@ -637,9 +748,16 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
     if not quiet:
         wall = time.perf_counter() - t_wall
         print(f"report: {len(rows)} result(s) against {ref_name} in {wall:.1f} s")
+        what = "the onboard estimate (not truth)" if onboard else "the reference"
+        if onboard and ref_gnss is not None:
+            print(f"  onboard estimate against the {ref_gnss['n']} GNSS fixes: horizontal RMS {_fmt(ref_gnss['rms'])} m; "
+                  f"it lags them by {ref_gnss['lag']:.2f} s (RMS {_fmt(ref_gnss['rms_at_lag'])} m at that lag)")
         for r in rows:
-            print(f"  {r['label']}: horizontal RMS {_fmt(r['rms']['horizontal'])} m, yaw RMS "
-                  f"{_fmt(r['rms']['yaw'])} deg")
+            g = r.get("gnss")
+            vs_g = (f"against the {g['n']} GNSS fixes: horizontal RMS {_fmt(g['rms'])} m (max {_fmt(g['max'])}); "
+                    if g else "")
+            print(f"  {r['label']}: {vs_g}against {what}: horizontal RMS {_fmt(r['rms']['horizontal'])} m, "
+                  f"yaw RMS {_fmt(r['rms']['yaw'])} deg")
         for n in notes:
             print(f"  note: {n}")
         print(f"  figures -> {out_dir}/ ({', '.join(f'{k}.png' for k in figures)})")

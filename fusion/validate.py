@@ -465,6 +465,7 @@ def antenna_distance(traj, gnss, lever) -> tuple[np.ndarray, np.ndarray]:
     and moved to the antenna, ``p_ant = p_e + R_en R_nb l_b``; the difference is resolved in
     the fix's NED frame. Returns ``(mask of the fixes inside the estimate's span, distances)``.
     """
+    from fusion.attitude import wrap_angle
     from fusion.earth import geodetic_to_ecef, rot_ne
     from fusion.metrics import interpolate_trajectory
     t = np.asarray(gnss.t, float)
@@ -472,10 +473,16 @@ def antenna_distance(traj, gnss, lever) -> tuple[np.ndarray, np.ndarray]:
     d = np.full(len(t), np.nan)
     if inside.sum() == 0:
         return inside, d
-    s = interpolate_trajectory(traj, t[inside])
-    R_ne = rot_ne(s["lat"], s["lon"])
-    lever_n = np.einsum("nij,j->ni", s["R_nb"], np.asarray(lever, float))
-    p_ant = geodetic_to_ecef(s["lat"], s["lon"], s["h"]) + np.einsum("nji,nj->ni", R_ne, lever_n)
+    lever = np.asarray(lever, float)
+    if np.any(lever):
+        s = interpolate_trajectory(traj, t[inside])
+        R_ne = rot_ne(s["lat"], s["lon"])
+        lever_n = np.einsum("nij,j->ni", s["R_nb"], lever)
+        p_ant = geodetic_to_ecef(s["lat"], s["lon"], s["h"]) + np.einsum("nji,nj->ni", R_ne, lever_n)
+    else:                                   # no lever arm: the attitude plays no part
+        ti, tr = t[inside], np.asarray(traj.t, float)
+        p_ant = geodetic_to_ecef(np.interp(ti, tr, traj.lat), wrap_angle(np.interp(ti, tr, np.unwrap(traj.lon))),
+                                 np.interp(ti, tr, traj.h))
     p_fix = geodetic_to_ecef(gnss.lat[inside], gnss.lon[inside], gnss.h[inside])
     dn = np.einsum("nij,nj->ni", rot_ne(gnss.lat[inside], gnss.lon[inside]), p_fix - p_ant)
     d[inside] = np.hypot(dn[:, 0], dn[:, 1])

@@ -196,3 +196,25 @@ def test_command_line_options_with_gnss_and_outages(tmp_path):
     assert r["outage"]["n"] == 1 and r["outage"]["max"]["final_horizontal"] == pytest.approx(3.0, abs=1e-6)
     assert any("companion file ignored" in n and "est_std.txt" in n for n in s["notes"])
     assert (tmp_path / "rep" / "track.png").stat().st_size > 10_000
+
+
+def test_report_on_a_log_names_the_onboard_estimate_and_shows_the_gnss_residuals(tmp_path):
+    """Against a log the onboard solution is labelled as another estimate, and every trajectory
+    (results and the onboard one) is scored against the GNSS fixes. The PX4 onboard track lags
+    the fixes by ~0.3 s (shared data README); a copy of it delayed by 0.5 s more lags by 0.8 s."""
+    import dataclasses
+    from pathlib import Path
+    from fusion.io.detect import read_log
+    px4 = Path(__file__).resolve().parents[1] / "data" / "px4_fixedwing" / "InputFilesPX4_flow.zip"
+    on = read_log(px4).truth
+    write_nav(tmp_path / "onboard.nav", on)
+    write_nav(tmp_path / "late.nav", dataclasses.replace(on, t=on.t + 0.5))
+    s = report([tmp_path / "onboard.nav", tmp_path / "late.nav"], px4, tmp_path / "r", quiet=True, figures=False)
+    assert s["reference_is_onboard"] and "not truth" in s["reference_kind"]
+    rg = s["reference_gnss"]
+    assert 0.2 < rg["lag"] < 0.4 and rg["rms_at_lag"] < 0.5 * rg["rms"]
+    g0, g1 = s["results"][0]["gnss"], s["results"][1]["gnss"]
+    assert g0["rms"] == pytest.approx(rg["rms"], rel=1e-3)            # the same track, through a .nav file
+    assert g1["lag"] == pytest.approx(rg["lag"] + 0.5, abs=0.015)
+    md = (tmp_path / "r" / "summary.md").read_text()
+    assert md.index("## Against the GNSS fixes") < md.index("## Differences from the onboard estimate (not truth)")
