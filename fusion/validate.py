@@ -379,8 +379,7 @@ def calibrate_latency(flight, cfg, lags=LATENCY_GRID, min_speed: float = 3.0, wi
     if g.vel_n is None:
         # differenced positions are no substitute: position noise sigma_p at rate r gives
         # velocity noise sqrt(2) sigma_p r (0.5 m at 10 Hz: 7 m/s), far above the a * tau signal
-        info["why_none"] = "the fixes carry no velocity"
-        return None, info
+        return None, dict(method="not calibrated", why_none="the fixes carry no velocity")
     tv0, v = np.asarray(g.t, float), np.asarray(g.vel_n, float)
     dt_med = float(np.median(np.diff(tv0)))
     n = max(1, int(round(window / dt_med)))
@@ -576,7 +575,8 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
     fl, held, lat = prepare_gnss(flight, cfg, plan)
     T0, L, P = plan["outage_rel"]
     say(f"validate {Path(source).name}: outages {L:g} s every {P:g} s from {T0:g} s after the start; "
-        f"{len(held)} of {len(held) + len(fl.gnss)} fixes withheld; latency {lat['value']:.3f} s ({lat['method']})")
+        f"{len(held)} of {len(held) + len(fl.gnss)} fixes withheld; latency {lat['value']:.3f} s ({lat['method']}"
+        + (f"; none found: {lat['why_none']}" if lat.get("why_none") else "") + ")")
     rows, cache, kept = [], {}, {}
     for i, name in enumerate(_progress(estimators, quiet)):
         t = time.perf_counter()

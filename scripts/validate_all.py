@@ -83,8 +83,11 @@ def check(rows):
             res.append((f"EKF + RTS <= 1.5 batch ({k})", s <= 1.5 * b, f"{s:.1f} vs {1.5 * b:.1f}"))
     ekf = g("ekf", "max")
     for r in rows:
+        ar = r.get("after_return_max")
         res.append((f"{HEAD.get(r['name'], r['name'])} does not diverge", not diverged(r, ekf),
-                    f"10 s after return {r.get('after_return_max') or float('nan'):.1f} m"))
+                    f"in-outage max {r['max_horizontal']['max'] or float('nan'):.1f} m vs 3 x EKF forward "
+                    f"{3 * (ekf or float('nan')):.1f} m; 10 s after GNSS returns "
+                    f"{float('nan') if ar is None else ar:.1f} m"))
     return res
 
 
