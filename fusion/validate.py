@@ -578,7 +578,11 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         f"{len(held)} of {len(held) + len(fl.gnss)} fixes withheld; latency {lat['value']:.3f} s ({lat['method']}"
         + (f"; none found: {lat['why_none']}" if lat.get("why_none") else "") + ")")
     rows, cache, kept = [], {}, {}
-    for i, name in enumerate(_progress(estimators, quiet)):
+    items = _progress(estimators, quiet)
+    if items is not estimators and not quiet:          # a tqdm bar: print above it
+        from tqdm import tqdm
+        say = lambda m: tqdm.write(m, file=sys.stderr)  # noqa: E731
+    for i, name in enumerate(items):
         t = time.perf_counter()
         shared = name in ("ekf", "rts") and any(k[0] == "ekf" for k in cache)
         traj = _run_estimator(name, fl, cfg, lag=lag, cache=cache)
