@@ -79,10 +79,11 @@ def test_latency_calibration_recovers_an_injected_delay(car, tmp_path):
     (tmp_path / "late.yaml").write_text(text)
     s = validate(tmp_path / "late.yaml", tmp_path / "out", outage=OUTAGE, estimators=["ekf"], quiet=True,
                  figure=False)
-    assert s["latency"]["value"] == pytest.approx(0.2, abs=0.02)
-    # the same drive without the delay: no latency found
+    # tolerance 10 ms: measured 0.2031 (0.1032, 0.302 for 0.1, 0.3 s), standard error 2.7 ms
+    assert s["latency"]["value"] == pytest.approx(0.2, abs=0.01)
+    # the same drive without the delay: no latency found (measured 0.0023)
     s0 = validate(car["config"], tmp_path / "out0", outage=OUTAGE, estimators=["ekf"], quiet=True, figure=False)
-    assert abs(s0["latency"]["value"]) < 0.02
+    assert abs(s0["latency"]["value"]) < 0.01
 
 
 def _cli(*args):
