@@ -391,5 +391,82 @@ def sensor_figure(kind: str, series: list, truth: Optional[dict], windows, t0: f
 
 
 def save(fig: Figure, path) -> None:
-    """Write ``fig`` as a PNG at :data:`DPI`."""
-    fig.savefig(path, dpi=DPI)
+    """Write ``fig`` as a PNG at :data:`DPI`, atomically (a temporary file in the same
+    folder, then renamed: an existing figure is never left half-written)."""
+    import os
+    from pathlib import Path
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fig.savefig(tmp, dpi=DPI, format="png")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def gnss_residual_figure(series: list, windows=(), t0: float = 0.0, max_points: int = MAX_POINTS) -> Figure:
+    """Horizontal distance of each trajectory from the GNSS fixes against time.
+
+    ``series``: dicts with ``label``, ``color``, ``t`` (fix times [s]) and ``d`` [m]; the
+    onboard estimate of a log is drawn like any other line (it is not truth). Outage
+    windows shaded.
+    """
+    fig = _new_figure(9.0, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    _shade(ax, windows, t0)
+    for s in series:
+        t = np.asarray(s["t"], float) - t0
+        d = np.asarray(s["d"], float)
+        k = decimate_index([d], max_points)
+        ax.plot(t[k], d[k], color=s["color"], lw=0.9,
+                label=f"{s['label']} (RMS {np.sqrt(np.mean(d ** 2)):.2f} m)")
+    ax.set_xlabel(_time_label(t0))
+    ax.set_ylabel("horizontal distance to the GNSS fixes [m]")
+    ax.set_title("Against the GNSS fixes (the independent measurement)")
+    ax.grid(True, alpha=0.3)
+    ax.set_ylim(bottom=0.0)
+    _legend(ax, _extra_handles(windows, None))
+    return fig
+
+
+def outage_growth_figure(rows: list, title: str = "horizontal error inside the GNSS outages") -> Figure:
+    """Horizontal error against the time since each outage started, one colour per estimator.
+
+    ``rows``: dicts with ``label`` and ``per_outage`` (each with ``t`` [s since the outage
+    start] and ``d`` [m] at the withheld fixes), as :func:`fusion.validate.score` gives. Each
+    outage is a thin line; the bold line is the mean over the outages on a common time grid
+    (the fixes' median interval), where at least half the outages have a fix.
+    """
+    fig = Figure(figsize=(8.0, 5.0))
+    ax = fig.add_subplot(1, 1, 1)
+    colors = result_colors(len(rows))
+    for r, c in zip(rows, colors):
+        outs = [o for o in r.get("per_outage", []) if len(o["t"])]
+        for o in outs:
+            ax.plot(o["t"], np.maximum(o["d"], 1e-3), color=c, lw=0.6, alpha=0.35)
+        if not outs:
+            continue
+        dts = [np.median(np.diff(o["t"])) for o in outs if len(o["t"]) > 1]
+        step = float(np.median(dts)) if dts else 1.0
+        t_max = max(o["t"][-1] for o in outs)
+        grid = np.arange(0.0, t_max + 0.5 * step, step)
+        vals = np.full((len(outs), len(grid)), np.nan)
+        for i, o in enumerate(outs):
+            ot = np.asarray(o["t"], float)
+            ok = (grid >= ot[0]) & (grid <= ot[-1])
+            vals[i, ok] = np.interp(grid[ok], ot, o["d"])
+        enough = np.sum(np.isfinite(vals), 0) >= max(1, len(outs) / 2)
+        if enough.any():
+            mean = np.nanmean(vals[:, enough], 0)
+            ax.plot(grid[enough], np.maximum(mean, 1e-3), color=c, lw=2.0,
+                    label=f"{r['label']} (mean of {len(outs)})")
+    ax.set_yscale("log")
+    ax.set_xlabel("time since the outage started [s]")
+    ax.set_ylabel("horizontal distance to the withheld fixes [m]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    if rows:
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
