@@ -158,6 +158,7 @@ def _add_replay(sub):
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=_cmd_replay)
 
+
 # --- fusion validate (one self-contained block) ---------------------------------------------
 def _cmd_validate(args):
     from fusion.validate import validate

@@ -6,9 +6,9 @@ and velocity) are withheld in outages and the estimate is compared with them aft
 
 Protocol
 --------
-1. Set-up: a log goes through :func:`fusion.logsetup.setup_from_log` (alignment, GNSS
-   delays the log states, noise from ``grade``), a KF-GINS YAML config through its reader
-   (the config's initial state). The set-up's automatic GNSS latency estimate is switched
+1. Set-up: :func:`fusion.pipeline.load` (a log: alignment, GNSS delays the log states,
+   noise from ``grade``; a KF-GINS YAML config: its initial state, its outage keys taken
+   over as the default outages). The set-up's automatic GNSS latency estimate is switched
    off here (it looks at every fix) and redone in step 4 on the seen fixes only.
 2. Outages, one rule: :func:`fusion.metrics.outage_mask` (OB_GINS semantics: the fixes at
    ``T0 + kP <= t < T0 + kP + L`` are withheld), with ``T0`` counted from the start of the
@@ -33,7 +33,7 @@ Protocol
    ``t - tau`` before any estimator runs, and scoring uses the same times. A delay the
    log states (InertialNav ``timing.txt``) or a ``gnss_latency`` override is used as
    given instead.
-5. Estimators (:data:`ESTIMATORS`), each through :func:`_run_estimator`.
+5. Estimators (:data:`ESTIMATORS`), each through :func:`fusion.pipeline.estimate`.
 6. Score at the antenna: the estimate (IMU position) interpolated at each fix time plus
    ``R_nb l_b`` (the lever arm), the horizontal distance to the fix in its local NED
    frame. Per outage: the largest distance over the withheld fixes and the distance at
@@ -91,54 +91,25 @@ _EPS = 1e-3
 
 
 # --- the estimators ---------------------------------------------------------------------
-def _run_estimator(name: str, flight, cfg, lag: float = 10.0, cache: dict | None = None):
-    """Run estimator ``name`` on ``flight`` / ``cfg``: the estimate as a Trajectory.
+#: validate's estimator names -> :data:`fusion.pipeline.ESTIMATORS`
+PIPELINE_NAMES = dict(batch="smooth", ekf="filter", rts="filter_rts", fixed_lag="fixed_lag", isam2="isam2",
+                      navigate="navigate")
 
-    The one place the estimators are called (today's entry points of the config and log
-    paths; to be replaced by ``fusion.pipeline.estimate``). ``cache`` shares one EKF pass
-    between ``ekf`` (its forward output) and ``rts`` (the smoothed one).
-    """
-    import dataclasses as dc
-    from fusion.logsetup import _gnss_in_window, run_ekf_on_log
-    log = flight.meta.get("validate_input") == "log"
+
+def _run_estimator(name: str, flight, init, cfg, lag: float = 10.0, cache: dict | None = None):
+    """Run estimator ``name`` on ``flight`` (:func:`fusion.pipeline.estimate`): the estimate
+    as a Trajectory. ``cache`` shares one EKF pass between ``ekf`` (its forward output) and
+    ``rts`` (the smoothed one)."""
+    from fusion.pipeline import estimate
     if name in ("ekf", "rts"):
         key = ("ekf", id(flight.gnss))
         res = None if cache is None else cache.get(key)
         if res is None:
-            if log:
-                res, _ = run_ekf_on_log(flight, cfg, smooth=True)
-            else:
-                from fusion.ekf.filter import EkfOptions, InitialState, Measurements, run_ekf
-                from fusion.ekf.rts import smooth as rts_smooth
-                opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}),
-                                            gravity_model=cfg.gravity_model, earth_model=cfg.earth_model)
-                res = run_ekf(flight.imu, InitialState.from_config(cfg), cfg.noise,
-                              Measurements.build(_gnss_in_window(flight, cfg)), lever=cfg.antlever, options=opts,
-                              t_end=cfg.end_time, store_nodes=True)
-                res.smoothed = rts_smooth(res)
+            res = estimate("filter_rts", flight, init, cfg).meta["ekf_result"]
             if cache is not None:
                 cache[key] = res
         return res.smoothed.trajectory(with_std=False) if name == "rts" else res.trajectory(with_std=False)
-    if name == "navigate":
-        from fusion import strapdown
-        from fusion.pipeline import _compensate_imu
-        imu = _compensate_imu(flight.imu.slice(-np.inf, cfg.end_time), cfg)
-        p = np.asarray(cfg.init_pos, float)
-        return strapdown.navigate(imu, dict(t0=float(cfg.start_time), lat=p[0], lon=p[1], h=p[2],
-                                            v_n=np.asarray(cfg.init_vel, float),
-                                            euler=np.asarray(cfg.init_att, float)),
-                                  earth_model=cfg.earth_model, gravity_model=cfg.gravity_model)
-    from fusion.graph.run import options_from_dict
-    from fusion.graph.smoother import smooth
-    gopt = dict(cfg.extra.get("sections", {}).get("graph", {}))
-    if name != "batch":
-        gopt["output"] = "causal"
-        if name == "fixed_lag":
-            gopt["lag"] = float(lag)
-    fl = copy.copy(flight)
-    fl.gnss = _gnss_in_window(flight, cfg)
-    go = dc.replace(options_from_dict(gopt)[0])
-    return smooth(fl, cfg, go, estimator=name)
+    return estimate(PIPELINE_NAMES[name], flight, init, cfg, lag=float(lag) if name == "fixed_lag" else None)
 
 
 # --- input and set-up -------------------------------------------------------------------
@@ -146,19 +117,19 @@ def _is_config(path) -> bool:
     return Path(path).suffix.lower() in (".yaml", ".yml")
 
 
-def _setup_log(path, grade, overrides, quiet=True):
-    from fusion.logsetup import setup_from_log
+def _setup(path, grade, overrides, quiet=True):
+    """:func:`fusion.pipeline.load` with the library's warnings kept quiet."""
+    from fusion.pipeline import load
     try:
         with warnings.catch_warnings():
             if quiet:
                 warnings.simplefilter("ignore")
-            flight, cfg = setup_from_log(path, grade, overrides, quiet=True)
+            flight, init, cfg = load(path, grade, overrides)
     except ValueError as e:
         if isinstance(e, (InputError, OptionError)):
             raise
         raise OptionError("--set", str(e)) from None
-    flight.meta["validate_input"] = "log"
-    return flight, cfg
+    return flight, init, cfg
 
 
 def alignment_end(flight, cfg) -> float:
@@ -205,26 +176,19 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
         raise InputError("no such file or folder", p)
     if _is_config(p):
         from fusion.io.kfgins_yaml import load_config
-        from fusion.logsetup import _set_override
-        cfg = load_config(p)
-        for k, v in ov.items():
-            try:
-                _set_override(cfg, k, v)
-            except ValueError as e:
-                raise OptionError(k, str(e)) from None
-        if outage is None and cfg.use_outage:
-            outage = (cfg.outage_time - cfg.start_time, cfg.outage_len, cfg.outage_period)
+        raw = load_config(p, unknown="warn")
+        if outage is None and raw.use_outage:
+            outage = (raw.outage_time - raw.start_time, raw.outage_len, raw.outage_period)
             notes.append("outages from the config's isuseoutage keys")
-        cfg.use_outage = False
-        from fusion.graph.run import load_flight
-        flight, _ = load_flight(cfg)
+        flight, init, cfg = _setup(p, grade, dict(ov, use_outage=False), quiet)
         flight.meta["validate_input"] = "config"
-        flight.meta["setup"] = {}
+        flight.meta.setdefault("setup", {})
         t_data0 = float(cfg.start_time)
     else:
         user_latency = "gnss_latency" in ov
         ov.setdefault("gnss_latency", 0.0)
-        flight, cfg = _setup_log(p, grade, ov, quiet)
+        flight, init, cfg = _setup(p, grade, ov, quiet)
+        flight.meta["validate_input"] = "log"
         flight.meta["validate_user_latency"] = user_latency
         t_data0 = float(flight.imu.t0)
     if flight.gnss is None or len(flight.gnss) < 2:
@@ -252,7 +216,8 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
         if s < t_end and s < a_end:
             hw = s - t_mv
             ov2 = dict(ov, heading_window=hw)
-            flight, cfg = _setup_log(p, grade, ov2, quiet)
+            flight, init, cfg = _setup(p, grade, ov2, quiet)
+            flight.meta["validate_input"] = "log"
             flight.meta["validate_user_latency"] = "gnss_latency" in (overrides or {})
             notes.append(f"heading fit shortened to {hw:.1f} s of motion so that it ends at the first outage "
                          f"({s - t_data0:.1f} s)")
@@ -266,7 +231,7 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
         raise OptionError("--outage", f"no outage starts after the alignment ends ({a_end - t_data0:.1f} s after the "
                                       f"start) and before the GNSS ends ({t_end - t_data0:.1f} s); choose a later T0 "
                                       f"or shorter PERIOD")
-    plan = dict(t_data0=t_data0, t0=t0, length=L, period=P, first_k=k, alignment_end=a_end,
+    plan = dict(init=init, t_data0=t_data0, t0=t0, length=L, period=P, first_k=k, alignment_end=a_end,
                 outage_rel=(T0, L, P), skipped=skipped, notes=notes)
     return flight, cfg, plan
 
@@ -358,7 +323,7 @@ def latency_cost(traj, imu, tv, v, i0, i1, lever, lags):
     return np.asarray(cost)
 
 
-def calibrate_latency(flight, cfg, lags=LATENCY_GRID, min_speed: float = 3.0, window: float = 1.0,
+def calibrate_latency(flight, init, cfg, lags=LATENCY_GRID, min_speed: float = 3.0, window: float = 1.0,
                       iterations: int = 3):
     """GNSS latency [s] from the seen fixes of ``flight`` (module docstring, step 4).
 
@@ -388,7 +353,7 @@ def calibrate_latency(flight, cfg, lags=LATENCY_GRID, min_speed: float = 3.0, wi
     for it in range(iterations):
         f2 = copy.copy(flight)
         f2.gnss = dataclasses.replace(_shift(g, tau), vel_n=None, vel_std=None)
-        tr = _run_estimator("rts", f2, cfg)
+        tr = _run_estimator("rts", f2, init, cfg)
         tv = tv0 - tau
         i0 = np.arange(len(tv) - n)
         i1 = i0 + n
@@ -447,7 +412,7 @@ def prepare_gnss(flight, cfg, plan):
     elif stated:
         lat = dict(value=float(stated["pos"]), method="stated by the log (receiver delays), applied by the set-up")
     else:
-        tau, how = calibrate_latency(fl, cfg)
+        tau, how = calibrate_latency(fl, plan["init"], cfg)
         lat = dict(value=0.0 if tau is None else tau, **how)
         plan["latency"] = lat["value"]
         if tau:
@@ -555,7 +520,7 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
     out_dir : output folder: ``validate.md``, ``validate.json``, ``validate.png``.
     outage : ``(T0, L, P)``, T0 from the start of the data [s]; default :data:`DEFAULT_OUTAGES`.
     estimators : names of :data:`ESTIMATORS`. grade : IMU grade of a log (noise presets).
-    overrides : ``--set`` values (:func:`fusion.logsetup.setup_from_log`'s names).
+    overrides : ``--set`` values (:mod:`fusion.overrides` names).
     lag : the fixed-lag window [s]. figure : write ``validate.png``.
     keep_estimates : also return the estimates (``summary["estimates"]``: name ->
         Trajectory) and the withheld fixes (``summary["withheld"]``, GnssData, latency applied);
@@ -585,7 +550,7 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
     for i, name in enumerate(items):
         t = time.perf_counter()
         shared = name in ("ekf", "rts") and any(k[0] == "ekf" for k in cache)
-        traj = _run_estimator(name, fl, cfg, lag=lag, cache=cache)
+        traj = _run_estimator(name, fl, plan["init"], cfg, lag=lag, cache=cache)
         wall = None if shared else time.perf_counter() - t
         s = score(traj, fl.gnss, held, plan, cfg.antlever)
         label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
