@@ -91,6 +91,30 @@ def _cmd_simulate(args):
                   duration=args.duration)
 
 
+# --- fusion export (eco) ---------------------------------------------------------------
+def _cmd_export(args):
+    from fusion.io.export import export
+    n = export(args.result, args.format, args.out, rate=args.rate, name=args.name)
+    if not args.quiet:
+        print(f"export: {n} epochs as {args.format} -> {args.out}")
+
+
+def _add_export(sub):
+    from fusion.io.export import FORMATS
+    e = sub.add_parser("export", help="a .nav result as CSV, KML, GPX or GeoJSON",
+                       description="Write a .nav trajectory for other tools: CSV with a header naming every "
+                                   "column and unit, a KML 2.2 or GPX 1.1 track (Google Earth, QGIS), or a GeoJSON "
+                                   "LineString (lon, lat, h) with properties. Heights are ellipsoidal.")
+    e.add_argument("result", metavar="RESULT.nav", help="a .nav trajectory (11 columns)")
+    e.add_argument("--format", required=True, choices=FORMATS)
+    e.add_argument("--out", required=True, help="output file")
+    e.add_argument("--rate", type=float, default=None, metavar="HZ", help="at most this many epochs per second")
+    e.add_argument("--name", default=None, help="track name (default: the file name)")
+    e.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    e.set_defaults(func=_cmd_export)
+# --- end fusion export ------------------------------------------------------------------
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -155,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
+    _add_export(sub)                                                    # eco
     return p
 
 

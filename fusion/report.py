@@ -73,9 +73,9 @@ def load_reference(reference):
     return flight.truth, flight.gnss, kind, (p if p.is_dir() else p.parent)
 
 
-def _table(path, ncols):
+def _table(path, ncols, header=False):
     from fusion.io._textparse import parse_table
-    tab = parse_table(Path(path), max(ncols))
+    tab = parse_table(Path(path), max(ncols), header=header)
     if tab.bad_line:
         raise InputError(f"field {tab.bad_field} is not a number: {tab.bad_text!r}", path, tab.bad_line)
     if len(tab) == 0:
@@ -111,7 +111,7 @@ def read_companion(nav_path) -> tuple[Optional[dict], list]:
 
     try:
         if ours.is_file():
-            v = _table(ours, (34,))
+            v = _table(ours, (34,), header=True)
             out.update(std_t=v[:, 0], pos_std=v[:, 1:4], vel_std=v[:, 4:7], att_std=v[:, 7:10] / R2D,
                        sens_t=v[:, 0])
             sens(v, 10, out)

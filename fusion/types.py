@@ -114,6 +114,12 @@ class Trajectory:
     def __len__(self):
         return len(self.t)
 
+    def to_dataframe(self):
+        """This trajectory as a :class:`pandas.DataFrame`, one column per quantity with its
+        unit in the name (:func:`fusion.io.export.to_dataframe`; pandas is optional)."""
+        from fusion.io.export import to_dataframe
+        return to_dataframe(self)
+
 
 @dataclass
 class Flight:

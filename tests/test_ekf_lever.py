@@ -83,8 +83,8 @@ def test_lever_random_walk_and_companion_file(drive, tmp_path):
     path = tmp_path / "x_std.txt"
     write_std(path, res.cov_t, res.cov_std, res.cov_x, res.accepted, res.rejected)
     lines = open(path).read().splitlines()
-    assert "lever_x" in " ".join(ln for ln in lines if ln.startswith("#"))
-    rows = np.array([ln.split() for ln in lines if not ln.startswith("#")], float)
+    assert "lever_x[m]" in lines[0].split()                   # the first line names the columns
+    rows = np.array([ln.split() for ln in lines[1:] if not ln.startswith("#")], float)
     assert rows.shape[1] == 40                                # 34 + lever (3) + its std (3)
     assert np.allclose(rows[-1, 34:37], res.lever[-1], atol=1e-6)
     assert np.allclose(rows[-1, 37:40], res.lever_std[-1], rtol=1e-5)

@@ -38,25 +38,33 @@ def std_path(out_path) -> Path:
 def write_std(path, t, std, x, accepted, rejected):
     """Write the companion file (see the module docstring); ``std`` (K, 21) and ``x`` (K, 12),
     or (K, 24) and (K, 15) with the lever-arm states (six more columns)."""
-    from fusion.io._textparse import write_columns
     conv = np.concatenate([np.ones(6), np.full(3, 1 / DEG)])
     sens = np.concatenate([np.full(3, 3600 / DEG), np.full(3, 1e5), np.full(6, 1e6)])
     cols = [np.asarray(t, float)]
     cols += list((std[:, :9] * conv).T)
     cols += list((x[:, :12] * sens).T)
     cols += list((std[:, 9:21] * sens).T)
-    header = ("t pos_std_N pos_std_E pos_std_D[m] vel_std_N vel_std_E vel_std_D[m/s] att_std_r att_std_p "
-              "att_std_y[deg] bg_x bg_y bg_z[deg/h] ba_x ba_y ba_z[mGal] sg_x sg_y sg_z[ppm] sa_x sa_y sa_z[ppm] "
-              "bg_std(3) ba_std(3) sg_std(3) sa_std(3)")
+    names = ["t[s]"] + [f"{q}_{a}[{u}]" for q, u, ax in STD_GROUPS for a in ax]
     if std.shape[1] > 21:                       # lever-arm states
         cols += list(x[:, 12:15].T)
         cols += list(std[:, 21:24].T)
-        header += " lever_x lever_y lever_z[m] lever_std(3)[m]"
+        names += [f"{q}_{a}[m]" for q in ("lever", "lever_std") for a in "xyz"]
     fmt = "%.6f" + " %.6e" * (len(cols) - 1)
-    write_columns(path, cols, fmt, header=header)
-    with open(path, "a") as fh:
-        fh.write("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n")
-        fh.write("# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n")
+    # first line: the column names, uncommented, so pandas.read_csv(path, sep=r"\s+", comment="#") reads it
+    from fusion.io._textparse import _format_chunks, atomic_write
+    with atomic_write(path) as fh:
+        fh.write((" ".join(names) + "\n").encode())
+        for chunk in _format_chunks(cols, fmt):
+            fh.write(chunk)
+        fh.write(("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n").encode())
+        fh.write(("# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n").encode())
+
+
+#: the companion file's column groups after ``t``: (name, unit, axes)
+STD_GROUPS = [("pos_std", "m", "NED"), ("vel_std", "m/s", "NED"), ("att_std", "deg", ("roll", "pitch", "yaw")),
+              ("bg", "deg/h", "xyz"), ("ba", "mGal", "xyz"), ("sg", "ppm", "xyz"), ("sa", "ppm", "xyz"),
+              ("bg_std", "deg/h", "xyz"), ("ba_std", "mGal", "xyz"), ("sg_std", "ppm", "xyz"),
+              ("sa_std", "ppm", "xyz")]
 
 
 def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False, std_rate: float = 10.0):

@@ -370,8 +370,10 @@ def _fill(f, buf, start):
     return end
 
 
-def parse_table(path, maxcols: int) -> ParsedTable:
+def parse_table(path, maxcols: int, header: bool = False) -> ParsedTable:
     """Parse a whitespace-separated numeric text file (see the module docstring).
+
+    ``header``: a first line starting with a letter is a line of column names, skipped.
 
     The file is read twice, ``_READ`` bytes at a time (count the lines, then parse whole
     lines into the preallocated table): memory is the table plus one small buffer.
@@ -411,6 +413,9 @@ def parse_table(path, maxcols: int) -> ParsedTable:
             i0 = 0
             if first and cut >= 3 and buf[0] == 0xEF and buf[1] == 0xBB and buf[2] == 0xBF:  # UTF-8 BOM
                 i0 = 3
+            if first and header and cut > i0 and chr(buf[i0]).isalpha():    # a line of column names
+                i0 = int(np.flatnonzero(buf[i0:cut] == 10)[0]) + i0 + 1 if np.any(buf[i0:cut] == 10) else cut
+                line = 1
             first = False
             chunk = buf[:cut]
             row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, out, ncol, lineno, row, line,
