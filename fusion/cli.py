@@ -115,6 +115,31 @@ def _add_export(sub):
 # --- end fusion export ------------------------------------------------------------------
 
 
+# --- fusion allan (eco) ----------------------------------------------------------------
+def _cmd_allan(args):
+    from fusion.imunoise import run_allan
+    run_allan(args.log, args.out, grade=args.grade, t_start=args.start, t_end=args.end, quiet=args.quiet)
+
+
+def _add_allan(sub):
+    a = sub.add_parser("allan", help="IMU noise terms from a static record: Allan deviation, KF-GINS imunoise",
+                       description="Overlapping Allan deviation of each gyro and accelerometer axis of a record at "
+                                   "rest (the longest still interval, or --start/--end), fitted with white noise and "
+                                   "a first-order Gauss-Markov bias (or the bias-instability floor); writes "
+                                   "allan.png (log-log, fitted slopes), imunoise.yaml (a KF-GINS imunoise: block in "
+                                   "its units), allan.txt and allan.json to DIR.")
+    a.add_argument("log", metavar="STATIC_LOG", help="a log (PX4 .ulg, ArduPilot .mat, ...), an i2Nav IMU file "
+                                                     "or a KF-GINS config")
+    a.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    a.add_argument("--grade", choices=GRADES, default="consumer",
+                   help="preset for what a static record cannot show (scale factors; corrtime if unidentified)")
+    a.add_argument("--start", type=float, default=None, help="start of the interval at rest [s]")
+    a.add_argument("--end", type=float, default=None, help="end of the interval at rest [s]")
+    a.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    a.set_defaults(func=_cmd_allan)
+# --- end fusion allan -------------------------------------------------------------------
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -180,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
     _add_export(sub)                                                    # eco
+    _add_allan(sub)                                                     # eco
     return p
 
 
