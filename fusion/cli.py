@@ -140,6 +140,28 @@ def _add_allan(sub):
 # --- end fusion allan -------------------------------------------------------------------
 
 
+# --- fusion convert (eco) --------------------------------------------------------------
+def _cmd_convert(args):
+    from fusion.convert import convert
+    convert(args.config, args.out, to=args.to, grade=args.grade, overrides=_overrides(args.set), outage=args.outage,
+            quiet=args.quiet)
+
+
+def _add_convert(sub):
+    c = sub.add_parser("convert", help="a recorded log as KF-GINS / OB_GINS input files",
+                       description="Write a log's IMU increments, its GNSS fixes (13 columns with velocity where the "
+                                   "log has it) and a KF-GINS config with the initial state from fusion's alignment "
+                                   "(optionally OB_GINS outage keys) to DIR, for KF-GINS / OB_GINS or fusion itself.")
+    _input_args(c)
+    c.add_argument("--to", required=True, choices=["i2nav"], help="target format")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
+                   help="withhold GNSS LEN s every PERIOD s from T0 s after the start (OB_GINS keys)")
+    c.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    c.set_defaults(func=_cmd_convert)
+# --- end fusion convert -----------------------------------------------------------------
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -206,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_simulate)
     _add_export(sub)                                                    # eco
     _add_allan(sub)                                                     # eco
+    _add_convert(sub)                                                   # eco
     return p
 
 
