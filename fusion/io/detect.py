@@ -12,6 +12,8 @@
   :func:`fusion.io.kitti_gtsam.read_kitti_gtsam`
 * ``kfgins``: a ``.yaml``/``.yml`` KF-GINS config (or a folder with exactly one): the config
   (:func:`fusion.io.kfgins_yaml.load_config`), its IMU and GNSS files (:mod:`fusion.io.i2nav`)
+* ``dataflash_bin``: ``.bin`` suffix or the DataFlash FMT header bytes ->
+  :func:`fusion.io.dataflash_bin.read_dataflash_bin` (eco)
 * ``i2nav_imu``: a text file of 7 or 8 numbers a line whose angle increments are < 0.5 rad ->
   :func:`fusion.io.i2nav.read_imu`
 
@@ -27,7 +29,8 @@ import numpy as np
 
 from fusion.errors import InputError
 
-FORMATS = ("ulog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu")
+FORMATS = ("ulog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu",
+           "dataflash_bin")
 _KITTI_FILES = ("kittiequivbiasedimu.txt", "kittigps_converted.txt", "kittiequivbiasedimu_metadata.txt")
 
 
@@ -84,6 +87,10 @@ def detect_format(path) -> str:
         return "ulog"
     if suffix == ".mat" or head.startswith(b"MATLAB"):
         return "dataflash_mat"
+    # --- eco: more input formats (io/dataflash_bin.py, io/csv_imu.py) ---
+    if suffix == ".bin" or head.startswith(b"\xa3\x95\x80"):
+        return "dataflash_bin"
+    # --- end eco ---
     if zipfile.is_zipfile(p):
         if _zip_has_imu(p):
             return "inertialnav"
@@ -166,4 +173,7 @@ def read_log(path, **kwargs):
         return read_kitti_gtsam(path, **kwargs)
     if fmt == "kfgins":
         return _read_kfgins(path, **kwargs)
+    if fmt == "dataflash_bin":                                                     # eco
+        from fusion.io.dataflash_bin import read_dataflash_bin
+        return read_dataflash_bin(path, **kwargs)
     return _read_i2nav_imu(path, **kwargs)
