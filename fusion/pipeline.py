@@ -28,10 +28,10 @@ def read_inputs(cfg):
 
     Returns ``(imu, gnss or None, number of GNSS epochs dropped)``.
     """
-    from fusion.io.i2nav import read_gnss, read_imu
+    from fusion.io.inputs import read_gnss_file, read_imu_file      # eco: rate CSV, RTKLIB .pos, NMEA
     from fusion.metrics import outage_mask
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    imu = read_imu_file(cfg)
+    gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
     n_out = 0
     if gnss is not None and cfg.use_outage:
         drop = outage_mask(gnss.t, cfg.outage_time, cfg.outage_len, cfg.outage_period)
@@ -55,11 +55,12 @@ def navigate(config_path, out_path, quiet: bool = False):
     """
     t_wall = time.perf_counter()
     from fusion.io.kfgins_yaml import load_config
-    from fusion.io.i2nav import read_imu, write_nav
+    from fusion.io.i2nav import write_nav
     from fusion import strapdown
 
     cfg = load_config(config_path)
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
+    from fusion.io.inputs import read_imu_file                       # eco: i2Nav or rate CSV
+    imu = read_imu_file(cfg)
     imu = imu.slice(cfg.start_time, cfg.end_time)
     imu = _compensate_imu(imu, cfg)
     init = dict(t0=float(cfg.start_time), lat=float(cfg.init_pos[0]), lon=float(cfg.init_pos[1]),

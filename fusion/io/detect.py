@@ -12,8 +12,10 @@
   :func:`fusion.io.kitti_gtsam.read_kitti_gtsam`
 * ``kfgins``: a ``.yaml``/``.yml`` KF-GINS config (or a folder with exactly one): the config
   (:func:`fusion.io.kfgins_yaml.load_config`), its IMU and GNSS files (:mod:`fusion.io.i2nav`)
-* ``dataflash_bin``: ``.bin`` suffix or the DataFlash FMT header bytes ->
+* ``dataflash_bin``: a file opening with a DataFlash FMT message (``A3 95 80``) ->
   :func:`fusion.io.dataflash_bin.read_dataflash_bin` (eco)
+* ``csv_imu``: a ``.csv`` whose header names time and six rate columns (IMU only, e.g. for
+  ``fusion allan``) -> :func:`fusion.io.csv_imu.read_csv_imu` (eco)
 * ``i2nav_imu``: a text file of 7 or 8 numbers a line whose angle increments are < 0.5 rad ->
   :func:`fusion.io.i2nav.read_imu`
 
@@ -30,7 +32,7 @@ import numpy as np
 from fusion.errors import InputError
 
 FORMATS = ("ulog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu",
-           "dataflash_bin")
+           "dataflash_bin", "csv_imu")
 _KITTI_FILES = ("kittiequivbiasedimu.txt", "kittigps_converted.txt", "kittiequivbiasedimu_metadata.txt")
 
 
@@ -88,8 +90,12 @@ def detect_format(path) -> str:
     if suffix == ".mat" or head.startswith(b"MATLAB"):
         return "dataflash_mat"
     # --- eco: more input formats (io/dataflash_bin.py, io/csv_imu.py) ---
-    if suffix == ".bin" or head.startswith(b"\xa3\x95\x80"):
+    if head.startswith(b"\xa3\x95\x80"):                 # DataFlash: the log opens with an FMT message
         return "dataflash_bin"
+    if suffix == ".csv":
+        from fusion.io.csv_imu import looks_like_csv_imu
+        if looks_like_csv_imu(p):
+            return "csv_imu"
     # --- end eco ---
     if zipfile.is_zipfile(p):
         if _zip_has_imu(p):
@@ -176,4 +182,11 @@ def read_log(path, **kwargs):
     if fmt == "dataflash_bin":                                                     # eco
         from fusion.io.dataflash_bin import read_dataflash_bin
         return read_dataflash_bin(path, **kwargs)
+    if fmt == "csv_imu":                                                           # eco
+        from fusion.io.csv_imu import read_csv_imu
+        from fusion.io._logutil import imu_meta
+        from fusion.types import Flight
+        imu = read_csv_imu(path, **kwargs)
+        return Flight(imu=imu, meta={"format": "csv_imu", "source": str(path), "antlever": np.zeros(3),
+                                     "time_system": "the file's", "missing": ["GNSS", "reference"], **imu_meta(imu)})
     return _read_i2nav_imu(path, **kwargs)

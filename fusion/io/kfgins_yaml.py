@@ -315,8 +315,21 @@ def load_config(path) -> Config:
             section_lines[sec] = {str(k.value): k.start_mark.line + 1 for k, _ in node.value
                                   if isinstance(k, yaml.ScalarNode)}
 
+    # --- eco: IMU in rates (fusion.io.csv_imu; fusion extensions, ignored by KF-GINS) ---
+    imu_format, fmt_line = {}, None
+    for key, name in (("imuformat", "format"), ("imuunits", "units"), ("imucolumns", "columns"),
+                      ("imusamples", "samples")):
+        v, line = top.value(key, required=False)
+        if v is not None:
+            imu_format[name] = v
+            fmt_line = line if name == "format" else fmt_line
+    if imu_format.get("format", "i2nav") not in ("i2nav", "rates"):
+        raise top.error("imuformat", f"must be i2nav or rates, got {imu_format['format']!r}", fmt_line)
+    # --- end eco ---
     unknown = top.unknown() + nsec.unknown()
     extra = {"sections": sections, "section_lines": section_lines} if sections else {}
+    if imu_format:
+        extra["imu_format"] = imu_format                                                  # eco
     if unknown:
         extra["unknown_keys"] = [name for name, _ in unknown]
     for name, line in unknown:
