@@ -70,7 +70,13 @@ def _cmd_online(args):
 
 def _cmd_report(args):
     from fusion.report import run_from_args
-    run_from_args(args)
+    summary = run_from_args(args)
+    if getattr(args, "html", False):                                    # eco: fusion report --html
+        from fusion.report_html import write_html
+        page = write_html(args.results, args.reference, Path(args.out) / "report.html", labels=args.labels,
+                          summary=summary, gnss=args.gnss)
+        if not args.quiet:
+            print(f"report: interactive page -> {page}")
 
 
 def _input_args(p):
@@ -214,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "summary table (RMS, max, outage errors) as Markdown and JSON.")
     from fusion.report import add_arguments
     add_arguments(r)
+    r.add_argument("--html", action="store_true",                                              # eco
+                   help="also write OUT/report.html: one self-contained interactive page (map, zoomable plots)")
     r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",

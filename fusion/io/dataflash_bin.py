@@ -48,7 +48,11 @@ class BinLog:
         self.path = str(path)
         if not Path(path).is_file():
             raise InputError("no such file", path)
-        from pymavlink.DFReader import DFReader_binary
+        try:
+            from pymavlink.DFReader import DFReader_binary
+        except ImportError:
+            raise InputError("reading DataFlash .bin logs needs pymavlink: pip install pymavlink "
+                             "(or pip install 'fusion[dataflash]')", path) from None
         try:
             self.r = DFReader_binary(self.path, zero_time_base=False)
         except Exception as e:      # pymavlink raises bare Exceptions on corrupt formats

@@ -48,8 +48,12 @@ def _tod(t):
 def read_nmea(path) -> GnssData:
     """Read GGA / RMC / GST / ZDA sentences (module docstring) into :class:`~fusion.types.GnssData`
     (``gnss.week`` holds the GPS week of the first epoch)."""
-    from pynmeagps import NMEAReader
-    from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEATypeError
+    try:
+        from pynmeagps import NMEAReader
+        from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEATypeError
+    except ImportError:
+        raise InputError("reading NMEA needs pynmeagps: pip install pynmeagps (or pip install 'fusion[nmea]')",
+                         path) from None
     from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
     gga, rmc, gst, date = {}, {}, {}, None
     for n, raw in enumerate(Path(path).read_text(errors="replace").splitlines(), 1):
