@@ -138,3 +138,19 @@ def test_nav_round_trip_through_export(tmp_path):
     df = pd.read_csv(tmp_path / "a.csv")
     back = read_nav(tmp_path / "a.nav")
     assert np.allclose(df["t_gps_sow[s]"], back.t) and np.allclose(df["h[m]"], back.h, atol=1e-4)
+
+
+def test_csv_of_a_filter_result_carries_its_companion(tmp_path):
+    """`fusion filter` writes OUT_std.txt beside the .nav: the CSV export carries its std and
+    sensor errors, each epoch with the companion's last row at or before it."""
+    from fusion.ekf.run import run_filter
+    cfg = ROOT / "data" / "sample_flight" / "config.yaml"
+    res = run_filter(cfg, tmp_path / "f.nav", quiet=True)
+    export(tmp_path / "f.nav", "csv", tmp_path / "f.csv", rate=1.0)
+    df = pd.read_csv(tmp_path / "f.csv")
+    std = pd.read_csv(tmp_path / "f_std.txt", sep=r"\s+", comment="#")
+    assert "pos_std_N[m]" in df.columns and "accel_scale_z[ppm]" in df.columns
+    k = np.clip(np.searchsorted(std["t[s]"].to_numpy(), df["t_gps_sow[s]"].to_numpy() + 1e-9, side="right") - 1, 0, None)
+    assert np.allclose(df["pos_std_E[m]"], std["pos_std_E[m]"].to_numpy()[k], rtol=1e-5)
+    assert np.allclose(df["gyro_bias_z[deg/h]"], std["bg_z[deg/h]"].to_numpy()[k], rtol=1e-5)
+    assert len(res.t) > len(df) > 10

@@ -5,7 +5,8 @@
 ``csv``
     one header line naming every column with its unit in brackets (``lat[deg]``,
     ``vel_N[m/s]``, ``pos_std_N[m]`` ...), then one row per epoch; the standard
-    deviations and sensor-error estimates appear when the trajectory has them.
+    deviations and sensor-error estimates appear when the trajectory has them (for a
+    ``.nav`` file: from its ``OUT_std.txt`` companion, :func:`read_result`).
 ``kml``
     KML 2.2 (``http://www.opengis.net/kml/2.2``): one ``Placemark`` with a
     ``LineString`` of ``lon,lat,h`` (Google Earth, QGIS). ``altitudeMode absolute``:
@@ -177,14 +178,40 @@ def decimate(traj, rate):
                                gyro_scale=pick(traj.gyro_scale), accel_scale=pick(traj.accel_scale))
 
 
+def read_result(nav_path):
+    """A ``.nav`` result with what its ``OUT_std.txt`` companion holds (standard deviations
+    and sensor-error estimates, each epoch taking the companion's last row at or before it,
+    as :meth:`fusion.ekf.filter.EkfResult.trajectory` does), when the companion is there."""
+    import warnings
+    from fusion.io.i2nav import read_nav
+    from fusion.report import read_companion
+    traj = read_nav(nav_path)
+    comp, notes = read_companion(nav_path)
+    for n in notes:
+        warnings.warn(n, stacklevel=2)
+    if comp is None:
+        return traj
+    t = np.asarray(traj.t, float)
+    for base, fields in (("std_t", ("pos_std", "vel_std", "att_std")),
+                         ("sens_t", ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale"))):
+        tc = comp.get(base)
+        if tc is None or not len(tc):
+            continue
+        i = np.clip(np.searchsorted(tc, t + 1e-9, side="right") - 1, 0, len(tc) - 1)
+        for f in fields:
+            a = comp.get(f)
+            if a is not None and np.isfinite(a).any():
+                setattr(traj, f, np.asarray(a)[i])
+    return traj
+
+
 def export(traj, fmt: str, out_path, rate=None, name=None):
     """Write ``traj`` (or a ``.nav`` path) as ``fmt`` (one of :data:`FORMATS`) to ``out_path``,
     decimated to ``rate`` [Hz] when given. Returns the number of epochs written."""
     if fmt not in WRITERS:
         raise InputError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
     if isinstance(traj, (str, Path)):
-        from fusion.io.i2nav import read_nav
-        traj = read_nav(traj)
+        traj = read_result(traj)
     traj = decimate(traj, rate)
     if len(traj.t) == 0:
         raise InputError("the trajectory has no epochs to export", traj.meta.get("source"))
