@@ -150,7 +150,8 @@ def test_csv_of_a_filter_result_carries_its_companion(tmp_path):
     df = pd.read_csv(tmp_path / "f.csv")
     std = pd.read_csv(tmp_path / "f_std.txt", sep=r"\s+", comment="#")
     assert "pos_std_N[m]" in df.columns and "accel_scale_z[ppm]" in df.columns
-    k = np.clip(np.searchsorted(std["t[s]"].to_numpy(), df["t_gps_sow[s]"].to_numpy() + 1e-9, side="right") - 1, 0, None)
+    ts = std["t[s]"].to_numpy()
+    k = np.clip(np.searchsorted(ts, df["t_gps_sow[s]"].to_numpy() + 1e-9, side="right") - 1, 0, None)
     assert np.allclose(df["pos_std_E[m]"], std["pos_std_E[m]"].to_numpy()[k], rtol=1e-5)
     assert np.allclose(df["gyro_bias_z[deg/h]"], std["bg_z[deg/h]"].to_numpy()[k], rtol=1e-5)
     assert len(res.t) > len(df) > 10

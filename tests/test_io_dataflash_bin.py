@@ -12,6 +12,7 @@ from fusion.simulate import simulate
 
 sys.path.insert(0, str(Path(__file__).parent))
 from dataflash_writer import DataflashWriter  # noqa: E402
+from sim_drive import moving_profile  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BOOT = 37.25                      # log clock at the first sample [s]
@@ -19,9 +20,9 @@ BOOT = 37.25                      # log clock at the first sample [s]
 
 @pytest.fixture(scope="module")
 def binlog(tmp_path_factory):
-    """60 s of the simulated flight as an ArduPilot log: two IMU instances at 200 Hz, GPS 5 Hz
-    with GPA accuracies, the onboard EKF3 (XKF1) and POS, BARO."""
-    fl = simulate("flight", grade="perfect", duration=60.0, gnss_rate=5.0, antlever=(0, 0, 0))
+    """A 73.5 s simulated drive (turns, 25 m/s) as an ArduPilot log: two IMU instances at 200 Hz,
+    GPS 5 Hz with GPA accuracies, the onboard EKF3 (XKF1) and POS, BARO."""
+    fl = simulate(moving_profile(), grade="perfect", gnss_rate=5.0, antlever=(0, 0, 0))
     sow0 = fl.meta["sow0"]
     imu = fl.imu
     w, f = imu.dtheta / imu.dt[:, None], imu.dvel / imu.dt[:, None]
@@ -77,8 +78,9 @@ def test_reads_imu_gnss_and_onboard_ekf(binlog):
 
 
 def test_fusion_filter_on_the_bin_log(binlog, tmp_path):
-    """End to end: `fusion filter flight.bin` follows the exact flight (perfect sensors, GNSS
-    with a 0.35 m stated sigma) within a metre; the onboard EKF is what `fusion report` compares."""
+    """End to end: `fusion filter flight.bin` follows the exact drive (perfect sensors, GNSS
+    quantized to 1e-7 deg and 1 cm by the log format, stated sigma 0.35 m): a time or axis
+    mistake in the reader would leave metres in the turns."""
     fl, path = binlog
     out = tmp_path / "f.nav"
     r = subprocess.run([sys.executable, "-m", "fusion.cli", "filter", str(path), "--out", str(out), "--quiet",
@@ -90,7 +92,8 @@ def test_fusion_filter_on_the_bin_log(binlog, tmp_path):
     tr = fl.truth
     k = np.searchsorted(tr.t, est.t[-200:])
     d = ned_offset(tr.lat[k], tr.lon[k], tr.h[k], est.lat[-200:], est.lon[-200:], est.h[-200:])
-    assert np.max(np.hypot(d[:, 0], d[:, 1])) < 1.0, np.max(np.hypot(d[:, 0], d[:, 1]))
+    err = np.max(np.hypot(d[:, 0], d[:, 1]))            # measured 4 mm; a 10 ms time slip at 25 m/s: 25 cm
+    assert err < 0.05, err
 
 
 def test_bad_bin_file(tmp_path):

@@ -2,8 +2,9 @@
 CSV with a header, RTKLIB .pos and NMEA GNSS. Each is written from a simulated flight and
 the EKF on it is compared with the EKF on the same flight's i2Nav files."""
 import datetime
-import re
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,9 @@ import yaml
 
 from fusion.io.inputs import gnss_format, read_gnss_file
 from fusion.simulate import write_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from sim_drive import moving_profile  # noqa: E402
 
 DEG = np.pi / 180
 
@@ -20,7 +24,7 @@ def drive(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        paths = write_dataset(out, profile="flight", grade="industrial", seed=3, duration=60.0, quiet=True)
+        paths = write_dataset(out, profile=moving_profile(), grade="industrial", seed=3, quiet=True)
     return paths
 
 

@@ -26,7 +26,9 @@ def page(tmp_path_factory):
     from fusion.report_html import write_html
     from fusion.simulate import simulate
     tmp = tmp_path_factory.mktemp("html")
-    fl = simulate("flight", grade="tactical", duration=60.0, imu_rate=50.0)
+    sys.path.insert(0, str(Path(__file__).parent))
+    from sim_drive import moving_profile
+    fl = simulate(moving_profile(), grade="tactical", imu_rate=50.0)
     tr = fl.truth
     write_nav(tmp / "truth.nav", tr)
     import dataclasses
