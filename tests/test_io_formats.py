@@ -188,3 +188,19 @@ def test_nmea_bad_checksum(tmp_path):
     p.write_text("$GPGGA,092750.000,5321.6802,N,00630.3372,W,1,8,1.03,61.7,M,55.2,M,,*77\n")
     with pytest.raises(InputError, match=r"x\.nmea:1: bad NMEA sentence"):
         read_gnss_file(p)
+
+
+def test_rate_csv_is_a_log_for_fusion_allan(tmp_path):
+    """A rate CSV alone is read as an IMU-only log (detect.py), e.g. for `fusion allan`."""
+    from fusion.io.detect import detect_format, read_log
+    rng = np.random.default_rng(1)
+    t = np.arange(1, 2001) * 0.01
+    w = 1e-3 * rng.standard_normal((2000, 3))
+    f = 1e-2 * rng.standard_normal((2000, 3)) + [0, 0, -9.8]
+    p = tmp_path / "static.csv"
+    np.savetxt(p, np.column_stack([t, w, f]), fmt="%.6f", delimiter=",", header="time,gx,gy,gz,ax,ay,az",
+               comments="")
+    assert detect_format(p) == "csv_imu"
+    fl = read_log(p)
+    assert fl.gnss is None and len(fl.imu) == 2000 and fl.imu.rate == pytest.approx(100.0)
+    assert np.allclose(fl.imu.dvel[1:, 2], -9.8 * 0.01, atol=1e-3)
