@@ -61,7 +61,13 @@ def _cmd_online(args):
 
 def _cmd_report(args):
     from fusion.report import run_from_args
-    run_from_args(args)
+    summary = run_from_args(args)
+    if getattr(args, "html", False):                                    # eco: fusion report --html
+        from fusion.report_html import write_html
+        page = write_html(args.results, args.reference, Path(args.out) / "report.html", labels=args.labels,
+                          summary=summary, gnss=args.gnss)
+        if not args.quiet:
+            print(f"report: interactive page -> {page}")
 
 
 def _input_args(p):
@@ -186,6 +192,76 @@ def _add_validate(sub):
     v.add_argument("--quiet", action="store_true", help="print nothing but errors")
     v.set_defaults(func=_cmd_validate)
 
+# --- fusion export (eco) ---------------------------------------------------------------
+def _cmd_export(args):
+    from fusion.io.export import export
+    n = export(args.result, args.format, args.out, rate=args.rate, name=args.name)
+    if not args.quiet:
+        print(f"export: {n} epochs as {args.format} -> {args.out}")
+
+
+def _add_export(sub):
+    from fusion.io.export import FORMATS
+    e = sub.add_parser("export", help="a .nav result as CSV, KML, GPX or GeoJSON",
+                       description="Write a .nav trajectory for other tools: CSV with a header naming every "
+                                   "column and unit, a KML 2.2 or GPX 1.1 track (Google Earth, QGIS), or a GeoJSON "
+                                   "LineString (lon, lat, h) with properties. Heights are ellipsoidal.")
+    e.add_argument("result", metavar="RESULT.nav", help="a .nav trajectory (11 columns)")
+    e.add_argument("--format", required=True, choices=FORMATS)
+    e.add_argument("--out", required=True, help="output file")
+    e.add_argument("--rate", type=float, default=None, metavar="HZ", help="at most this many epochs per second")
+    e.add_argument("--name", default=None, help="track name (default: the file name)")
+    e.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    e.set_defaults(func=_cmd_export)
+# --- end fusion export ------------------------------------------------------------------
+
+
+# --- fusion allan (eco) ----------------------------------------------------------------
+def _cmd_allan(args):
+    from fusion.imunoise import run_allan
+    run_allan(args.log, args.out, grade=args.grade, t_start=args.start, t_end=args.end, quiet=args.quiet)
+
+
+def _add_allan(sub):
+    a = sub.add_parser("allan", help="IMU noise terms from a static record: Allan deviation, KF-GINS imunoise",
+                       description="Overlapping Allan deviation of each gyro and accelerometer axis of a record at "
+                                   "rest (the longest still interval, or --start/--end), fitted with white noise and "
+                                   "a first-order Gauss-Markov bias (or the bias-instability floor); writes "
+                                   "allan.png (log-log, fitted slopes), imunoise.yaml (a KF-GINS imunoise: block in "
+                                   "its units), allan.txt and allan.json to DIR.")
+    a.add_argument("log", metavar="STATIC_LOG", help="a log (PX4 .ulg, ArduPilot .mat, ...), an i2Nav IMU file "
+                                                     "or a KF-GINS config")
+    a.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    a.add_argument("--grade", choices=GRADES, default="consumer",
+                   help="preset for what a static record cannot show (scale factors; corrtime if unidentified)")
+    a.add_argument("--start", type=float, default=None, help="start of the interval at rest [s]")
+    a.add_argument("--end", type=float, default=None, help="end of the interval at rest [s]")
+    a.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    a.set_defaults(func=_cmd_allan)
+# --- end fusion allan -------------------------------------------------------------------
+
+
+# --- fusion convert (eco) --------------------------------------------------------------
+def _cmd_convert(args):
+    from fusion.convert import convert
+    convert(args.config, args.out, to=args.to, grade=args.grade, overrides=_overrides(args.set), outage=args.outage,
+            quiet=args.quiet)
+
+
+def _add_convert(sub):
+    c = sub.add_parser("convert", help="a recorded log as KF-GINS / OB_GINS input files",
+                       description="Write a log's IMU increments, its GNSS fixes (13 columns with velocity where the "
+                                   "log has it) and a KF-GINS config with the initial state from fusion's alignment "
+                                   "(optionally OB_GINS outage keys) to DIR, for KF-GINS / OB_GINS or fusion itself.")
+    _input_args(c)
+    c.add_argument("--to", required=True, choices=["i2nav"], help="target format")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
+                   help="withhold GNSS LEN s every PERIOD s from T0 s after the start (OB_GINS keys)")
+    c.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    c.set_defaults(func=_cmd_convert)
+# --- end fusion convert -----------------------------------------------------------------
+
 
 def build_parser() -> argparse.ArgumentParser:
     from fusion import __version__
@@ -241,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "summary table (RMS, max, outage errors) as Markdown and JSON.")
     from fusion.report import add_arguments
     add_arguments(r)
+    r.add_argument("--html", action="store_true",                                              # eco
+                   help="also write OUT/report.html: one self-contained interactive page (map, zoomable plots)")
     r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
@@ -255,6 +333,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_simulate)
     _add_replay(sub)
     _add_validate(sub)
+    _add_export(sub)                                                    # eco
+    _add_allan(sub)                                                     # eco
+    _add_convert(sub)                                                   # eco
     return p
 
 

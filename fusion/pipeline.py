@@ -69,7 +69,7 @@ from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F
 from fusion.errors import InputError, OptionError
 from fusion.io import navfile
 from fusion.io.detect import read_log
-from fusion.io.i2nav import read_gnss, read_imu
+from fusion.io.inputs import read_gnss_file, read_imu_file
 from fusion.io.kfgins_yaml import load_config
 from fusion.overrides import SETUP_DEFAULTS, _finite, apply_overrides, override_names, split_overrides  # noqa: F401
 from fusion.sensors import GRADE_DATASHEETS, preset
@@ -201,9 +201,9 @@ def _load_config(path, overrides, allow_unknown_keys):
     apply_overrides(cfg, fields)
     _options(cfg, sections, lines=cfg.extra.get("section_lines"))
     msgs: list = []
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
+    imu = read_imu_file(cfg)
     _check_window(imu, cfg.start_time, cfg.end_time, (cfg.source, None))
-    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
     n_out = 0
     if gnss is not None and cfg.use_outage:
         gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)
@@ -562,8 +562,8 @@ def read_inputs(cfg):
     """The IMU and GNSS files of a config, GNSS outages (OB_GINS keys) dropped:
     ``(imu, gnss or None, number of GNSS epochs dropped)``. (Older helper; :func:`load`
     is the pipeline's reader.)"""
-    imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
+    imu = read_imu_file(cfg)
+    gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
     n_out = 0
     if gnss is not None and cfg.use_outage:
         gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)

@@ -30,7 +30,7 @@ import numpy as np
 
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError
-from fusion.io._textparse import _CHUNK, write_blocks, write_columns
+from fusion.io._textparse import _CHUNK, _format_chunks, atomic_write, write_blocks, write_columns
 from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
 DEG = np.pi / 180.0
@@ -111,25 +111,27 @@ def write_std(path, t, std, x, accepted, rejected):
     cols += list((std[:, :9] * conv).T)
     cols += list((x[:, :12] * sens).T)
     cols += list((std[:, 9:21] * sens).T)
-    header = ("t pos_std_N pos_std_E pos_std_D[m] vel_std_N vel_std_E vel_std_D[m/s] att_std_r att_std_p "
-              "att_std_y[deg] bg_x bg_y bg_z[deg/h] ba_x ba_y ba_z[mGal] sg_x sg_y sg_z[ppm] sa_x sa_y sa_z[ppm] "
-              "bg_std(3) ba_std(3) sg_std(3) sa_std(3)")
+    names = ["t[s]"] + [f"{q}_{a}[{u}]" for q, u, ax in STD_GROUPS for a in ax]
     if std.shape[1] > 21:                       # lever-arm states
         cols += list(x[:, 12:15].T)
         cols += list(std[:, 21:24].T)
-        header += " lever_x lever_y lever_z[m] lever_std(3)[m]"
+        names += [f"{q}_{a}[m]" for q in ("lever", "lever_std") for a in "xyz"]
     fmt = "%.6f" + " %.6e" * (len(cols) - 1)
-    tail = ("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n"
-            + "# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n")
-    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.body")
-    try:
-        write_columns(tmp, cols, fmt, header=header)
-        with open(tmp, "a") as fh:
-            fh.write(tail)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    # first line: the column names, uncommented, so that
+    # pandas.read_csv(path, sep=r"\s+", comment="#") reads it; the counts are comments
+    with atomic_write(path) as fh:
+        fh.write((" ".join(names) + "\n").encode())
+        for chunk in _format_chunks(cols, fmt):
+            fh.write(chunk)
+        fh.write(("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n").encode())
+        fh.write(("# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n").encode())
+
+
+#: the companion file's column groups after ``t``: (name, unit, axes)
+STD_GROUPS = [("pos_std", "m", "NED"), ("vel_std", "m/s", "NED"), ("att_std", "deg", ("roll", "pitch", "yaw")),
+              ("bg", "deg/h", "xyz"), ("ba", "mGal", "xyz"), ("sg", "ppm", "xyz"), ("sa", "ppm", "xyz"),
+              ("bg_std", "deg/h", "xyz"), ("ba_std", "mGal", "xyz"), ("sg_std", "ppm", "xyz"),
+              ("sa_std", "ppm", "xyz")]
 
 
 def write_table(path, table: StdTable) -> None:
