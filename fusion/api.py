@@ -17,89 +17,42 @@ from pathlib import Path
 __all__ = ["navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report"]
 
 
-def _is_config(source) -> bool:
-    return Path(source).suffix.lower() in (".yaml", ".yml")
-
-
 def _estimate(source, estimator: str, grade: str = "consumer", overrides=None, rts: bool = False, lag=None,
               marginals: bool = True, graph=None):
-    """The one adapter to today's set-up (:func:`fusion.logsetup.setup_from_log` for a log,
-    the config readers for a YAML) and estimators; returns a Trajectory with std where the
-    estimator gives them."""
-    import copy
+    """The one adapter to the pipeline (:func:`fusion.pipeline.load`, then
+    :func:`fusion.pipeline.estimate`); returns a Trajectory with std where the estimator
+    gives them (the EKF's covariance; the batch graph's keyframe marginals)."""
+    import dataclasses
+    import warnings
 
-    import numpy as np
-
-    from fusion.errors import InputError
-    from fusion.graph.run import load_flight, options_from_dict
-    p = Path(source)
-    if _is_config(p):
-        if overrides:
-            raise InputError("overrides act on logs only (edit the config's keys)", p)
-        from fusion.io.kfgins_yaml import load_config
-        cfg = load_config(p)
-        _, so = options_from_dict(cfg.extra.get("sections", {}).get("graph", {}))
-        flight, _ = load_flight(cfg, so)
-        week = 0
-    else:
-        from fusion.logsetup import _gnss_in_window, setup_from_log
-        flight, cfg = setup_from_log(p, grade, overrides, quiet=True)
-        flight = copy.copy(flight)
-        flight.gnss = _gnss_in_window(flight, cfg)
-        week = int(flight.meta.get("gps_week", 0) or 0)
+    from fusion.pipeline import estimate, load
+    flight, init, cfg = load(Path(source), grade, overrides)
     if estimator == "navigate":
-        from fusion import strapdown
-        from fusion.types import ImuData
-        imu = flight.imu
-        imu = ImuData(imu.t, imu.dtheta - np.outer(imu.dt, cfg.init_gyro_bias), imu.dvel, None, imu.t0)
-        imu = imu.slice(cfg.start_time, cfg.end_time)
-        pos = cfg.init_pos
-        traj = strapdown.navigate(imu, dict(t=cfg.start_time, lat=pos[0], lon=pos[1], h=pos[2], v_n=cfg.init_vel,
-                                            euler=cfg.init_att), earth_model=cfg.earth_model,
-                                  gravity_model=cfg.gravity_model)
+        traj = estimate("navigate", flight, init, cfg)
     elif estimator == "filter":
-        if _is_config(p):
-            from fusion.ekf.filter import EkfOptions, InitialState, Measurements, run_ekf
-            opts = EkfOptions.from_dict(cfg.extra.get("sections", {}).get("ekf", {}), gravity_model=cfg.gravity_model,
-                                        earth_model=cfg.earth_model)
-            res = run_ekf(flight.imu, InitialState.from_config(cfg), cfg.noise, Measurements.build(flight.gnss),
-                          lever=cfg.antlever, options=opts, t_end=cfg.end_time, store_nodes=rts)
-            if rts:
-                from fusion.ekf.rts import smooth as rts_smooth
-                res.smoothed = rts_smooth(res)
-        else:
-            from fusion.logsetup import run_ekf_on_log
-            res, _ = run_ekf_on_log(flight, cfg, smooth=rts)
+        res = estimate("filter_rts" if rts else "filter", flight, init, cfg).meta["ekf_result"]
         traj = (res.smoothed if rts else res).trajectory(with_std=True)
         traj.meta.update(accepted=res.accepted, rejected=res.rejected)
     else:
-        from fusion.graph.smoother import smooth as graph_smooth
-        gopt = dict(cfg.extra.get("sections", {}).get("graph", {}))
-        gopt.update(graph or {})
-        if estimator == "smooth":
-            est = "batch"
-            gopt.setdefault("marginals", marginals)
-        else:
-            est = "isam2" if lag is None else "fixed_lag"
-            gopt["output"] = "causal"
-            if lag is not None:
-                gopt["lag"] = float(lag)
-        go, _ = options_from_dict(gopt)
+        from fusion.graph.smoother import GraphOptions
+        go = dataclasses.replace(cfg.graph or GraphOptions(), **(graph or {}))
+        name = "smooth" if estimator == "smooth" else ("isam2" if lag is None else "fixed_lag")
+        if name == "smooth":
+            go.marginals = marginals
         try:
-            traj = graph_smooth(flight, cfg, go, estimator=est)
+            traj = estimate(name, flight, init, cfg, lag=lag, graph_options=go)
         except RuntimeError as e:            # GTSAM: marginals of a near-indeterminate graph
             if not go.marginals or "Indeterminate" not in str(e):
                 raise
-            import dataclasses
-            import warnings
             msg = ("keyframe marginals failed (indeterminate linear system: a state the data do not "
                    "determine, e.g. the heading of a log without motion); the trajectory has no std")
             warnings.warn(msg, stacklevel=3)
-            traj = graph_smooth(flight, cfg, dataclasses.replace(go, marginals=False), estimator=est)
+            traj = estimate(name, flight, init, cfg, lag=lag, graph_options=dataclasses.replace(go, marginals=False))
             traj.meta.setdefault("warnings", []).append(msg)
+    week = int(flight.meta.get("gps_week", 0) or 0)
     if week:
         traj.week = week
-    traj.meta.setdefault("source", str(p))
+    traj.meta.setdefault("source", str(source))
     traj.meta["estimator"] = estimator + (" + RTS" if rts else "")
     traj.meta["setup"] = flight.meta.get("setup")
     traj.meta["gnss"] = flight.gnss

@@ -43,8 +43,9 @@ def test_estimators_on_a_log():
     assert ekf.week == 2154 and ekf.meta["estimator"] == "filter + RTS"
     assert np.all(ekf.pos_std > 0) and np.all(ekf.pos_std[-1] < 3.0)        # GNSS-aided: metres, not more
     assert len(onl.t) == len(ekf.t) and onl.meta["estimator"] == "online"
-    with pytest.raises(Exception, match="overrides act on logs only"):
-        fusion.filter(SAMPLE, overrides={"antlever": [0, 0, 0]})
+    # overrides act on configs as on logs, checked like --set: a misspelt key names the right one
+    with pytest.raises(ValueError, match="antlever"):
+        fusion.filter(SAMPLE, overrides={"antlevr": [0, 0, 0]})
 
 
 def test_notebook_and_script_twin_agree():
