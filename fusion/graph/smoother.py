@@ -166,6 +166,16 @@ class GraphOptions:
     causal_zupt_vmax: float = 0.5         #: [m/s]
     causal_zupt_dvmax: float = 0.02       #: [m/s]
     max_recoveries: int = 20
+    #: fixed lag: nothing is marginalized until the newest keyframe's yaw sigma is below this
+    #: [rad] (None: off) or ``hold_max`` [s] have passed (:class:`_MarginalizationHold`)
+    hold_yaw_std: float | None = np.radians(2.0)
+    hold_max: float = 120.0
+    #: online estimators: a chi-square test of each GNSS position fix against the prediction
+    #: (:class:`_ConsistencyMonitor`); after ``reset_count`` consecutive fixes beyond the
+    #: ``1 - reset_prob`` quantile of chi2(3) the estimator restarts from the fix
+    #: (re-anchoring; None: no test)
+    reset_prob: float | None = 1e-4
+    reset_count: int = 5
 
 
 @dataclass
@@ -792,10 +802,8 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
     causal = KeyframeStates.empty(problem.kf_t, scale=sc)
     params = _isam2_params(opt, fixed_lag, problem.relinearize_threshold())
-    if fixed_lag:
-        smoother = gtsam.IncrementalFixedLagSmoother(opt.lag, params)
-    else:
-        smoother = gtsam.ISAM2(params)
+    smoother, hold = _new_smoother(problem, params, fixed_lag)
+    monitor = _ConsistencyMonitor(problem)
     window: list = []     # keyframes possibly still in the fixed-lag window
     t_update = []
     t_pre = 0.0
@@ -807,6 +815,9 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
             t_pre += time.perf_counter() - t
         # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
         fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
+        if monitor.diverged(smoother, k, est):
+            smoother, hold = _new_smoother(problem, params, fixed_lag)
+            fs = monitor.reanchor(k, est, fs)
         if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
                 and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
             fs.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
@@ -815,11 +826,11 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         for f in fs:
             graph.add(f)
         values = problem.values_at(k, est, extra)
+        if monitor.first == k and k > 0 and sc and not problem.scale_first[k]:
+            values.insert(problem.scale_key(k), np.asarray(est.scale[k], float))    # re-anchored mid-block
         t = time.perf_counter()
         if fixed_lag:
-            stamps = {key: float(problem.kf_t[k]) for key in values.keys()}
-            if sc:      # the block's scale lives as long as its newest keyframe
-                stamps[problem.scale_key(k)] = float(problem.kf_t[k])
+            stamps = hold.stamps(k, values, problem)
             _update_fixed_lag(smoother, graph, values, stamps, problem, stats)
         else:
             _update_isam2(smoother, graph, values, problem, stats)
@@ -833,17 +844,24 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
             read = [j for j in window if problem.kf_t[j] <= t_next or j == k]
             window = [j for j in window if problem.kf_t[j] > t_next]
         for j in read:
+            if j < monitor.first:       # before a reset: its last estimate stays
+                continue
             est.set_from(j, smoother.calculateEstimatePose3(X(j)), smoother.calculateEstimateVector(V(j)),
                          smoother.calculateEstimateConstantBias(B(j)),
                          smoother.calculateEstimateVector(problem.scale_key(j)) if sc else None)
         causal.copy_from(est, k)
+        if fixed_lag:
+            hold.observe(smoother, k, est)
     if not fixed_lag:
         final = smoother.calculateEstimate()
-        est = _read_states(problem, final, est)
-        if opt.marginals:
+        est = _read_states(problem, final, est, range(monitor.first, K))
+        if opt.marginals and not monitor.resets:
             _std_from_marginals(problem, est, smoother.marginalCovariance)
     stats["t_preintegrate"] = t_pre
     stats["causal_zupts"] = n_zupt
+    if fixed_lag:
+        stats["hold_release"] = hold.released_at
+    stats["resets"] = monitor.resets
     stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
     stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
     stats["update_ms"] = 1e3 * np.asarray(t_update, float)     #: per-keyframe update times [ms]
@@ -851,6 +869,153 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         stats[f"update_ms_p{q}"] = float(np.percentile(stats["update_ms"], q)) if t_update else 0.0
     stats["causal"] = causal
     return est
+
+
+def _new_smoother(problem: GraphProblem, params, fixed_lag: bool):
+    """A fresh iSAM2 or fixed-lag smoother (and the fixed lag's marginalization hold)."""
+    if fixed_lag:
+        return gtsam.IncrementalFixedLagSmoother(problem.options.lag, params), _MarginalizationHold(problem)
+    return gtsam.ISAM2(params), None
+
+
+class _ConsistencyMonitor:
+    """Divergence test of the online estimators and their re-anchoring.
+
+    Before keyframe ``k``'s update, a GNSS position fix there is compared with the
+    prediction: innovation ``nu = p_fix - (p_k + R_eb,k l_b)``, covariance
+    ``S = C_p(k-1) + C_fix`` (``C_p`` the last keyframe's position marginal, which holds
+    the growth through an outage), normalized innovation squared ``nu' S^-1 nu`` against
+    the ``1 - reset_prob`` quantile of chi2(3) (the filter's innovation gate, memo
+    appendix A). A consistent estimator absorbs a surprising fix within one or two epochs;
+    a diverged one (wrong heading or bias, the robust loss then down-weighting every
+    returning fix) keeps failing. After ``reset_count`` consecutive failures the
+    estimator restarts at keyframe ``k``: position from the fix, velocity from the GNSS
+    velocity when there is one (else the prediction), attitude kept, biases back to the
+    set-up's, all with the set-up's initial sigmas (velocity and attitude at least the
+    prediction's error scale); the keyframes before stay as they were.
+    """
+
+    def __init__(self, problem: GraphProblem):
+        opt = problem.options
+        self.problem = problem
+        self.on = opt.reset_prob is not None and problem.gnss is not None
+        self.gate = _chi2_quantile(1.0 - opt.reset_prob, 3) if self.on else np.inf
+        self.count = 0
+        self.resets: list = []
+        self.first = 0          # first keyframe of the current smoother
+
+    def diverged(self, smoother, k: int, est: KeyframeStates) -> bool:
+        pr = self.problem
+        if not self.on or k == 0 or k - 1 < self.first:
+            return False
+        j = pr.gnss_at[k]
+        if j < 0:
+            return False
+        try:
+            Pt = smoother.marginalCovariance(X(k - 1))[3:, 3:]
+        except RuntimeError:
+            return False
+        R = est.R_eb[k - 1]
+        S_ = R @ Pt @ R.T + pr.cov_ant[j]
+        nu = pr.p_ant[j] - (est.p_e[k] + est.R_eb[k] @ pr.lever)
+        nis = float(nu @ np.linalg.solve(S_, nu))
+        self.count = self.count + 1 if nis > self.gate else 0
+        if self.count < pr.options.reset_count:
+            return False
+        self.count = 0
+        self.resets.append(float(pr.kf_t[k]))
+        log.warning("online: %d GNSS fixes inconsistent with the estimate (NIS %.0f > %.1f) at t=%.2f: re-anchoring",
+                    pr.options.reset_count, nis, self.gate, pr.kf_t[k])
+        return True
+
+    def reanchor(self, k: int, est: KeyframeStates, fs: list) -> list:
+        """Keyframe ``k``'s new start: ``est`` reset in place; ``fs`` without the factors
+        that reach back to keyframe ``k-1``, plus the priors."""
+        pr = self.problem
+        self.first = k
+        j = pr.gnss_at[k]
+        est.p_e[k] = pr.p_ant[j] - est.R_eb[k] @ pr.lever
+        vel_std = np.maximum(pr.vel_std0, 1.0)
+        if pr.v_ant is not None and np.all(np.isfinite(pr.v_ant[j])):
+            est.v_e[k] = pr.v_ant[j]
+            vel_std = np.maximum(pr.vel_std0, pr.vel_std[j])
+        lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
+        pos_std = np.sqrt(np.maximum(np.diag(earth.rot_ne(lat, lon) @ pr.cov_ant[j] @ earth.rot_ne(lat, lon).T),
+                                     pr.pos_std0 ** 2))
+        att_std = np.maximum(pr.att_std0, np.radians([5.0, 5.0, 30.0]))
+        old = {int(X(k - 1)), int(V(k - 1)), int(B(k - 1))}
+        if pr.scale_states and pr.scale_key(k - 1) != pr.scale_key(k):
+            old.add(int(pr.scale_key(k - 1)))
+        keep = [f for f in fs if not old.intersection(int(x) for x in f.keys())]
+        keep.append(F.pose_prior(X(k), est.pose(k), lat, lon, att_std, pos_std))
+        keep.append(F.velocity_prior(V(k), est.v_e[k], lat, lon, vel_std))
+        if pr.scale_states:
+            est.scale[k] = pr.scale0
+            est.bias[k] = pr.effective_bias(k, pr.bias0, pr.scale0)
+            keep.append(F.effective_bias_prior(B(k), pr.scale_key(k), pr.D[k], pr.bias0, pr.bias_std0))
+            keep.append(F.scale_prior(pr.scale_key(k), pr.scale0, pr.scale_std0))
+        else:
+            est.bias[k] = pr.bias0
+            keep.append(F.bias_prior(B(k), pr.bias0, pr.bias_std0))
+        return keep
+
+
+def _chi2_quantile(prob: float, dof: int) -> float:
+    from scipy.stats import chi2
+    return float(chi2.ppf(prob, dof))
+
+
+class _MarginalizationHold:
+    """Fixed lag: keep every keyframe in the window until the attitude has converged.
+
+    A marginal factor keeps the Jacobians of the linearization point at which it was taken.
+    At a start with a GNSS-derived heading (30 deg sigma) the first seconds' keyframes are
+    linearized at a heading that later moves by tens of degrees; marginalized then, they tie
+    accelerometer bias, tilt and velocity in a frame rotated by that error for good (F450:
+    accelerometer bias frozen at 0.9 m/s^2, outage errors 77/163 m against iSAM2's 13/18 m).
+    So the window's time stamps are refreshed (nothing leaves it) until the newest keyframe's
+    yaw sigma is below ``options.hold_yaw_std`` -- where the second-order term of a rotation
+    Jacobian, ~sigma^2/2, is negligible -- or ``options.hold_max`` seconds have passed; then
+    ordinary marginalization by ``options.lag`` resumes.
+    """
+
+    def __init__(self, problem: GraphProblem):
+        opt = problem.options
+        self.problem = problem
+        self.on = opt.hold_yaw_std is not None and opt.hold_yaw_std > 0
+        self.keys: dict = {}
+        self.released_at = None
+        self.t0 = float(problem.kf_t[0])
+
+    def stamps(self, k: int, values, problem: GraphProblem) -> dict:
+        t = float(problem.kf_t[k])
+        new = list(values.keys())
+        if problem.scale_states:      # the block's scale lives as long as its newest keyframe
+            new.append(problem.scale_key(k))
+        if not self.on:
+            return {key: t for key in new}
+        self.keys.update(dict.fromkeys(new))
+        return {key: t for key in self.keys}
+
+    def observe(self, smoother, k: int, est: "KeyframeStates"):
+        """After the update of keyframe ``k``: release the hold once the yaw has converged."""
+        if not self.on:
+            return
+        opt = self.problem.options
+        t = float(self.problem.kf_t[k])
+        done = t - self.t0 >= opt.hold_max
+        if not done:
+            try:
+                P = smoother.marginalCovariance(X(k))[:3, :3]
+            except RuntimeError:
+                return
+            lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
+            R_nb = earth.rot_ne(lat, lon) @ est.R_eb[k]
+            done = float(np.sqrt(max((R_nb @ P @ R_nb.T)[2, 2], 0.0))) < opt.hold_yaw_std
+        if done:
+            self.on = False
+            self.keys = {}
+            self.released_at = t
 
 
 def _recovering_update(update, retry, linearization_point, values, problem, stats, name):
@@ -897,6 +1062,13 @@ def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
     _recovering_update(lambda: smoother.update(graph, values, stamps),
                        lambda g: smoother.update(g, gtsam.Values(), {}), smoother.getLinearizationPoint, values,
                        problem, stats, "fixed lag")
+
+
+def _smoothed_output(problem: GraphProblem, est: KeyframeStates) -> Trajectory:
+    """The fixed lag's second output: each keyframe as it left the window (``lag`` s after
+    it was newest), predicted to full rate like the first."""
+    traj = problem.trajectory(est, dict(estimator="fixed_lag", output="smoothed", lag=problem.options.lag))
+    return traj
 
 
 # --- entry point -----------------------------------------------------------------------
@@ -960,5 +1132,7 @@ def smooth(flight, config, options: GraphOptions | None = None, estimator: str =
     stats["t_output"] = time.perf_counter() - t
     if causal is not None:
         traj.meta["causal" if problem.options.output != "causal" else "final"] = causal
+    if estimator == "fixed_lag":
+        traj.meta["smoothed"] = _smoothed_output(problem, est if problem.options.output != "causal" else causal)
     stats["t_total"] = time.perf_counter() - t_all
     return traj
