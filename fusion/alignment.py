@@ -127,3 +127,77 @@ def transfer_alignment(imu: ImuData, init, noise, ref_t, ref_v_n, vel_std=0.05, 
     meas = Measurements.build(velocities=(np.asarray(ref_t, float), ref_v_n, std))
     o = options or EkfOptions(zupt=False, zaru=False)
     return run_ekf(imu, init, noise, meas, lever=lever, options=o, t_end=t_end)
+
+
+# --- in-motion alignment: velocity-increment matching ---------------------------------------
+#: seconds of motion at the start that :func:`velocity_matching_attitude` uses in the log set-up
+MOVING_ALIGN_WINDOW = 3.0
+
+
+def _gnss_velocity_at(gnss: GnssData, t, half: float = 0.5):
+    """NED velocity [m/s] at times ``t``: the receiver's, interpolated, or without one the
+    slope of a quadratic fit to the positions within ``half`` [s] (differencing 10 Hz
+    positions would multiply their noise by ~14)."""
+    t = np.atleast_1d(np.asarray(t, float))
+    if gnss.vel_n is not None:
+        return np.stack([np.interp(t, gnss.t, gnss.vel_n[:, i]) for i in range(3)], -1)
+    p = earth.geodetic_to_ecef(gnss.lat, gnss.lon, gnss.h)
+    R_ne = earth.rot_ne(gnss.lat[0], gnss.lon[0])
+    out = np.full((len(t), 3), np.nan)
+    for n, tk in enumerate(t):
+        m = np.abs(gnss.t - tk) <= half
+        if m.sum() < 3:
+            continue
+        A = np.column_stack([np.ones(m.sum()), gnss.t[m] - tk, (gnss.t[m] - tk) ** 2])
+        out[n] = R_ne @ np.linalg.lstsq(A, p[m], rcond=None)[0][1]
+    return out
+
+
+def velocity_matching_attitude(imu: ImuData, gnss: GnssData, t0: float, t1: float, gyro_bias=(0.0, 0.0, 0.0),
+                               window: float = 1.0, step: float = 0.25):
+    """Attitude ``R_nb`` at ``t0`` of a vehicle in motion, from ``[t0, t1]`` alone (causal).
+
+    Over windows ``[a, a + window]`` the GNSS velocity increments equal the specific force
+    integrated in the nav frame plus gravity (memo eq. 4, Earth and transport rates dropped:
+    MEMS level): ``dv_n - g_n window = R_nb(t0) u``, ``u = sum M(t) dv_b`` with ``M`` the
+    gyro-only attitude relative to the body at ``t0``. ``R_nb(t0)`` is the rotation that best
+    maps the ``u`` onto the ``w = dv_n - g_n window`` -- Wahba's problem, solved by the SVD of
+    ``sum u w'`` (Markley 1988). Gravity fixes roll and pitch whatever the vehicle's
+    acceleration (leveling a moving vehicle takes its acceleration for a tilt: 10 deg of
+    pitch on the comma2k19 highway start); the horizontal increments give the yaw, as well
+    as the manoeuvres allow (``excitation``).
+
+    Returns ``(roll, pitch, yaw, excitation)`` [rad, rad, rad, m/s]: excitation the summed
+    horizontal |dv| of the windows; None when fewer than two windows fit.
+    """
+    from fusion.attitude import dcm_to_euler, rotvec_to_dcm
+    sub = imu.slice(t0, t1)
+    if len(sub.t) < 2 or gnss is None or len(gnss) < 3:
+        return None
+    steps = rotvec_to_dcm(sub.dtheta - np.outer(sub.dt, np.asarray(gyro_bias, float)))
+    M = np.empty_like(steps)
+    cur = np.eye(3)
+    for j in range(len(steps)):          # gyro-only attitude (a product: sequential)
+        cur = cur @ steps[j]
+        M[j] = cur
+    cum = np.vstack([np.zeros(3), np.cumsum(np.einsum("nij,nj->ni", M, sub.dvel), 0)])
+    tc = np.r_[t0, sub.t]
+    lo, hi = max(t0, float(gnss.t[0])), min(t1, float(gnss.t[-1]))
+    a = np.arange(lo, hi - window + 1e-9, step)
+    if len(a) < 2:
+        return None
+    b = a + window
+    u = np.stack([np.interp(b, tc, cum[:, i]) - np.interp(a, tc, cum[:, i]) for i in range(3)], -1)
+    j = int(np.searchsorted(gnss.t, t0))
+    g_n = np.array([0.0, 0.0, float(earth.normal_gravity(gnss.lat[min(j, len(gnss) - 1)],
+                                                          gnss.h[min(j, len(gnss) - 1)]))])
+    dv = _gnss_velocity_at(gnss, b) - _gnss_velocity_at(gnss, a)
+    ok = np.all(np.isfinite(dv), axis=1)
+    if ok.sum() < 2:
+        return None
+    w = dv[ok] - g_n * window
+    Us, _, Vt = np.linalg.svd(u[ok].T @ w)
+    d = np.sign(np.linalg.det(Vt.T @ Us.T))
+    R_nb = Vt.T @ np.diag([1.0, 1.0, d]) @ Us.T
+    roll, pitch, yaw = dcm_to_euler(R_nb)
+    return float(roll), float(pitch), float(yaw), float(np.sum(np.hypot(dv[ok, 0], dv[ok, 1])))

@@ -62,6 +62,7 @@ import numpy as np
 
 from fusion import earth
 from fusion.alignment import coarse_level, gnss_velocity, gyrocompass, in_motion_heading, mean_rates
+from fusion.alignment import MOVING_ALIGN_WINDOW, velocity_matching_attitude
 from fusion.attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
 from fusion.config import Config
 
@@ -377,6 +378,12 @@ def setup_from_log(path, grade: str = "consumer", overrides: dict | None = None,
         roll, pitch = coarse_level(f_b)
         t_init = s0
         w_b = None
+        # [online] a start in motion: roll / pitch from GNSS velocity-increment matching
+        vm = velocity_matching_attitude(imu, g, s0, s0 + MOVING_ALIGN_WINDOW) if g is not None else None
+        if vm is not None:
+            roll, pitch = vm[:2]
+            info["tilt"] = dict(method="GNSS velocity-increment matching", window=MOVING_ALIGN_WINDOW,
+                                attitude=vm[:3], excitation=vm[3])
 
     # initial GNSS epoch: the first fix at or after the start
     fix = None
