@@ -816,7 +816,7 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
         # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
         fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
         if monitor.diverged(smoother, k, est):
-            smoother, hold = _new_smoother(problem, params, fixed_lag)
+            smoother, hold = _new_smoother(problem, params, fixed_lag, k)
             fs = monitor.reanchor(k, est, fs)
         if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
                 and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
@@ -871,10 +871,11 @@ def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStat
     return est
 
 
-def _new_smoother(problem: GraphProblem, params, fixed_lag: bool):
-    """A fresh iSAM2 or fixed-lag smoother (and the fixed lag's marginalization hold)."""
+def _new_smoother(problem: GraphProblem, params, fixed_lag: bool, k0: int = 0):
+    """A fresh iSAM2 or fixed-lag smoother starting at keyframe ``k0`` (and the fixed lag's
+    marginalization hold)."""
     if fixed_lag:
-        return gtsam.IncrementalFixedLagSmoother(problem.options.lag, params), _MarginalizationHold(problem)
+        return gtsam.IncrementalFixedLagSmoother(problem.options.lag, params), _MarginalizationHold(problem, k0)
     return gtsam.ISAM2(params), None
 
 
@@ -979,13 +980,13 @@ class _MarginalizationHold:
     ordinary marginalization by ``options.lag`` resumes.
     """
 
-    def __init__(self, problem: GraphProblem):
+    def __init__(self, problem: GraphProblem, k0: int = 0):
         opt = problem.options
         self.problem = problem
         self.on = opt.hold_yaw_std is not None and opt.hold_yaw_std > 0
         self.keys: dict = {}
         self.released_at = None
-        self.t0 = float(problem.kf_t[0])
+        self.t0 = float(problem.kf_t[k0])
 
     def stamps(self, k: int, values, problem: GraphProblem) -> dict:
         t = float(problem.kf_t[k])
