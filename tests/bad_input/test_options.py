@@ -161,7 +161,7 @@ def test_nav_and_std_are_one_result(tmp_path):
     out.write_text("old nav\n")
     r = fusion("navigate", config(tmp_path), "--out", out)
     assert r.returncode == 0, r.stderr
-    assert "stale" not in std.read_text() and std.read_text().startswith("# t pos_std_N")
+    assert "stale" not in std.read_text() and std.read_text().startswith("t[s] pos_std_N")
     assert out.read_text() != "old nav\n" and len(out.read_text().splitlines()) == 1999     # (300000.005, 300010] at 200 Hz
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
     # a failing run keeps the old pair untouched
