@@ -158,9 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: commands whose --out is one file (the others write a folder, or either)
+FILE_OUTPUT_COMMANDS = ("navigate", "filter", "smooth", "online")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "out", None) is not None:        # before any work: exit 2 on an unusable --out
+            from fusion.io.outpath import check_output_path
+            check_output_path(args.out, folder_ok=args.command not in FILE_OUTPUT_COMMANDS)
         args.func(args)
     except (InputError, OptionError) as e:
         print(f"fusion: error: {e}", file=sys.stderr)

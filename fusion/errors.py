@@ -14,6 +14,12 @@ class InputError(ValueError):
         super().__init__(where + problem)
 
 
+class NonFiniteOutputError(InputError):
+    """An estimate that is not finite reached a writer: the writer refuses it (nothing is
+    written). An :class:`InputError` so the command reports it in one line (exit 2):
+    diverging estimates come from input that no check caught."""
+
+
 class OptionError(ValueError):
     """A bad estimator option (``key``: the option name, ``problem``: what is wrong); the
     config reader's callers turn it into an :class:`InputError` at the option's line."""

@@ -683,8 +683,53 @@ def add_arguments(p) -> None:
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
+def _nav_span(path):
+    """(first, last) time [s] of a ``.nav`` file from its first and last data lines, or None."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096).splitlines()
+            fh.seek(0, 2)
+            fh.seek(max(0, fh.tell() - 4096))
+            tail = fh.read().splitlines()
+    except OSError:
+        return None
+    rows = [[float(x) for x in ln.split()] for ln in head[:-1] + tail[1:]
+            if ln.strip() and ln.lstrip()[:1] not in (b"#", b"%") and len(ln.split()) == 11
+            and all(_isnum(x) for x in ln.split())]
+    if not rows:
+        return None
+    first, last = rows[0], rows[-1]
+    return first[1], last[1] + (last[0] - first[0]) * 604800.0
+
+
+def _isnum(x) -> bool:
+    try:
+        float(x)
+    except ValueError:
+        return False
+    return True
+
+
+def check_args(args) -> None:
+    """InputError for report options that cannot work (before any file is read in full):
+    ``--labels`` not one per result, ``--skip`` negative, non-finite or not shorter than a
+    result, ``--outage`` with a non-positive length or period."""
+    from fusion.errors import InputError
+    if args.labels is not None and len(args.labels) != len(args.results):
+        raise InputError(f"--labels: {len(args.labels)} label(s) for {len(args.results)} result(s); give one per result")
+    if not (np.isfinite(args.skip) and args.skip >= 0):
+        raise InputError(f"--skip must be a non-negative number of seconds, got {args.skip:g}")
+    if args.outage is not None and not (args.outage[1] > 0 and args.outage[2] > args.outage[1]):
+        raise InputError(f"--outage T0 L P needs 0 < L < P, got L = {args.outage[1]:g}, P = {args.outage[2]:g}")
+    for r in args.results:
+        span = _nav_span(r)
+        if span is not None and args.skip >= span[1] - span[0]:
+            raise InputError(f"--skip {args.skip:g} s leaves nothing: the result spans {span[1] - span[0]:.3f} s", r)
+
+
 def run_from_args(args) -> dict:
-    """:func:`report` from the options of :func:`add_arguments`."""
+    """:func:`report` from the options of :func:`add_arguments` (checked by :func:`check_args`)."""
+    check_args(args)
     outages, gnss = args.outage, args.gnss
     if args.config is not None:
         from fusion.io.kfgins_yaml import load_config

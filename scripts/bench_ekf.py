@@ -11,6 +11,10 @@ initial state = truth at start, their noise parameters, lever arms, and GNSS out
 Usage::
 
     python scripts/bench_ekf.py [--data /work/synth] [--drives A15 ADIS16465] [--no-zupt-run]
+                                [--cov-every N]
+
+``--cov-every 1`` propagates the covariance at every IMU sample, as KF-GINS does (fusion's
+default is every 0.1 s, ``EkfOptions.cov_dt``): the same work as KF-GINS for the speed rows.
 
 Each run is a separate whole process (``python -c 'run_filter(...)'``: imports, numba cache
 load, reading the text files, filter, smoother, writing the .nav at IMU rate and the std
@@ -64,7 +68,7 @@ def truth_at_start(folder, t0):
     raise SystemExit(f"{t0} not in {folder / 'truth.nav'}")
 
 
-def write_config(path, folder, d, zupt=True, outage=True):
+def write_config(path, folder, d, zupt=True, outage=True, cov_every=None):
     pos, vel = truth_at_start(folder, d["start"])
     v3 = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"  # noqa: E731
     text = f"""imupath: "{folder / d['imu']}"
@@ -97,7 +101,7 @@ gravity: grs80
 ekf:
   zupt: {'true' if zupt else 'false'}
   zaru: {'true' if zupt else 'false'}
-"""
+""" + (f"  cov_every: {int(cov_every)}\n" if cov_every else "")
     path.write_text(text)
 
 
@@ -159,6 +163,8 @@ def main():
     ap.add_argument("--drives", nargs="+", default=["A15", "ADIS16465"])
     ap.add_argument("--no-zupt-run", action="store_true", help="skip the KF-GINS-like run without standstill updates")
     ap.add_argument("--repeat", type=int, default=3, help="timed runs: best of N (the machine is shared)")
+    ap.add_argument("--cov-every", type=int, default=None,
+                    help="covariance step in IMU samples (1 = every sample, as KF-GINS; default: cov_dt 0.1 s)")
     ap.add_argument("--keep", default=None, help="folder for the configs and outputs (default: a temporary one)")
     a = ap.parse_args()
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_ekf_"))
@@ -171,8 +177,8 @@ def main():
         for tag, zupt in variants:
             cfg_a = work / f"{name}_{tag}_gnss.yaml"
             cfg_o = work / f"{name}_{tag}_outage.yaml"
-            write_config(cfg_a, folder, d, zupt=zupt, outage=False)
-            write_config(cfg_o, folder, d, zupt=zupt, outage=True)
+            write_config(cfg_a, folder, d, zupt=zupt, outage=False, cov_every=a.cov_every)
+            write_config(cfg_o, folder, d, zupt=zupt, outage=True, cov_every=a.cov_every)
             out_a = work / f"{name}_{tag}_gnss.nav"
             out_f = work / f"{name}_{tag}_outage.nav"
             out_s = work / f"{name}_{tag}_outage_rts.nav"

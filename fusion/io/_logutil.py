@@ -59,8 +59,20 @@ def utc_to_gps(unix_seconds):
 
 
 # --- files ----------------------------------------------------------------------------
+#: Zip members are refused before extraction when they declare more than MAX_MEMBER_BYTES, or
+#: more than BOMB_MIN_BYTES at a compression ratio above MAX_RATIO (text logs compress 5-20:1:
+#: the shared InertialNav logs 10.8, 14.5 and 16.0 at most; a zip bomb 500:1 and more).
+MAX_MEMBER_BYTES = 1 << 30
+BOMB_MIN_BYTES = 16 << 20
+MAX_RATIO = 100.0
+
+
 class Members:
-    """Named files of a zip archive or a folder, matched by base name (case-insensitive)."""
+    """Named files of a zip archive or a folder, matched by base name (case-insensitive).
+
+    Zip members are checked before they are read (declared size and compression ratio,
+    :data:`MAX_MEMBER_BYTES`, :data:`MAX_RATIO`) and streamed in blocks that stop at the
+    declared size, so a zip bomb costs neither memory nor time."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -97,11 +109,32 @@ class Members:
             raise InputError(f"required member {name} missing from the {where}", self.path)
         real = self._names[name.lower()]
         if self.is_zip:
-            try:
-                return self._zip.read(real)
-            except (zipfile.BadZipFile, OSError, EOFError) as e:
-                raise InputError(f"cannot extract {real} ({e})", self.path) from None
+            return self._read_member(real)
         return (self.path / real).read_bytes()
+
+    def _read_member(self, real: str) -> bytes:
+        info = self._zip.getinfo(real)
+        size, packed = info.file_size, max(info.compress_size, 1)
+        label = self.label(real.rsplit("/", 1)[-1])
+        if size > MAX_MEMBER_BYTES:
+            raise InputError(f"member expands to {size / 2**20:.0f} MiB (more than {MAX_MEMBER_BYTES >> 20} MiB): "
+                             "refused", label)
+        if size > BOMB_MIN_BYTES and size / packed > MAX_RATIO:
+            raise InputError(f"member expands {size / packed:.0f}:1 to {size / 2**20:.0f} MiB (a zip bomb? logs "
+                             f"compress at most ~20:1; limit {MAX_RATIO:g}:1): refused", label)
+        out = bytearray()
+        try:
+            with self._zip.open(info) as fh:
+                while True:
+                    block = fh.read(1 << 20)
+                    if not block:
+                        break
+                    out += block
+                    if len(out) > size:
+                        raise InputError(f"member holds more than its declared {size} bytes: corrupt archive", label)
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise InputError(f"cannot extract {real} ({e})", self.path) from None
+        return bytes(out)
 
 
 # --- numeric text tables --------------------------------------------------------------
@@ -230,6 +263,37 @@ def rates_to_imu(t, w_b, f_b, method: str, t0=None, odometer=None) -> ImuData:
     else:
         raise ValueError(f"unknown increment method {method!r}")
     return ImuData(t, np.ascontiguousarray(wm * dt), np.ascontiguousarray(fm * dt), odometer, float(t0))
+
+
+def reject_impossible(imu: ImuData):
+    """Replace physically impossible IMU samples of a log by their neighbours' mean rates.
+
+    A sample is impossible when it is not finite or its mean angular rate or specific force
+    over its interval exceeds :data:`fusion.io.i2nav.MAX_RATE_DEG_S` /
+    :data:`~fusion.io.i2nav.MAX_ACCEL` (a corrupt record: a log is read on, an i2Nav file
+    is an error). Its increments become the mean rate of the nearest good samples times its
+    interval, so the integration keeps no hole.
+
+    Returns
+    -------
+    (ImuData, indices of the rejected samples).
+    """
+    from fusion.io.i2nav import MAX_ACCEL, MAX_RATE_DEG_S
+    dt = imu.dt
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        w = np.abs(imu.dtheta).max(axis=1) / dt
+        f = np.abs(imu.dvel).max(axis=1) / dt
+    ok = (w <= np.radians(MAX_RATE_DEG_S)) & (f <= MAX_ACCEL) & np.isfinite(imu.dtheta).all(axis=1) \
+        & np.isfinite(imu.dvel).all(axis=1)
+    bad = np.flatnonzero(~ok)
+    if not len(bad) or not ok.any():
+        return imu, bad
+    good = np.flatnonzero(ok)
+    dth, dv = imu.dtheta.copy(), imu.dvel.copy()
+    for k in range(3):
+        dth[bad, k] = np.interp(imu.t[bad], imu.t[good], imu.dtheta[good, k] / dt[good]) * dt[bad]
+        dv[bad, k] = np.interp(imu.t[bad], imu.t[good], imu.dvel[good, k] / dt[good]) * dt[bad]
+    return ImuData(imu.t, dth, dv, imu.odometer, imu.t0), bad
 
 
 def imu_meta(imu: ImuData) -> dict:

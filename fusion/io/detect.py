@@ -146,8 +146,24 @@ def read_log(path, **kwargs):
 
     ``Flight.meta`` always has ``format``, ``source``, ``imu_rate`` (samples per second over the
     log), ``imu_rate_median`` (1 / median interval), ``duration`` [s] and ``missing`` (what the
-    log lacks: GNSS velocity, reference attitude, ...).
+    log lacks: GNSS velocity, reference attitude, ...). Physically impossible IMU samples of a
+    log are replaced by their neighbours' rates (:func:`fusion.io._logutil.reject_impossible`),
+    counted in ``meta["imu_rejected"]`` and reported with a warning.
     """
+    flight = _read_any(path, **kwargs)
+    if flight.imu is not None and len(flight.imu) > 1:
+        from fusion.io._logutil import reject_impossible
+        flight.imu, bad = reject_impossible(flight.imu)
+        flight.meta["imu_rejected"] = int(len(bad))
+        if len(bad):
+            import warnings
+            warnings.warn(f"{path}: {len(bad)} physically impossible IMU sample(s) rejected (first at t = "
+                          f"{flight.imu.t[bad[0]]:.6f} s) and replaced by their neighbours' rates", UserWarning,
+                          stacklevel=2)
+    return flight
+
+
+def _read_any(path, **kwargs):
     fmt = detect_format(path)
     if fmt == "ulog":
         from fusion.io.ulog import read_ulog

@@ -14,19 +14,25 @@ the GPS week:
 Readers skip blank lines and lines starting with ``#`` or ``%`` and raise
 :class:`~fusion.errors.InputError` naming the file, the 1-based line and the problem
 (non-numeric or non-finite field, wrong column count, time not increasing, an IMU gap,
-a non-positive GNSS standard deviation, no data). Writers are atomic: an error never
-leaves a half-written file nor touches an existing one.
+a non-positive GNSS standard deviation, no data, and physically impossible values: an IMU
+sample beyond :data:`MAX_RATE_DEG_S` or :data:`MAX_ACCEL`, a latitude outside +-90 deg, a
+longitude outside +-360 deg, a height or speed beyond :data:`MAX_HEIGHT` / :data:`MAX_SPEED`).
+A last row that seems cut inside its last number (no line end, a shorter last field than
+the row before) is read with a warning. Writers are atomic: an error never leaves a
+half-written file nor touches an existing one; :func:`write_nav` refuses a non-finite
+row (:class:`~fusion.errors.NonFiniteOutputError`): no estimator ever writes NaN.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from fusion.attitude import wrap_angle
-from fusion.errors import InputError
-from fusion.io._textparse import _CHUNK, parse_table, write_blocks, write_columns
+from fusion.errors import InputError, NonFiniteOutputError
+from fusion.io.textparse import CHUNK as _CHUNK, parse_table, write_blocks, write_columns
 from fusion.types import GnssData, ImuData, Trajectory
 
 SECONDS_PER_WEEK = 604800.0
@@ -35,6 +41,15 @@ IMU_FMT = "%.6f" + " %.12e" * 6                    #: 7-column IMU line
 IMU_ODO_FMT = IMU_FMT + " %.6f"                    #: 8-column IMU line (odometer)
 NAV_FMT = "%d %.6f %.11f %.11f %.5f %.6f %.6f %.6f %.8f %.8f %.8f"   #: ``.nav`` line
 _GNSS_POS_FMT = "%.6f %.11f %.11f %.5f"
+
+#: Physical limits of an IMU sample: the mean angular rate [deg/s] and specific force
+#: [m/s^2] over its interval. Gyro ranges of navigation, tactical and MEMS IMUs end at
+#: 300-4000 deg/s and accelerometer ranges at 10-200 g (~100-2000 m/s^2); a sample beyond
+#: 1e4 of either is a corrupt record (gun-hardened IMUs beyond 1000 g are not supported).
+MAX_RATE_DEG_S = 1e4
+MAX_ACCEL = 1e4
+MAX_HEIGHT = 1e7          #: |ellipsoidal height| of a GNSS fix [m] (LEO and below)
+MAX_SPEED = 2e4           #: |GNSS velocity| [m/s] (orbital speed is 7.8 km/s)
 
 
 # --- shared validation ----------------------------------------------------------------
@@ -65,7 +80,10 @@ def _table(path, allowed: tuple[int, ...], what: str):
     tab = parse_table(p, max(allowed))
     probs = _Problems(path)
     if tab.bad_line:
-        probs.add(tab.bad_line, f"field {tab.bad_field} is not a number: {tab.bad_text!r}", 0)
+        probs.add(tab.bad_line, tab.problem, 0)
+    if tab.truncated_line:
+        warnings.warn(f"{path}:{tab.truncated_line}: the last line has no line end and a shorter last field "
+                      "than the line before: cut inside its last number? (read as it is)", UserWarning, stacklevel=3)
     if len(tab) == 0:
         probs.raise_first()
         raise InputError(f"empty {what} file: no data lines", path)
@@ -79,7 +97,8 @@ def _table(path, allowed: tuple[int, ...], what: str):
         bad = np.flatnonzero(ncols != ncol)
         if len(bad):
             i = bad[0]
-            probs.add(lines[i], f"expected {ncol} columns like line {lines[0]}, got {ncols[i]}", 0)
+            cut = " (truncated last line?)" if i == len(ncols) - 1 else ""
+            probs.add(lines[i], f"expected {ncol} columns like line {lines[0]}, got {ncols[i]}{cut}", 0)
     vals = tab.values[:, :ncol]
     finite = np.isfinite(vals)
     bad = np.flatnonzero(~finite.all(axis=1))
@@ -109,6 +128,30 @@ def _check_positive(vals, cols, lines, probs, what):
         i = bad[0]
         j = int(np.argmin(sub[i] > 0))
         probs.add(lines[i], f"{what} must be positive, got {sub[i, j]:g} (field {cols[j] + 1})")
+
+
+def _check_range(vals, col, lo, hi, lines, probs, what, unit):
+    """Problem at the first row whose column ``col`` is outside [lo, hi]."""
+    x = vals[:, col]
+    bad = np.flatnonzero(((x < lo) | (x > hi)) & np.isfinite(x))
+    if len(bad):
+        i = bad[0]
+        probs.add(lines[i], f"{what} {x[i]:.6g} {unit} out of range [{lo:g}, {hi:g}] (field {col + 1})")
+
+
+def _check_imu_physical(vals, nominal, lines, probs):
+    """Problem at the first IMU sample whose mean rate or specific force over the nominal
+    interval exceeds :data:`MAX_RATE_DEG_S` / :data:`MAX_ACCEL`."""
+    for cols, limit, what, unit, scale in ((slice(1, 4), MAX_RATE_DEG_S, "angular rate", "deg/s", 180 / np.pi),
+                                          (slice(4, 7), MAX_ACCEL, "specific force", "m/s^2", 1.0)):
+        inc = np.abs(vals[:, cols])
+        bad = np.flatnonzero((inc.max(axis=1) * scale > limit * nominal) & np.isfinite(inc).all(axis=1))
+        if len(bad):
+            i = bad[0]
+            j = int(np.argmax(inc[i]))
+            probs.add(lines[i], f"{what} {inc[i, j] * scale / nominal:.3g} {unit} (field {cols.start + j + 1}: "
+                                f"{vals[i, cols.start + j]:.6g} over {nominal:.6g} s) is beyond any IMU "
+                                f"({limit:g} {unit}): a corrupt sample")
 
 
 def _col3(a, n, name):
@@ -147,6 +190,8 @@ def read_imu(path, columns: Optional[int] = None, rate: Optional[float] = None, 
     if rate is not None and not rate > 0:
         raise ValueError(f"IMU rate must be positive, got {rate}")
     nominal = 1.0 / rate if rate else float(np.median(dt))
+    _check_imu_physical(vals, nominal, lines, probs)
+    probs.raise_first()
     if len(dt):
         med = float(np.median(dt))
         if abs(med / nominal - 1.0) > 0.1:
@@ -183,6 +228,12 @@ def read_gnss(path) -> GnssData:
     _check_increasing(vals[:, 0], lines, probs)
     std_cols = [4, 5, 6] + ([10, 11, 12] if vals.shape[1] == 13 else [])
     _check_positive(vals, std_cols, lines, probs, "standard deviation")
+    _check_range(vals, 1, -90.0, 90.0, lines, probs, "latitude", "deg")
+    _check_range(vals, 2, -360.0, 360.0, lines, probs, "longitude", "deg")
+    _check_range(vals, 3, -MAX_HEIGHT, MAX_HEIGHT, lines, probs, "height", "m")
+    if vals.shape[1] == 13:
+        for c, name in ((7, "north"), (8, "east"), (9, "down")):
+            _check_range(vals, c, -MAX_SPEED, MAX_SPEED, lines, probs, f"{name} velocity", "m/s")
     probs.raise_first()
     c = lambda a, b: np.ascontiguousarray(vals[:, a:b])  # noqa: E731
     vel, vel_std = (c(7, 10), c(10, 13)) if vals.shape[1] == 13 else (None, None)
@@ -231,8 +282,21 @@ def read_nav(path) -> Trajectory:
                       np.ascontiguousarray(vals[:, 5:8]), euler, week=week0, meta={"source": str(path)})
 
 
+def _refuse_non_finite(path, t, lat, lon, h, vel, euler, offset):
+    ok = np.isfinite(t) & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h) & np.isfinite(vel).all(axis=1) \
+        & np.isfinite(euler).all(axis=1)
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise NonFiniteOutputError(
+            f"the estimate is not finite from t = {t[i]:.6f} s (output row {offset + i + 1}); nothing written "
+            "(an existing file is left as it was): the estimator diverged, check the inputs and noise settings", path)
+
+
 def write_nav(path, traj: Trajectory) -> None:
     """Write ``traj`` as a KF-GINS ``.nav`` file; times past the week end roll the week over.
+
+    A non-finite value anywhere raises :class:`~fusion.errors.NonFiniteOutputError` and
+    leaves ``path`` as it was (atomic write).
 
     The columns are computed and formatted ``_CHUNK`` rows at a time (small temporaries).
     """
@@ -245,6 +309,7 @@ def write_nav(path, traj: Trajectory) -> None:
     def blocks():
         for a in range(0, n, _CHUNK):
             s = slice(a, a + _CHUNK)
+            _refuse_non_finite(path, t[s], lat[s], lon[s], h[s], vel_all[s], euler_all[s], a)
             ts = t[s]
             dweek = np.floor(ts / SECONDS_PER_WEEK)
             euler = np.degrees(euler_all[s])
