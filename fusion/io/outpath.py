@@ -6,7 +6,8 @@ replaces a device node or a FIFO by an ordinary file breaks the user's set-up. S
 
 * an existing path must be a regular file (not a folder, device node, FIFO or socket);
 * the folder that will hold it must exist or be creatable, be a folder, and be writable
-  (the atomic writers put a temporary file there and rename it over the target).
+  (the atomic writers put a temporary file there and rename it over the target): a
+  probe file is created and removed there, which also catches read-only mounts.
 
 Problems are :class:`~fusion.errors.InputError` naming the path (exit 2 in the CLI).
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import os
 import stat
+import tempfile
 from pathlib import Path
 
 from fusion.errors import InputError
@@ -77,4 +79,10 @@ def _check_folder(folder: Path, path) -> bool:
         raise InputError(f"{folder} is not a folder: cannot write the output there (nothing was run)", path)
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"the folder {folder} is not writable (nothing was run)", path)
+    try:            # the real test (read-only mounts, sysfs, ACLs; root passes os.access)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".fusion-probe-")
+    except OSError as e:
+        raise InputError(f"the folder {folder} is not writable: {e.strerror} (nothing was run)", path) from None
+    os.close(fd)
+    os.unlink(probe)
     return True

@@ -23,8 +23,10 @@ Topics used (``multi_id`` 0 unless asked otherwise):
   is inverted otherwise. Components whose ``*_valid`` flag is false are NaN. The local NED
   position is kept in ``truth.meta["local_position_n"]``.
 
-A truncated file reads up to where it ends (pyulog's behaviour); a file that is not a ULog,
-or one without IMU data, raises :class:`~fusion.errors.InputError`.
+A truncated file reads up to where it ends (pyulog's behaviour) with a warning: a complete
+log ends at a message boundary, a cut one inside its last message (:func:`cut_inside_message`,
+``meta["truncated"]``). A file that is not a ULog, or one without IMU data, raises
+:class:`~fusion.errors.InputError`.
 
 Time: ``timestamp`` [us since boot] / 1e6. With ``gps_time=True`` and GNSS fixes carrying
 ``time_utc_usec``, all times are shifted to GPS seconds of week by the median of
@@ -61,6 +63,17 @@ def _open(path):
         return ULog(str(p))
     except Exception as e:  # pyulog raises assorted errors on truncated/corrupt files
         raise InputError(f"corrupt or truncated ULog ({type(e).__name__}: {e})", path) from None
+
+
+def cut_inside_message(path) -> int:
+    """Bytes missing from the last message of a ULog (0 for a file that ends at a message
+    boundary, as a complete log does). Walks the message headers (uint16 size, uint8 type,
+    then ``size`` bytes) after the 16-byte file header."""
+    data = Path(path).read_bytes()
+    n, i = len(data), 16
+    while i + 3 <= n:
+        i += 3 + (data[i] | (data[i + 1] << 8))
+    return max(i - n, 0) if i != n else 0
 
 
 def _topic(ulog, name, multi_id=0):
@@ -253,6 +266,12 @@ def read_ulog(path, *, imu: str = "auto", multi_id: int = 0, gps_time: bool = Tr
         raise ValueError(f"imu must be 'auto', 'vehicle_imu' or 'sensor_combined', got {imu!r}")
     ulog = _open(path)
     missing, notes = [], ["lever arm unknown, zero assumed"]
+    cut = cut_inside_message(path)
+    if cut:
+        import warnings
+        msg = f"truncated log: the file ends inside its last message ({cut} bytes missing); read up to there"
+        notes.append(msg)
+        warnings.warn(f"{path}: {msg}", UserWarning, stacklevel=2)
     t, dth, dv, t0, imu_src, note = _imu(ulog, imu, multi_id, path)
     if note:
         notes.append(note)
@@ -283,6 +302,6 @@ def read_ulog(path, *, imu: str = "auto", multi_id: int = 0, gps_time: bool = Tr
     meta = {"format": "ulog", "source": str(path), "time_system": time_system, "gps_week": week,
             "log_to_gps_offset": offset, "increments": imu_src, "antlever": np.zeros(3),
             "missing": missing, "notes": notes, "info": info,
-            "params": dict(ulog.initial_parameters), "dropouts": len(ulog.dropouts),
+            "params": dict(ulog.initial_parameters), "dropouts": len(ulog.dropouts), "truncated": bool(cut),
             **U.imu_meta(imu_data), **gmeta}
     return Flight(imu=imu_data, gnss=gnss, truth=truth, meta=meta)
