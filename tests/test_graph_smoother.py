@@ -153,6 +153,24 @@ def test_extra_factors_and_no_gnss(perfect_car):
     assert np.abs(d_ned).max() < 1e-3, np.abs(d_ned).max(0)       # perfect IMU, exact start
 
 
+@pytest.fixture(scope="module")
+def short_outage_flight():
+    return simulate("flight", grade="tactical", seed=2, duration=240, outages=[(150, 210)])
+
+
+@pytest.mark.parametrize("estimator", ["batch", "fixed_lag"])
+def test_short_flight_through_a_60s_outage(short_outage_flight, estimator):
+    """The default-set version of the 15 min check below: 240 s of flight, one 60 s GNSS
+    outage; the same limits (batch at GNSS level, fixed lag < 1 m: no smoothing across the
+    outage)."""
+    f = short_outage_flight
+    traj = smooth(f, flight_config(f), GraphOptions(), estimator)
+    d_ned, dv, da = _errors(traj, f)
+    rms = np.sqrt((d_ned ** 2).mean(0))
+    limit = 1.0 if estimator == "fixed_lag" else 0.05
+    assert np.all(rms < limit), rms
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("estimator", ["batch", "isam2", "fixed_lag"])
 def test_flight_profile_with_outages(estimator):

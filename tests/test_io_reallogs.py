@@ -1,4 +1,5 @@
-"""Readers of the real recorded logs in ../shared/data (skipped when absent), with numbers:
+"""Readers of the real recorded logs in ../shared/data (skipped when absent, failed under
+FUSION_REQUIRE_DATA=1; the bundled PX4 flow log falls back to data/), with numbers:
 static specific force = g with z down (FRD), sensor rates as documented, the onboard
 reference against GNSS, the comma2k19 quaternion convention, the KITTI axis conversion,
 and clear errors on bad input."""
@@ -15,10 +16,13 @@ from fusion.errors import InputError
 from fusion.io import _logutil as U
 from fusion.io.detect import detect_format, read_log
 
+from datapaths import find_shared, missing, shared_dir
+
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
+SHARED = shared_dir("data")
 INAV = SHARED / "inertialnav"
 BUNDLED = ROOT / "data" / "px4_fixedwing" / "InputFilesPX4_flow.zip"
+PX4_FLOW = find_shared("data/inertialnav/InputFilesPX4_flow.zip") or BUNDLED
 
 
 def _kitti_folder():
@@ -33,7 +37,7 @@ def _kitti_folder():
 # name: (path, static window [s from start] or None for static-detected/whole log, README IMU rate,
 #        GNSS rate, |g| tolerance [m/s^2], format)
 LOGS = {
-    "px4_flow": (INAV / "InputFilesPX4_flow.zip", "detect", 140.0, 5.0, 0.3, "inertialnav"),
+    "px4_flow": (PX4_FLOW, "detect", 140.0, 5.0, 0.3, "inertialnav"),
     # the F450's accelerometer reads 10.14 m/s^2 at rest (a +0.33 m/s^2 z error, 3.4 %)
     "f450": (INAV / "f450_glitch_log.zip", (0.0, 9.0), 37.0, 5.0, 0.4, "inertialnav"),
     "quad106": (INAV / "quad106.zip", (0.0, 3.0), 49.3, 5.0, 0.3, "inertialnav"),
@@ -49,7 +53,7 @@ _cache = {}
 def flight(name):
     path = LOGS[name][0]
     if path is None or not Path(path).exists():
-        pytest.skip(f"{name}: {path} not available")
+        missing(f"{name}: {path}")
     if name not in _cache:
         _cache[name] = read_log(path)
     return _cache[name]
@@ -218,8 +222,6 @@ def test_inertialnav_att_layouts():
 
 
 def test_bundled_copy_reads_like_the_shared_one():
-    if not BUNDLED.exists():
-        pytest.skip("no bundled copy")
     for name in ("LICENSE.md", "SOURCE.txt"):
         assert (BUNDLED.parent / name).is_file()
     f = read_log(BUNDLED)
@@ -312,8 +314,6 @@ KFGINS = (IO_DATA / "kf-gins.yaml").read_text()   # KF-GINS's own example config
 
 
 def test_dispatch_kfgins_config_and_i2nav_imu(tmp_path):
-    if not (IO_DATA / "Leador-A15_head.txt").is_file():
-        pytest.skip("no i2Nav test data")
     import shutil
     (tmp_path / "dataset").mkdir()
     shutil.copy(IO_DATA / "Leador-A15_head.txt", tmp_path / "dataset" / "Leador-A15.txt")

@@ -1,4 +1,5 @@
-"""Numbers on the real logs of ../shared/data (skipped when absent): the EKF + RTS smoother
+"""Numbers on the real logs of ../shared/data (skipped when absent, failed under
+FUSION_REQUIRE_DATA=1): the EKF + RTS smoother
 set up from each log alone (:func:`fusion.logsetup.setup_from_log`, one grade for all:
 ``consumer``, these are PX4 / ArduPilot boards with MPU6000-class MEMS; no per-log tuning
 against the references), compared with the onboard estimates.
@@ -48,14 +49,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "inertialnav"
+from datapaths import find_shared, missing, shared_dir  # noqa: E402
+
+DATA = shared_dir("data") / "inertialnav"
 DEG = np.pi / 180.0
 
 
 def _need(name):
-    p = DATA / name
-    if not p.exists():
-        pytest.skip(f"real log {name} not available")
+    p = find_shared(f"data/inertialnav/{name}")
+    if p is None:
+        missing(f"real log {name}")
     return p
 
 
@@ -544,7 +547,7 @@ def test_graph_batch_comma2k19_recovers_and_tracks(tmp_path):
     from fusion.metrics import nav_errors
     p = DATA.parent / "comma2k19_example1" / "segment"
     if not p.exists():
-        pytest.skip("comma2k19 segment not available")
+        missing("comma2k19 segment")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         flight, _ = setup_from_log(p, grade="consumer", quiet=True)

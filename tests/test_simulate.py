@@ -104,7 +104,7 @@ def _init(kin, t):
 def test_exact_imu_through_strapdown_reproduces_truth(flight_kin):
     """10 min of take-off, climb, level-off and coordinated turns: the strapdown fed the exact
     IMU stays on the truth to < 1 cm (measured ~1e-5 m), vertical channel free."""
-    strapdown = pytest.importorskip("fusion.strapdown")
+    from fusion import strapdown
     t0 = 180.0
     imu = exact_imu(flight_kin, 200.0, n=600 * 200, t_start=t0)
     nav = strapdown.navigate(imu, _init(flight_kin, t0), earth_model="rotating", gravity_model="wgs84",
@@ -121,7 +121,7 @@ def test_exact_imu_through_strapdown_reproduces_truth(flight_kin):
 def test_polar_crossing_navigates_over_the_pole():
     """Memo: an ECEF mechanization navigates across the poles. 200 km straight over the North
     Pole (rolling +-10 deg): latitude and longitude recover on the far side, error < 1 m."""
-    strapdown = pytest.importorskip("fusion.strapdown")
+    from fusion import strapdown
     lon0 = 20 * D2R
     kin = polar_crossing(distance=200e3, speed=250.0, height=3000.0, lon0=lon0, roll_amp=10 * D2R)
     imu = exact_imu(kin, 100.0)
@@ -245,8 +245,8 @@ def test_simulate_grades_and_perfect():
 
 def test_cli_simulate_car_perfect(tmp_path, capsys):
     """`fusion simulate --profile car --grade perfect --duration 120` writes files that read back."""
-    i2nav = pytest.importorskip("fusion.io.i2nav")
-    kfy = pytest.importorskip("fusion.io.kfgins_yaml")
+    from fusion.io import i2nav
+    from fusion.io import kfgins_yaml as kfy
     from fusion.cli import main
     out = tmp_path / "car"
     assert main(["simulate", "--profile", "car", "--grade", "perfect", "--duration", "120", "--out", str(out)]) == 0
@@ -273,9 +273,9 @@ def test_cli_simulate_car_perfect(tmp_path, capsys):
 def test_written_perfect_dataset_navigates_on_truth(tmp_path, profile):
     """The whole written run (text files, config initial state) through the strapdown stays on
     truth.nav: < 1 cm over the full ~15 min flight / 10 min drive (measured ~5e-5 m)."""
-    strapdown = pytest.importorskip("fusion.strapdown")
-    i2nav = pytest.importorskip("fusion.io.i2nav")
-    kfy = pytest.importorskip("fusion.io.kfgins_yaml")
+    from fusion import strapdown
+    from fusion.io import i2nav
+    from fusion.io import kfgins_yaml as kfy
     from fusion.simulate import write_dataset
     write_dataset(tmp_path, profile=profile, grade="perfect", quiet=True)
     cfg = kfy.load_config(tmp_path / "config.yaml")

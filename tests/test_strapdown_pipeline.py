@@ -12,13 +12,12 @@ import pytest
 from fusion import earth
 from fusion import strapdown as sd
 from fusion.attitude import euler_to_dcm
+from fusion.io import i2nav
 from fusion.types import ImuData
 
-i2nav = pytest.importorskip("fusion.io.i2nav")
-pytest.importorskip("fusion.io.kfgins_yaml")
+from datapaths import shared_path
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
 LAT, LON, H = np.deg2rad(30.4447873701), np.deg2rad(114.4718632047), 20.899
 DEG_H = np.pi / 180 / 3600
 
@@ -132,14 +131,73 @@ def test_cli_navigate(tmp_path):
     assert not (tmp_path / "x.nav").exists()
 
 
+def _short_clean_a15(folder, t1):
+    """The shared generator's clean A15 drive ending at ``t1`` (its plan of manoeuvres is
+    drawn for that span: a shorter, equally exact drive)."""
+    import importlib.util
+    gen = shared_path("tools/i2nav_synth/gen_synth.py")
+    spec = importlib.util.spec_from_file_location("gen_synth_short", gen)
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(gen.parent))
+    try:
+        spec.loader.exec_module(mod)
+        mod.PROFILES["A15"] = dict(mod.PROFILES["A15"], imu_t1=t1)
+        argv, sys.argv = sys.argv, ["gen_synth.py", "A15", str(folder), "--clean"]
+        try:
+            import contextlib
+            import io
+            with contextlib.redirect_stdout(io.StringIO()):
+                mod.main()
+        finally:
+            sys.argv = argv
+    finally:
+        sys.path.remove(str(gen.parent))
+
+
+def test_clean_a15_free_inertial_300s(tmp_path):
+    """The short version of the 1200 s check below (default set): 300 s of a clean drive of
+    the independent generator (120 s static, then ~170 s of driving, 0.9 km), free-inertial
+    from truth.
+
+    * With the generator's gravity (GRS80 series) the only differences are the Earth rates
+      (1.5e-12 rad/s apart) and the files' rounding: < 1 mm horizontal and vertical
+      (the 1200 s run: < 1 cm; KF-GINS 2.3 mm), attitude at the rounding level.
+    * With WGS84 gravity (ours) the height error is the vertical channel's response to the
+      gravity difference dg: dh = dg tau^2 (cosh(t / tau) - 1), tau = sqrt(R / 2g) (memo
+      fig. 9's unstable vertical loop), within 10 %.
+    """
+    _short_clean_a15(tmp_path, 456640.0)
+    imu = i2nav.read_imu(tmp_path / "Leador-A15.txt", 7, 200)
+    truth = i2nav.read_nav(tmp_path / "truth.nav")
+    k0 = int(np.searchsorted(truth.t, 456300.0 - 1e-7))
+    init = dict(t0=truth.t[k0], lat=truth.lat[k0], lon=truth.lon[k0], h=truth.h[k0], v_n=truth.vel_n[k0],
+                euler=truth.euler[k0])
+    out = {}
+    for gm in ("grs80", "wgs84"):
+        traj = sd.navigate(imu.slice(456300.0, 456600.0), init, gravity_model=gm)
+        ref = slice(k0 + 1, k0 + 1 + len(traj.t))
+        np.testing.assert_allclose(truth.t[ref], traj.t, atol=1e-6)
+        R_m, R_n = earth.radii(truth.lat[ref])
+        dn = (traj.lat - truth.lat[ref]) * (R_m + truth.h[ref])
+        de = (traj.lon - truth.lon[ref]) * (R_n + truth.h[ref]) * np.cos(truth.lat[ref])
+        R = euler_to_dcm(*traj.euler[-1].T) @ euler_to_dcm(*truth.euler[ref][-1].T).T
+        out[gm] = np.hypot(dn, de).max(), traj.h[-1] - truth.h[ref][-1], np.abs(R - np.eye(3)).max()
+    assert out["grs80"][0] < 1e-3 and abs(out["grs80"][1]) < 1e-3 and out["grs80"][2] < 1e-7, out
+    lat0, h0 = truth.lat[k0], truth.h[k0]
+    dg = earth.normal_gravity(lat0, h0, "wgs84") - earth.normal_gravity(lat0, h0, "grs80")
+    tau = earth.vertical_time_constant()
+    T = 300.0
+    dh = dg * tau ** 2 * (np.cosh(T / tau) - 1.0)       # weaker model gravity (dg < 0): the height rises
+    assert abs(dg) > 1e-7
+    assert -out["wgs84"][1] == pytest.approx(dh, rel=0.1), (out["wgs84"], dh)
+
+
 @pytest.mark.slow
 def test_clean_a15_free_inertial_1200s(tmp_path):
     """Clean synthetic A15 drive (exact kinematics, rotating WGS84, GRS80-series gravity),
     free-inertial from truth at 456300 s: < 1 cm horizontal over the first 1200 s
     (KF-GINS: 2.3 mm). Regenerates the drive with the shared generator."""
-    gen = SHARED / "tools" / "i2nav_synth" / "gen_synth.py"
-    if not gen.is_file():
-        pytest.skip(f"generator not found: {gen}")
+    gen = shared_path("tools/i2nav_synth/gen_synth.py")
     subprocess.run([sys.executable, str(gen), "A15", str(tmp_path), "--clean"], check=True,
                    stdout=subprocess.DEVNULL)
     imu = i2nav.read_imu(tmp_path / "Leador-A15.txt", 7, 200)
