@@ -311,6 +311,9 @@ class Preintegrator:
     earth_rotation : rotating-Earth model (default) or the rough one.
     gravity_model : ``earth`` gravity model name for the gravitation.
     p_start : ECEF start point, whose normal gravity the rough model uses throughout.
+    rough_gravity : the rough model's gravity: "frozen" (the start point's, default) or
+        "local" (normal gravity at each segment's midpoint: the rough model then misses only
+        the Coriolis term).
     method : "loop" (GTSAM ``integrateMeasurement`` per step) or "numba" (replica +
         archive; only without Earth rotation).
     combine : stream pieces merged into one GTSAM step (:func:`_kernels.combine_pieces`:
@@ -318,7 +321,8 @@ class Preintegrator:
     """
 
     def __init__(self, stream: ImuStream, kf_index, model: ImuModel, earth_rotation: bool = True,
-                 gravity_model: str = "wgs84", p_start=None, method: str = "loop", combine: int = 1):
+                 gravity_model: str = "wgs84", p_start=None, method: str = "loop", combine: int = 1,
+                 rough_gravity: str = "frozen"):
         self.stream = stream
         self.kf_index = np.asarray(kf_index, np.int64)
         self.model = model
@@ -331,6 +335,9 @@ class Preintegrator:
         if method == "numba" and self.earth_rotation:
             raise ValueError("method='numba' needs earth_rotation=False (GTSAM drops omegaCoriolis on deserialization)")
         self.method = method
+        if rough_gravity not in ("frozen", "local"):
+            raise ValueError(f"rough_gravity must be 'frozen' or 'local', got {rough_gravity!r}")
+        self.rough_gravity = rough_gravity
         self.g_rough = None
         if not self.earth_rotation:
             if p_start is None:
@@ -362,9 +369,11 @@ class Preintegrator:
         the gravitation at the midpoint ``p_i + v_i T/2`` (rotating), else the start point's
         normal gravity."""
         p_i = np.asarray(p_i, float)
-        if not self.earth_rotation:
+        if not self.earth_rotation and self.rough_gravity == "frozen":
             return np.broadcast_to(self.g_rough, p_i.shape).copy()
         mid = p_i + 0.5 * np.asarray(T, float)[..., None] * np.asarray(v_i, float)
+        if not self.earth_rotation:                 # "local": normal gravity (centrifugal included)
+            return earth.gravity_ecef(mid, self.gravity_model)
         if mid.ndim == 1:
             return _kernels.gravitation(mid, self._gcode)
         return _kernels.gravitation_many(np.ascontiguousarray(mid), self._gcode)
