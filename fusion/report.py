@@ -48,6 +48,7 @@ R2D = 180.0 / np.pi
 DEGH = np.pi / 180.0 / 3600.0          # deg/h -> rad/s
 MGAL = 1e-5                             # mGal -> m/s^2
 PPM = 1e-6
+FAR_REFERENCE_M = 100e3   #: horizontal RMS [m] beyond which the reference is questioned (warning)
 AXES = ("north", "east", "down", "horizontal", "vn", "ve", "vd", "roll", "pitch", "yaw")
 UNITS = dict(north="m", east="m", down="m", horizontal="m", vn="m/s", ve="m/s", vd="m/s",
              roll="deg", pitch="deg", yaw="deg")
@@ -523,6 +524,14 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
     for r, s in zip(rows, series):
         st0 = float(s["err"]["t"][0]) + skip
         r["sensor_rms"] = _sensor_stats(s["comp"], sens_truth, st0)
+    for r in rows:      # a reference this far away is the wrong reference, not an estimate's error
+        hz = r.get("rms", {}).get("horizontal")
+        if hz is not None and np.isfinite(hz) and hz > FAR_REFERENCE_M:
+            msg = (f"{r['label']}: horizontal RMS {hz / 1e3:.0f} km against the reference: is it the reference "
+                   "of this run (same place, same log)?")
+            notes.append(msg)
+            if not quiet:
+                warnings.warn(msg, UserWarning, stacklevel=2)
 
     # plotting data
     t0 = float(np.floor(t_lo))
@@ -716,7 +725,8 @@ def check_args(args) -> None:
     result, ``--outage`` with a non-positive length or period."""
     from fusion.errors import InputError
     if args.labels is not None and len(args.labels) != len(args.results):
-        raise InputError(f"--labels: {len(args.labels)} label(s) for {len(args.results)} result(s); give one per result")
+        raise InputError(f"--labels: {len(args.labels)} label(s) for {len(args.results)} result(s); "
+                         "give one per result")
     if not (np.isfinite(args.skip) and args.skip >= 0):
         raise InputError(f"--skip must be a non-negative number of seconds, got {args.skip:g}")
     if args.outage is not None and not (args.outage[1] > 0 and args.outage[2] > args.outage[1]):

@@ -44,12 +44,11 @@ pitch 2 deg, yaw 5 deg, horizontal 3 m) the test says so.
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from datapaths import find_shared, missing, shared_dir  # noqa: E402
+from datapaths import find_shared, missing, shared_dir
 
 DATA = shared_dir("data") / "inertialnav"
 DEG = np.pi / 180.0

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io.textparse import quote
 from fusion.types import ImuData
 
 #: Default 1-sigma accuracies of a standalone (single-frequency, code) receiver, used when a
@@ -194,10 +195,11 @@ def _parse_slow(lines, first, label, allowed):
                 v = float(f)
             except ValueError:
                 last = not any(x.strip() for x in lines[i + 1:])
-                raise InputError(f"field {j + 1} is not a number: {f!r}" + (" (truncated last line?)" if last else ""),
+                raise InputError(f"field {j + 1} is not a number: {quote(f)}"
+                                 + (" (truncated last line?)" if last else ""),
                                  label, i + 1) from None
             if not np.isfinite(v):
-                raise InputError(f"field {j + 1} is not finite: {f!r}", label, i + 1)
+                raise InputError(f"field {j + 1} is not finite: {quote(f)}", label, i + 1)
             vals.append(v)
         if want is None:
             want = len(vals)

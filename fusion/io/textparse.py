@@ -381,7 +381,7 @@ def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, 
 
 QUOTE_CHARS = 60           #: longest quotation of a file's text in an error message
 BLOCK = 1 << 23            #: bytes read and parsed at a time
-MAX_LINE = 1 << 20         #: longest accepted line [bytes]
+MAX_LINE = BLOCK           #: longest accepted line [bytes]: one block
 
 
 def quote(text: str, limit: int = QUOTE_CHARS, more: bool = False) -> str:
@@ -501,11 +501,7 @@ def parse_table(path, maxcols: int) -> ParsedTable:
                     tail *= 8
                 if len(nl):
                     cut = max(keep, end - tail) + int(nl[-1]) + 1
-                elif end <= MAX_LINE:      # a line longer than the buffer: grow it
-                    buf = np.concatenate([buf, np.empty(len(buf), np.uint8)])
-                    keep = end
-                    continue
-                else:                      # no line end in MAX_LINE bytes: parse it as it is, then stop
+                else:              # a line longer than a block (MAX_LINE): parse it as it is, then stop
                     overlong = True
             i0 = 0
             if first and cut >= 3 and buf[0] == 0xEF and buf[1] == 0xBB and buf[2] == 0xBF:  # UTF-8 BOM

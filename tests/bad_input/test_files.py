@@ -12,10 +12,7 @@ wrong column count, time going backwards, a missing file.
 from __future__ import annotations
 
 import os
-import shutil
 import stat
-import subprocess
-import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -25,9 +22,8 @@ import pytest
 
 from datapaths import shared_path
 
-from .helpers import OLD, ROOT, SAMPLE, assert_clean_error, run_cli, set_field
+from .helpers import OLD, SAMPLE, assert_clean_error, run_cli, set_field
 
-PX4_ZIP = ROOT / "data" / "px4_fixedwing" / "InputFilesPX4_flow.zip"
 
 
 # --- physically impossible values --------------------------------------------------------
@@ -284,3 +280,19 @@ def test_good_reader_errors_stay_good(flight, mutate, needle):
         read_imu(flight / "imu.txt")
         read_gnss(flight / "gnss.txt")
     assert needle in str(e.value)
+
+
+def test_report_against_a_reference_a_megametre_away_warns(tmp_path):
+    """The result is the truth moved 9 deg north: the summary questions the reference."""
+    import dataclasses
+    from fusion.io.i2nav import read_nav, write_nav
+    from fusion.report import report
+    truth = read_nav(SAMPLE / "truth.nav")
+    k = slice(0, 2000)
+    ref = dataclasses.replace(truth, t=truth.t[k], lat=truth.lat[k], lon=truth.lon[k], h=truth.h[k],
+                              vel_n=truth.vel_n[k], euler=truth.euler[k])
+    far = dataclasses.replace(ref, lat=ref.lat + np.radians(9.0))
+    write_nav(tmp_path / "ref.nav", ref)
+    write_nav(tmp_path / "far.nav", far)
+    with pytest.warns(UserWarning, match=r"horizontal RMS (99|100)\d km against the reference: is it the reference"):
+        report([tmp_path / "far.nav"], tmp_path / "ref.nav", tmp_path / "rep", quiet=False)
