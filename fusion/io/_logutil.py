@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
-from fusion.io.textparse import quote
+from fusion.io.textparse import parse_table
 from fusion.types import ImuData
 
 #: Default 1-sigma accuracies of a standalone (single-frequency, code) receiver, used when a
@@ -111,7 +111,11 @@ class Members:
         real = self._names[name.lower()]
         if self.is_zip:
             return self._read_member(real)
-        return (self.path / real).read_bytes()
+        f = self.path / real
+        if f.stat().st_size > MAX_MEMBER_BYTES:
+            raise InputError(f"{f.stat().st_size / 2**20:.0f} MiB (more than {MAX_MEMBER_BYTES >> 20} MiB): refused",
+                             self.label(name))
+        return f.read_bytes()
 
     def _read_member(self, real: str) -> bytes:
         info = self._zip.getinfo(real)
@@ -142,6 +146,10 @@ class Members:
 def parse_numeric(data: bytes, label: str, ncols=None, header_words=None):
     """Parse a numeric text table; ``#``/``%`` lines and blank lines are skipped.
 
+    The block parser of :func:`fusion.io.textparse.parse_table` on the bytes (memory: the
+    data rows found, however many blank lines there are; a field that is not a number stops
+    it at once).
+
     Parameters
     ----------
     data : file content.
@@ -156,63 +164,55 @@ def parse_numeric(data: bytes, label: str, ncols=None, header_words=None):
 
     Raises
     ------
-    InputError naming ``label``, the line and the problem.
+    InputError naming ``label``, the line and the problem (a field that is not a number or
+    not finite, a field count unlike the lines before: e.g. a truncated last line).
     """
-    text = data.decode("utf-8", "replace")
-    lines = text.splitlines()
-    first = 0
+    import re
+    offset = 0
     if header_words:
-        for i, s in enumerate(lines):
-            if s.strip():
-                if s.strip().split(None, 1)[0].split(",")[0] in header_words:
-                    first = i + 1
-                break
-    body = "\n".join(lines[first:])
+        m = re.compile(rb"[ \t\r\n]*").match(data)
+        start = m.end()
+        eol = data.find(b"\n", start)
+        first = data[start:eol if eol >= 0 else len(data)].decode("utf-8", "replace").strip()
+        if first and first.split(None, 1)[0].split(",")[0] in header_words:
+            offset = data.count(b"\n", 0, start) + 1
+            data = data[eol + 1:] if eol >= 0 else b""
     allowed = None if ncols is None else ((ncols,) if np.isscalar(ncols) else tuple(ncols))
-    vals = None
-    try:
-        vals = np.loadtxt(io.StringIO(body.replace(",", " ")), ndmin=2, comments=("#", "%"))
-    except ValueError:
-        vals = None
-    if vals is not None and vals.size and (allowed is None or vals.shape[1] in allowed) and np.isfinite(vals).all():
-        keep = [i + first + 1 for i, s in enumerate(lines[first:])
-                if s.strip() and s.lstrip()[0] not in "#%"]
-        if len(keep) == len(vals):
-            return vals, np.asarray(keep)
-    return _parse_slow(lines, first, label, allowed)
-
-
-def _parse_slow(lines, first, label, allowed):
-    rows, nums, want = [], [], None
-    for i in range(first, len(lines)):
-        s = lines[i].split("#", 1)[0].strip()
-        if not s or s[0] == "%":
-            continue
-        fields = s.replace(",", " ").split()
-        vals = []
-        for j, f in enumerate(fields):
-            try:
-                v = float(f)
-            except ValueError:
-                last = not any(x.strip() for x in lines[i + 1:])
-                raise InputError(f"field {j + 1} is not a number: {quote(f)}"
-                                 + (" (truncated last line?)" if last else ""),
-                                 label, i + 1) from None
-            if not np.isfinite(v):
-                raise InputError(f"field {j + 1} is not finite: {quote(f)}", label, i + 1)
-            vals.append(v)
-        if want is None:
-            want = len(vals)
-            if allowed is not None and want not in allowed:
-                raise InputError(f"expected {' or '.join(map(str, allowed))} fields, got {want}", label, i + 1)
-        elif len(vals) != want:
-            raise InputError(f"expected {want} fields like the lines before, got {len(vals)} "
-                             f"(truncated or garbled line)", label, i + 1)
-        rows.append(vals)
-        nums.append(i + 1)
-    if not rows:
+    tab = parse_table(io.BytesIO(data), max(allowed) if allowed else 64)
+    lines = tab.lines + offset
+    found = []                                   # (line, message): the earliest wins
+    if tab.bad_line:
+        last = tab.bad_line == _last_line(data)
+        found.append((tab.bad_line + offset, tab.problem + (" (truncated last line?)" if last else "")))
+    if len(tab):
+        want = int(tab.ncols[0])
+        if allowed is not None and want not in allowed:
+            found.append((int(lines[0]), f"expected {' or '.join(map(str, allowed))} fields, got {want}"))
+        else:
+            bad = np.flatnonzero(tab.ncols != want)
+            if len(bad):
+                i = bad[0]
+                found.append((int(lines[i]), f"expected {want} fields like the lines before, got {tab.ncols[i]} "
+                                             "(truncated or garbled line)"))
+            vals = tab.values[:, :want]
+            fin = np.isfinite(vals)
+            bad = np.flatnonzero(~fin.all(axis=1))
+            if len(bad):
+                i = bad[0]
+                j = int(np.argmin(fin[i]))
+                found.append((int(lines[i]), f"field {j + 1} is not finite: {float(vals[i, j])}"))
+    if found:
+        line, msg = min(found)
+        raise InputError(msg, label, line)
+    if not len(tab):
         raise InputError("no data lines", label)
-    return np.array(rows, float), np.asarray(nums)
+    return np.ascontiguousarray(tab.values[:, :int(tab.ncols[0])]), np.asarray(lines)
+
+
+def _last_line(data: bytes) -> int:
+    """1-based number of the last non-blank line of ``data``."""
+    end = len(data.rstrip())
+    return data.count(b"\n", 0, end) + 1
 
 
 def check_increasing(t, lines, label, what="time"):

@@ -475,6 +475,9 @@ def _last_field_cut(chunk) -> bool:
 def parse_table(path, maxcols: int) -> ParsedTable:
     """Parse a whitespace-separated numeric text file (see the module docstring).
 
+    ``path`` is a file name or a binary file object with ``readinto`` (e.g.
+    ``io.BytesIO(data)`` for a zip member already in memory).
+
     The file is read once, ``BLOCK`` bytes at a time; whole lines of each block are parsed
     into a table that grows with the data rows found (blank and comment lines cost nothing),
     so memory is the table plus one block buffer. The parse stops at the first field that is
@@ -485,7 +488,8 @@ def parse_table(path, maxcols: int) -> ParsedTable:
     row = line = bad_line = bad_field = 0
     text = problem = ""
     truncated = 0
-    with open(path, "rb", buffering=0) as f:
+    src = contextlib.nullcontext(path) if hasattr(path, "readinto") else open(path, "rb", buffering=0)
+    with src as f:
         keep, first = 0, True
         while True:
             end = _fill(f, buf, keep)

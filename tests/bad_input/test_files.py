@@ -120,6 +120,17 @@ def test_textparse_table_grows_with_data_rows_only(tmp_path):
     assert tab.values.base is None or tab.values.base.shape[0] <= 1024    # not 4 M rows
 
 
+def test_log_tables_stream_past_blank_lines():
+    """The log readers' tables (InertialNav, KITTI) use the same block parser: 4 M blank
+    lines cost no rows; a junk field stops at once with a short quote."""
+    from fusion.errors import InputError
+    from fusion.io import _logutil as U
+    vals, lines = U.parse_numeric(b"1 2 3\n" + b"\n" * (1 << 22) + b"4 5 6\n", "IMU.txt", 3)
+    assert vals.shape == (2, 3) and list(lines) == [1, (1 << 22) + 2]
+    with pytest.raises(InputError, match=r"IMU.txt:2: field 1 is not a number: '(\\x00){13}'\.\.\. \(truncated"):
+        U.parse_numeric(b"1 2 3\n" + b"\0" * (1 << 20), "IMU.txt", 3)
+
+
 def test_zip_bomb_is_refused_before_extraction(tmp_path, old_out):
     """IMU.txt of 32 MiB of one byte deflates ~1000:1 (the issue's bomb: 4.4 MB -> 2.15 GB,
     18.5 GB peak): refused from the declared sizes, before reading."""
