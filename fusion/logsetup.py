@@ -604,7 +604,8 @@ def run_log(path, estimator: str, out_path, grade: str = "consumer", overrides: 
         fl = copy.copy(flight)
         fl.gnss = _gnss_in_window(flight, cfg)
         if est == "batch":     # gross GNSS outliers removed first (fusion.gnss_screen): the batch has no gating
-            from fusion.gnss_screen import screen_gnss; fl.gnss = screen_gnss(fl.gnss, fl.imu, lever=cfg.antlever, quiet=quiet).gnss  # noqa: E702,E501
+            from fusion.gnss_screen import screen_gnss
+            fl.gnss = screen_gnss(fl.gnss, fl.imu, lever=cfg.antlever, quiet=quiet).gnss
         from fusion.graph.run import options_from_dict
         traj = graph_smooth(fl, cfg, options_from_dict(gopt)[0], estimator=est)
         label = f"graph {est}"

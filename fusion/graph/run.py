@@ -163,7 +163,8 @@ def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None
         go.output = "causal"
     flight, n_out = load_flight(cfg, so)
     if estimator == "batch":   # gross GNSS outliers removed first (fusion.gnss_screen): the batch has no gating
-        from fusion.gnss_screen import screen_gnss; flight.gnss = screen_gnss(flight.gnss, flight.imu, lever=cfg.antlever, quiet=quiet).gnss  # noqa: E702,E501
+        from fusion.gnss_screen import screen_gnss
+        flight.gnss = screen_gnss(flight.gnss, flight.imu, lever=cfg.antlever, quiet=quiet).gnss
     traj = smooth(flight, cfg, go, estimator, consume=True)
     st = traj.meta["stats"]
     st["gnss_outage_epochs"] = n_out
