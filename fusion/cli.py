@@ -339,6 +339,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: commands whose --out is one file (the others write a folder, or either)
+FILE_OUTPUT_COMMANDS = ("navigate", "filter", "smooth", "online")
+
+
 def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on a bad input or option (one line naming the file,
     line or key, no traceback), 130 on Ctrl-C (one line; a result is written completely
@@ -346,6 +350,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args)
     try:
+        if getattr(args, "out", None) is not None:        # before any work: exit 2 on an unusable --out
+            from fusion.io.outpath import check_output_path
+            check_output_path(args.out, folder_ok=args.command not in FILE_OUTPUT_COMMANDS)
         args.func(args)
     except (InputError, OptionError) as e:
         print(f"fusion: error: {e}", file=sys.stderr)

@@ -67,6 +67,7 @@ from fusion.config import Config, build_options, suggest
 from fusion.ekf.filter import EkfOptions
 from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
 from fusion.errors import InputError, OptionError
+from fusion.gnss_screen import screen_gnss
 from fusion.io import navfile
 from fusion.io.detect import read_log
 from fusion.io.inputs import read_gnss_file, read_imu_file
@@ -412,6 +413,8 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
         fl = copy.copy(flight)
         if _is_log(flight):
             fl.gnss = gnssprep.in_window(flight.gnss, config.start_time, config.end_time)
+        if est == "batch":      # gross GNSS outliers out first: the batch has no innovation gate
+            fl.gnss = screen_gnss(fl.gnss, fl.imu, lever=config.antlever).gnss
         traj = graph_estimate(fl, init, config, go, est, consume=opts.get("consume", False))
         if opts.get("consume"):
             flight.imu = None

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io.textparse import parse_table
 from fusion.types import ImuData
 
 #: Default 1-sigma accuracies of a standalone (single-frequency, code) receiver, used when a
@@ -59,8 +60,20 @@ def utc_to_gps(unix_seconds):
 
 
 # --- files ----------------------------------------------------------------------------
+#: Zip members are refused before extraction when they declare more than MAX_MEMBER_BYTES, or
+#: more than BOMB_MIN_BYTES at a compression ratio above MAX_RATIO (text logs compress 5-20:1:
+#: the shared InertialNav logs 10.8, 14.5 and 16.0 at most; a zip bomb 500:1 and more).
+MAX_MEMBER_BYTES = 1 << 30
+BOMB_MIN_BYTES = 16 << 20
+MAX_RATIO = 100.0
+
+
 class Members:
-    """Named files of a zip archive or a folder, matched by base name (case-insensitive)."""
+    """Named files of a zip archive or a folder, matched by base name (case-insensitive).
+
+    Zip members are checked before they are read (declared size and compression ratio,
+    :data:`MAX_MEMBER_BYTES`, :data:`MAX_RATIO`) and streamed in blocks that stop at the
+    declared size, so a zip bomb costs neither memory nor time."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -97,16 +110,45 @@ class Members:
             raise InputError(f"required member {name} missing from the {where}", self.path)
         real = self._names[name.lower()]
         if self.is_zip:
-            try:
-                return self._zip.read(real)
-            except (zipfile.BadZipFile, OSError, EOFError) as e:
-                raise InputError(f"cannot extract {real} ({e})", self.path) from None
-        return (self.path / real).read_bytes()
+            return self._read_member(real)
+        f = self.path / real
+        if f.stat().st_size > MAX_MEMBER_BYTES:
+            raise InputError(f"{f.stat().st_size / 2**20:.0f} MiB (more than {MAX_MEMBER_BYTES >> 20} MiB): refused",
+                             self.label(name))
+        return f.read_bytes()
+
+    def _read_member(self, real: str) -> bytes:
+        info = self._zip.getinfo(real)
+        size, packed = info.file_size, max(info.compress_size, 1)
+        label = self.label(real.rsplit("/", 1)[-1])
+        if size > MAX_MEMBER_BYTES:
+            raise InputError(f"member expands to {size / 2**20:.0f} MiB (more than {MAX_MEMBER_BYTES >> 20} MiB): "
+                             "refused", label)
+        if size > BOMB_MIN_BYTES and size / packed > MAX_RATIO:
+            raise InputError(f"member expands {size / packed:.0f}:1 to {size / 2**20:.0f} MiB (a zip bomb? logs "
+                             f"compress at most ~20:1; limit {MAX_RATIO:g}:1): refused", label)
+        out = bytearray()
+        try:
+            with self._zip.open(info) as fh:
+                while True:
+                    block = fh.read(1 << 20)
+                    if not block:
+                        break
+                    out += block
+                    if len(out) > size:
+                        raise InputError(f"member holds more than its declared {size} bytes: corrupt archive", label)
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise InputError(f"cannot extract {real} ({e})", self.path) from None
+        return bytes(out)
 
 
 # --- numeric text tables --------------------------------------------------------------
 def parse_numeric(data: bytes, label: str, ncols=None, header_words=None):
     """Parse a numeric text table; ``#``/``%`` lines and blank lines are skipped.
+
+    The block parser of :func:`fusion.io.textparse.parse_table` on the bytes (memory: the
+    data rows found, however many blank lines there are; a field that is not a number stops
+    it at once).
 
     Parameters
     ----------
@@ -122,62 +164,55 @@ def parse_numeric(data: bytes, label: str, ncols=None, header_words=None):
 
     Raises
     ------
-    InputError naming ``label``, the line and the problem.
+    InputError naming ``label``, the line and the problem (a field that is not a number or
+    not finite, a field count unlike the lines before: e.g. a truncated last line).
     """
-    text = data.decode("utf-8", "replace")
-    lines = text.splitlines()
-    first = 0
+    import re
+    offset = 0
     if header_words:
-        for i, s in enumerate(lines):
-            if s.strip():
-                if s.strip().split(None, 1)[0].split(",")[0] in header_words:
-                    first = i + 1
-                break
-    body = "\n".join(lines[first:])
+        m = re.compile(rb"[ \t\r\n]*").match(data)
+        start = m.end()
+        eol = data.find(b"\n", start)
+        first = data[start:eol if eol >= 0 else len(data)].decode("utf-8", "replace").strip()
+        if first and first.split(None, 1)[0].split(",")[0] in header_words:
+            offset = data.count(b"\n", 0, start) + 1
+            data = data[eol + 1:] if eol >= 0 else b""
     allowed = None if ncols is None else ((ncols,) if np.isscalar(ncols) else tuple(ncols))
-    vals = None
-    try:
-        vals = np.loadtxt(io.StringIO(body.replace(",", " ")), ndmin=2, comments=("#", "%"))
-    except ValueError:
-        vals = None
-    if vals is not None and vals.size and (allowed is None or vals.shape[1] in allowed) and np.isfinite(vals).all():
-        keep = [i + first + 1 for i, s in enumerate(lines[first:])
-                if s.strip() and s.lstrip()[0] not in "#%"]
-        if len(keep) == len(vals):
-            return vals, np.asarray(keep)
-    return _parse_slow(lines, first, label, allowed)
-
-
-def _parse_slow(lines, first, label, allowed):
-    rows, nums, want = [], [], None
-    for i in range(first, len(lines)):
-        s = lines[i].split("#", 1)[0].strip()
-        if not s or s[0] == "%":
-            continue
-        fields = s.replace(",", " ").split()
-        vals = []
-        for j, f in enumerate(fields):
-            try:
-                v = float(f)
-            except ValueError:
-                last = not any(x.strip() for x in lines[i + 1:])
-                raise InputError(f"field {j + 1} is not a number: {f!r}" + (" (truncated last line?)" if last else ""),
-                                 label, i + 1) from None
-            if not np.isfinite(v):
-                raise InputError(f"field {j + 1} is not finite: {f!r}", label, i + 1)
-            vals.append(v)
-        if want is None:
-            want = len(vals)
-            if allowed is not None and want not in allowed:
-                raise InputError(f"expected {' or '.join(map(str, allowed))} fields, got {want}", label, i + 1)
-        elif len(vals) != want:
-            raise InputError(f"expected {want} fields like the lines before, got {len(vals)} "
-                             f"(truncated or garbled line)", label, i + 1)
-        rows.append(vals)
-        nums.append(i + 1)
-    if not rows:
+    tab = parse_table(io.BytesIO(data), max(allowed) if allowed else 64)
+    lines = tab.lines + offset
+    found = []                                   # (line, message): the earliest wins
+    if tab.bad_line:
+        last = tab.bad_line == _last_line(data)
+        found.append((tab.bad_line + offset, tab.problem + (" (truncated last line?)" if last else "")))
+    if len(tab):
+        want = int(tab.ncols[0])
+        if allowed is not None and want not in allowed:
+            found.append((int(lines[0]), f"expected {' or '.join(map(str, allowed))} fields, got {want}"))
+        else:
+            bad = np.flatnonzero(tab.ncols != want)
+            if len(bad):
+                i = bad[0]
+                found.append((int(lines[i]), f"expected {want} fields like the lines before, got {tab.ncols[i]} "
+                                             "(truncated or garbled line)"))
+            vals = tab.values[:, :want]
+            fin = np.isfinite(vals)
+            bad = np.flatnonzero(~fin.all(axis=1))
+            if len(bad):
+                i = bad[0]
+                j = int(np.argmin(fin[i]))
+                found.append((int(lines[i]), f"field {j + 1} is not finite: {float(vals[i, j])}"))
+    if found:
+        line, msg = min(found)
+        raise InputError(msg, label, line)
+    if not len(tab):
         raise InputError("no data lines", label)
-    return np.array(rows, float), np.asarray(nums)
+    return np.ascontiguousarray(tab.values[:, :int(tab.ncols[0])]), np.asarray(lines)
+
+
+def _last_line(data: bytes) -> int:
+    """1-based number of the last non-blank line of ``data``."""
+    end = len(data.rstrip())
+    return data.count(b"\n", 0, end) + 1
 
 
 def check_increasing(t, lines, label, what="time"):
@@ -230,6 +265,37 @@ def rates_to_imu(t, w_b, f_b, method: str, t0=None, odometer=None) -> ImuData:
     else:
         raise ValueError(f"unknown increment method {method!r}")
     return ImuData(t, np.ascontiguousarray(wm * dt), np.ascontiguousarray(fm * dt), odometer, float(t0))
+
+
+def reject_impossible(imu: ImuData):
+    """Replace physically impossible IMU samples of a log by their neighbours' mean rates.
+
+    A sample is impossible when it is not finite or its mean angular rate or specific force
+    over its interval exceeds :data:`fusion.io.i2nav.MAX_RATE_DEG_S` /
+    :data:`~fusion.io.i2nav.MAX_ACCEL` (a corrupt record: a log is read on, an i2Nav file
+    is an error). Its increments become the mean rate of the nearest good samples times its
+    interval, so the integration keeps no hole.
+
+    Returns
+    -------
+    (ImuData, indices of the rejected samples).
+    """
+    from fusion.io.i2nav import MAX_ACCEL, MAX_RATE_DEG_S
+    dt = imu.dt
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        w = np.abs(imu.dtheta).max(axis=1) / dt
+        f = np.abs(imu.dvel).max(axis=1) / dt
+    ok = (w <= np.radians(MAX_RATE_DEG_S)) & (f <= MAX_ACCEL) & np.isfinite(imu.dtheta).all(axis=1) \
+        & np.isfinite(imu.dvel).all(axis=1)
+    bad = np.flatnonzero(~ok)
+    if not len(bad) or not ok.any():
+        return imu, bad
+    good = np.flatnonzero(ok)
+    dth, dv = imu.dtheta.copy(), imu.dvel.copy()
+    for k in range(3):
+        dth[bad, k] = np.interp(imu.t[bad], imu.t[good], imu.dtheta[good, k] / dt[good]) * dt[bad]
+        dv[bad, k] = np.interp(imu.t[bad], imu.t[good], imu.dvel[good, k] / dt[good]) * dt[bad]
+    return ImuData(imu.t, dth, dv, imu.odometer, imu.t0), bad
 
 
 def imu_meta(imu: ImuData) -> dict:

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion.attitude import wrap_angle
-from fusion.errors import InputError
-from fusion.io._textparse import _CHUNK, _format_chunks, atomic_write, write_blocks, write_columns
+from fusion.errors import InputError, NonFiniteOutputError
+from fusion.io.textparse import _CHUNK, _format_chunks, atomic_write, write_blocks
 from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
 DEG = np.pi / 180.0
@@ -69,9 +69,21 @@ def _col3(a, n, name):
     return a
 
 
+def _refuse_non_finite(path, t, lat, lon, h, vel, euler, offset):
+    ok = np.isfinite(t) & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h) & np.isfinite(vel).all(axis=1) \
+        & np.isfinite(euler).all(axis=1)
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise NonFiniteOutputError(
+            f"the estimate is not finite from t = {t[i]:.6f} s (output row {offset + i + 1}); nothing written "
+            "(an existing file is left as it was): the estimator diverged, check the inputs and noise settings", path)
+
+
 def write_nav(path, traj: Trajectory) -> None:
     """Write ``traj`` as a KF-GINS ``.nav`` file (atomically); times past the week end roll
-    the week over. The columns are computed and formatted ``_CHUNK`` rows at a time.
+    the week over. The columns are computed and formatted ``_CHUNK`` rows at a time. A
+    non-finite value anywhere raises :class:`~fusion.errors.NonFiniteOutputError` and
+    leaves ``path`` as it was.
 
     Writes the ``.nav`` alone: a result goes through :func:`write_result` (with its
     ``_std.txt``)."""
@@ -84,6 +96,7 @@ def write_nav(path, traj: Trajectory) -> None:
     def blocks():
         for a in range(0, n, _CHUNK):
             s = slice(a, a + _CHUNK)
+            _refuse_non_finite(path, t[s], lat[s], lon[s], h[s], vel_all[s], euler_all[s], a)
             ts = t[s]
             dweek = np.floor(ts / SECONDS_PER_WEEK)
             euler = np.degrees(euler_all[s])
