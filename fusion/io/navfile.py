@@ -30,6 +30,7 @@ import numpy as np
 
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError, NonFiniteOutputError
+from fusion.io.outpath import check_output_path
 from fusion.io.textparse import _CHUNK, _format_chunks, atomic_write, write_blocks
 from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
@@ -153,20 +154,13 @@ def write_table(path, table: StdTable) -> None:
 
 
 # --- the pair -------------------------------------------------------------------------
-def _check_out(path: Path) -> None:
-    if path.exists() and not path.is_file():
-        raise InputError("output exists and is not a regular file (a folder, device or FIFO?)", path)
-
-
 def check_output(out_path) -> None:
-    """Fail before any work when ``out_path`` or its companion cannot be a result file
-    (exists as a folder, device or FIFO), or its folder exists but cannot be written."""
+    """Fail before any work when ``out_path`` or its companion cannot receive a result file
+    (:func:`fusion.io.outpath.check_output_path`: a folder, device or FIFO, a read-only
+    folder)."""
     out = Path(out_path)
     for p in (out, std_path(out)):
-        _check_out(p)
-    folder = out.parent if str(out.parent) else Path(".")
-    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError("cannot write in the output folder (permission denied)", folder)
+        check_output_path(p)
 
 
 def write_result(out_path, traj: Trajectory, table: StdTable | None = None) -> Path:
@@ -181,8 +175,7 @@ def write_result(out_path, traj: Trajectory, table: StdTable | None = None) -> P
     """
     out = Path(out_path)
     comp = std_path(out)
-    _check_out(out)
-    _check_out(comp)
+    check_output(out)
     table = table if table is not None else traj.meta.get("std_table")
     tag = f"{os.getpid()}.part"
     tmp_nav = out.with_name(f".{out.name}.{tag}")
