@@ -43,49 +43,13 @@ import math
 import numpy as np
 from numba import njit
 
+from fusion.earth_kernels import quat_to_dcm, rot_ne, set_skew  # noqa: F401 (shared helpers, re-exported)
+
 NX = 21                      # the base state; P.shape[0] is NX or NX + NL
 IP, IV, IA, IBG, IBA, ISG, ISA = 0, 3, 6, 9, 12, 15, 18
 IL, NL = 21, 3               # optional lever-arm block (present when P.shape[0] == NX + NL)
 
 _JIT = dict(cache=True, nogil=True)
-
-
-@njit(**_JIT)
-def quat_to_dcm(q, R):
-    """Rotation matrix of the Hamilton quaternion ``q`` into ``R`` (3x3)."""
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    R[0, 0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    R[0, 1] = 2.0 * (q1 * q2 - q0 * q3)
-    R[0, 2] = 2.0 * (q1 * q3 + q0 * q2)
-    R[1, 0] = 2.0 * (q1 * q2 + q0 * q3)
-    R[1, 1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
-    R[1, 2] = 2.0 * (q2 * q3 - q0 * q1)
-    R[2, 0] = 2.0 * (q1 * q3 - q0 * q2)
-    R[2, 1] = 2.0 * (q2 * q3 + q0 * q1)
-    R[2, 2] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-
-
-@njit(**_JIT)
-def rot_ne(lat, lon, R):
-    """``R_ne`` (ECEF -> NED, memo eq. E1) into ``R``."""
-    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-    R[0, 0], R[0, 1], R[0, 2] = -sl * co, -sl * so, cl
-    R[1, 0], R[1, 1], R[1, 2] = -so, co, 0.0
-    R[2, 0], R[2, 1], R[2, 2] = -cl * co, -cl * so, -sl
-
-
-@njit(**_JIT)
-def set_skew(M, r, c, x, y, z, s):
-    """``M[r:r+3, c:c+3] = s * [(x, y, z) x]``."""
-    M[r, c] = 0.0
-    M[r, c + 1] = -s * z
-    M[r, c + 2] = s * y
-    M[r + 1, c] = s * z
-    M[r + 1, c + 1] = 0.0
-    M[r + 1, c + 2] = -s * x
-    M[r + 2, c] = -s * y
-    M[r + 2, c + 1] = s * x
-    M[r + 2, c + 2] = 0.0
 
 
 @njit(**_JIT)

@@ -32,8 +32,8 @@ import math
 import numpy as np
 from numba import njit
 
-from fusion.ekf.model import IA, IL, IP, IV, NL, NX, correct_attitude, ned_std, rot_ne
-from fusion.strapdown import _kernels as _k
+from fusion.earth_kernels import geodetic_from_ecef, rot_ne
+from fusion.ekf.model import IA, IL, IP, IV, NL, NX, correct_attitude, ned_std
 from fusion.types import Trajectory
 
 
@@ -103,7 +103,7 @@ def _node_std(ps, p_nodes, out):
     R = np.zeros((3, 3))
     std = np.zeros(ps.shape[1])
     for i in range(ps.shape[0]):
-        lat, lon, h = _k.geodetic_from_ecef(p_nodes[i, 0], p_nodes[i, 1], p_nodes[i, 2])
+        lat, lon, h = geodetic_from_ecef(p_nodes[i, 0], p_nodes[i, 1], p_nodes[i, 2])
         rot_ne(lat, lon, R)
         ned_std(ps[i], R, std)
         out[i] = std

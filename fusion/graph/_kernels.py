@@ -15,26 +15,28 @@ import math
 import numpy as np
 from numba import njit
 
-from fusion import earth
+from fusion.earth_kernels import (GRAVITY_CODES, geodetic_sc, gravitation_array, gravitation_vector, lon_sc, rot_ne_sc,
+                                  set_skew)
+
+__all__ = ["GRAVITY_CODES", "tangent_preintegrate", "predict_segment_end", "dead_reckon", "gravitation",
+           "gravitation_many", "stream_rates", "full_rate_output", "combine_pieces"]
 
 _EPS = np.finfo(float).eps
-_GM = earth.GM
-_A = earth.A
-_J = np.array(earth.J_ZONAL)
 
 
 # --- small 3x3 helpers ---------------------------------------------------------------
 @njit(cache=True)
 def _skew(v, out):
-    out[0, 0] = 0.0
-    out[0, 1] = -v[2]
-    out[0, 2] = v[1]
-    out[1, 0] = v[2]
-    out[1, 1] = 0.0
-    out[1, 2] = -v[0]
-    out[2, 0] = -v[1]
-    out[2, 1] = v[0]
-    out[2, 2] = 0.0
+    """``out = [v x]``."""
+    set_skew(out, 0, 0, v[0], v[1], v[2], 1.0)
+
+
+@njit(cache=True)
+def _mm3(A, B, out):
+    """``out = A B`` (3x3)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
 
 @njit(cache=True)
@@ -61,7 +63,8 @@ def _dexp(theta, R, D, K):
     for i in range(3):
         for j in range(3):
             K[i, j] = W[i, j] / th
-    KK = K @ K
+    KK = np.empty((3, 3))
+    _mm3(K, K, KK)
     a = omc / th
     b = 1.0 - sin_t / th
     for i in range(3):
@@ -90,13 +93,6 @@ def _inv3(M, out):
 
 
 # --- GTSAM tangent preintegration, full (mean, bias Jacobians, covariance) ------------
-@njit(cache=True)
-def _mm3(A, B, out):
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-
-
 @njit(cache=True)
 def tangent_preintegrate(acc, gyr, dt, bias_acc, bias_gyr, acc_cov, gyr_cov, int_cov):
     """Replicate ``PreintegratedImuMeasurements::integrateMeasurement`` over samples.
@@ -327,57 +323,78 @@ def _predict_state(R0, p0, v0, vI0, Rd, pp, vv, T, g, W, coriolis, Rj, pj, vj):
     ``p = E^T p_I``, ``v = E^T v_I - w x p``, ``R = E^T R0 Exp(theta)`` with
     ``E = Rz(W T)``, ``I1 = int E``, ``I2 = int int E``. Otherwise ``correctPIM`` + retract.
     """
-    dpx = R0[0, 0] * pp[0] + R0[0, 1] * pp[1] + R0[0, 2] * pp[2]
-    dpy = R0[1, 0] * pp[0] + R0[1, 1] * pp[1] + R0[1, 2] * pp[2]
-    dpz = R0[2, 0] * pp[0] + R0[2, 1] * pp[1] + R0[2, 2] * pp[2]
-    dvx = R0[0, 0] * vv[0] + R0[0, 1] * vv[1] + R0[0, 2] * vv[2]
-    dvy = R0[1, 0] * vv[0] + R0[1, 1] * vv[1] + R0[1, 2] * vv[2]
-    dvz = R0[2, 0] * vv[0] + R0[2, 1] * vv[1] + R0[2, 2] * vv[2]
-    if coriolis:
-        x = W * T
-        if abs(x) < 1e-3:                   # series, exact to 1e-19 here
-            x2 = x * x
-            s = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0))
-            omc = 0.5 * x2 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0))
-            xms = x * x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0))    # x - sin x
-        else:
-            s = math.sin(x)
-            omc = 1.0 - math.cos(x)
-            xms = x - s
-        c = 1.0 - omc
-        # E = Rz(WT) = [[c, -s, 0], [s, c, 0], [0, 0, 1]] maps ECEF(T) to inertial
-        i1a, i1b = s / W, omc / W                        # I1 = [[i1a, -i1b, 0], [i1b, i1a, 0], [0, 0, T]]
-        i2a, i2b = omc / (W * W), xms / (W * W)          # I2 = [[i2a, -i2b, 0], [i2b, i2a, 0], [0, 0, T^2/2]]
-        pIx = p0[0] + vI0[0] * T + dpx + i2a * g[0] - i2b * g[1]
-        pIy = p0[1] + vI0[1] * T + dpy + i2b * g[0] + i2a * g[1]
-        pIz = p0[2] + vI0[2] * T + dpz + 0.5 * T * T * g[2]
-        vIx = vI0[0] + dvx + i1a * g[0] - i1b * g[1]
-        vIy = vI0[1] + dvy + i1b * g[0] + i1a * g[1]
-        vIz = vI0[2] + dvz + T * g[2]
-        pj[0] = c * pIx + s * pIy
-        pj[1] = -s * pIx + c * pIy
-        pj[2] = pIz
-        vj[0] = c * vIx + s * vIy + W * pj[1]
-        vj[1] = -s * vIx + c * vIy - W * pj[0]
-        vj[2] = vIz
+    # pj, vj, Rj <- R0 dp, R0 dv, R0 Rd (the increments in the keyframe's frame)
+    for i in range(3):
+        pj[i] = R0[i, 0] * pp[0] + R0[i, 1] * pp[1] + R0[i, 2] * pp[2]
+        vj[i] = R0[i, 0] * vv[0] + R0[i, 1] * vv[1] + R0[i, 2] * vv[2]
         for j in range(3):
-            r0 = R0[0, 0] * Rd[0, j] + R0[0, 1] * Rd[1, j] + R0[0, 2] * Rd[2, j]
-            r1 = R0[1, 0] * Rd[0, j] + R0[1, 1] * Rd[1, j] + R0[1, 2] * Rd[2, j]
-            r2 = R0[2, 0] * Rd[0, j] + R0[2, 1] * Rd[1, j] + R0[2, 2] * Rd[2, j]
-            Rj[0, j] = c * r0 + s * r1
-            Rj[1, j] = -s * r0 + c * r1
-            Rj[2, j] = r2
-    else:
+            Rj[i, j] = R0[i, 0] * Rd[0, j] + R0[i, 1] * Rd[1, j] + R0[i, 2] * Rd[2, j]
+    if not coriolis:
         t22 = 0.5 * T * T
-        pj[0] = p0[0] + dpx + v0[0] * T + g[0] * t22
-        pj[1] = p0[1] + dpy + v0[1] * T + g[1] * t22
-        pj[2] = p0[2] + dpz + v0[2] * T + g[2] * t22
-        vj[0] = v0[0] + dvx + g[0] * T
-        vj[1] = v0[1] + dvy + g[1] * T
-        vj[2] = v0[2] + dvz + g[2] * T
         for i in range(3):
+            pj[i] = p0[i] + pj[i] + v0[i] * T + g[i] * t22
+            vj[i] = v0[i] + vj[i] + g[i] * T
+        return
+    x = W * T
+    if abs(x) < 1e-3:                   # series, exact to 1e-19 here
+        x2 = x * x
+        s = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0))
+        omc = 0.5 * x2 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0))
+        xms = x * x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0))    # x - sin x
+    else:
+        s = math.sin(x)
+        omc = 1.0 - math.cos(x)
+        xms = x - s
+    c = 1.0 - omc
+    # E = Rz(WT) = [[c, -s, 0], [s, c, 0], [0, 0, 1]] maps ECEF(T) to inertial
+    i1a, i1b = s / W, omc / W                        # I1 = [[i1a, -i1b, 0], [i1b, i1a, 0], [0, 0, T]]
+    i2a, i2b = omc / (W * W), xms / (W * W)          # I2 = [[i2a, -i2b, 0], [i2b, i2a, 0], [0, 0, T^2/2]]
+    pIx = p0[0] + vI0[0] * T + pj[0] + i2a * g[0] - i2b * g[1]
+    pIy = p0[1] + vI0[1] * T + pj[1] + i2b * g[0] + i2a * g[1]
+    pIz = p0[2] + vI0[2] * T + pj[2] + 0.5 * T * T * g[2]
+    vIx = vI0[0] + vj[0] + i1a * g[0] - i1b * g[1]
+    vIy = vI0[1] + vj[1] + i1b * g[0] + i1a * g[1]
+    vIz = vI0[2] + vj[2] + T * g[2]
+    pj[0] = c * pIx + s * pIy
+    pj[1] = -s * pIx + c * pIy
+    pj[2] = pIz
+    vj[0] = c * vIx + s * vIy + W * pj[1]
+    vj[1] = -s * vIx + c * vIy - W * pj[0]
+    vj[2] = vIz
+    for j in range(3):
+        r0, r1 = Rj[0, j], Rj[1, j]
+        Rj[0, j] = c * r0 + s * r1
+        Rj[1, j] = -s * r0 + c * r1
+
+
+@njit(cache=True)
+def _predict_segment(R0, p0, v0, bias, acc, gyr, dt, i0, i1, g, W, coriolis, Rj, pj, vj):
+    """:func:`predict_segment_end` into ``Rj, pj, vj`` (which may alias nothing of the
+    inputs); ``W`` the Earth rate about the ECEF z axis. Returns the segment length."""
+    th = np.zeros(3)
+    pp = np.zeros(3)
+    vv = np.zeros(3)
+    R = np.empty((3, 3))
+    trig = np.empty(3)
+    _set_exp(th, R, trig)
+    vI0 = np.empty(3)
+    vI0[0] = v0[0] - W * p0[1]
+    vI0[1] = v0[1] + W * p0[0]
+    vI0[2] = v0[2]
+    T = 0.0
+    for k in range(i0, i1):
+        _mean_step(th, pp, vv, acc[k, 0] - bias[0], acc[k, 1] - bias[1], acc[k, 2] - bias[2],
+                   gyr[k, 0] - bias[3], gyr[k, 1] - bias[4], gyr[k, 2] - bias[5], dt[k], R, trig)
+        T += dt[k]
+    if i1 > i0:
+        _predict_state(R0, p0, v0, vI0, R, pp, vv, T, g, W, coriolis, Rj, pj, vj)
+    else:
+        for i in range(3):
+            pj[i] = p0[i]
+            vj[i] = v0[i]
             for j in range(3):
-                Rj[i, j] = R0[i, 0] * Rd[0, j] + R0[i, 1] * Rd[1, j] + R0[i, 2] * Rd[2, j]
+                Rj[i, j] = R0[i, j]
+    return T
 
 
 @njit(cache=True)
@@ -386,57 +403,11 @@ def predict_segment_end(R0, p0, v0, bias, acc, gyr, dt, i0, i1, g, w_ie, corioli
     keyframe state ``R0, p0, v0`` with ``bias`` (accelerometer, gyro): the model of a
     GTSAM 4.3 IMU factor with ``n_gravity = g`` and, when ``coriolis``,
     ``omegaCoriolis = w_ie`` (rate about the ECEF z axis; see :func:`_predict_state`)."""
-    th = np.zeros(3)
-    pp = np.zeros(3)
-    vv = np.zeros(3)
-    R = np.eye(3)
-    trig = np.array([0.0, 0.0, 1.0])
-    Rj = R0.copy()
-    pj = p0.copy()
-    vj = v0.copy()
-    W = w_ie[2]
-    vI0 = np.array([v0[0] - W * p0[1], v0[1] + W * p0[0], v0[2]])
-    T = 0.0
-    for k in range(i0, i1):
-        _mean_step(th, pp, vv, acc[k, 0] - bias[0], acc[k, 1] - bias[1], acc[k, 2] - bias[2],
-                   gyr[k, 0] - bias[3], gyr[k, 1] - bias[4], gyr[k, 2] - bias[5], dt[k], R, trig)
-        T += dt[k]
-    if i1 > i0:
-        _predict_state(R0, p0, v0, vI0, R, pp, vv, T, g, W, coriolis, Rj, pj, vj)
+    Rj = np.empty((3, 3))
+    pj = np.empty(3)
+    vj = np.empty(3)
+    _predict_segment(R0, p0, v0, bias, acc, gyr, dt, i0, i1, g, w_ie[2], coriolis, Rj, pj, vj)
     return Rj, pj, vj
-
-
-@njit(cache=True)
-def gravitation_zonal(p):
-    """Gravitation of the J2..J8 normal potential at ECEF ``p`` (port of ``earth.gravitation_zonal``)."""
-    r = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
-    rh0, rh1, rh2 = p[0] / r, p[1] / r, p[2] / r
-    u = rh2
-    gu0, gu1, gu2 = -u * rh0 / r, -u * rh1 / r, (1.0 - u * rh2) / r
-    c0 = -_GM / (r * r)
-    a0, a1, a2 = c0 * rh0, c0 * rh1, c0 * rh2
-    u2 = u * u
-    for n in range(1, 5):
-        if n == 1:
-            P, dP = (3 * u2 - 1) / 2, 3 * u
-        elif n == 2:
-            P, dP = (35 * u2 * u2 - 30 * u2 + 3) / 8, (140 * u2 * u - 60 * u) / 8
-        elif n == 3:
-            P = (231 * u2 ** 3 - 315 * u2 * u2 + 105 * u2 - 5) / 16
-            dP = (1386 * u2 * u2 * u - 1260 * u2 * u + 210 * u) / 16
-        else:
-            P = (6435 * u2 ** 4 - 12012 * u2 ** 3 + 6930 * u2 * u2 - 1260 * u2 + 35) / 128
-            dP = (51480 * u2 ** 3 * u - 72072 * u2 * u2 * u + 27720 * u2 * u - 2520 * u) / 128
-        k = 2 * n + 1
-        c = _GM * _J[n - 1] * _A ** (2 * n)
-        f1 = -k * r ** (-k - 1) * P
-        f2 = r ** (-k) * dP
-        a0 -= c * (f1 * rh0 + f2 * gu0)
-        a1 -= c * (f1 * rh1 + f2 * gu1)
-        a2 -= c * (f1 * rh2 + f2 * gu2)
-    out = np.empty(3)
-    out[0], out[1], out[2] = a0, a1, a2
-    return out
 
 
 @njit(cache=True)
@@ -445,9 +416,9 @@ def dead_reckon(R0, p0, v0, bias, kf_index, acc, gyr, dt, w_ie, coriolis, g_cons
     """Chain the segment predictions from an initial state: the batch initial guess.
 
     Gravity per segment: the gravitation (model ``gcode``, see :data:`GRAVITY_CODES`) at
-    the predicted midpoint when ``coriolis`` (rotating Earth), else ``g_const``. At keyframe ``s`` a finite
-    ``reset_p[s]`` (antenna ECEF position) replaces the position by
-    ``reset_p - R l``; a finite ``reset_v[s]`` replaces the velocity.
+    the predicted midpoint ``p + v T / 2`` when ``coriolis`` (rotating Earth), else
+    ``g_const``. At keyframe ``s`` a finite ``reset_p[s]`` (antenna ECEF position) replaces
+    the position by ``reset_p - R l``; a finite ``reset_v[s]`` replaces the velocity.
     Returns keyframe R (S, 3, 3), p (S, 3), v (S, 3) and the gravity (S-1, 3) used.
     """
     S = kf_index.shape[0]
@@ -455,71 +426,49 @@ def dead_reckon(R0, p0, v0, bias, kf_index, acc, gyr, dt, w_ie, coriolis, g_cons
     ps = np.empty((S, 3))
     vs = np.empty((S, 3))
     gs = np.zeros((max(S - 1, 0), 3))
-    R = R0.copy()
-    p = p0.copy()
-    v = v0.copy()
+    for i in range(3):
+        ps[0, i] = p0[i]
+        vs[0, i] = v0[i]
+        for j in range(3):
+            Rs[0, i, j] = R0[i, j]
+    W = w_ie[2]
     for s in range(S):
+        R, p, v = Rs[s], ps[s], vs[s]          # views: resets act on the stored state
         if not math.isnan(reset_p[s, 0]):
-            p = reset_p[s] - R @ lever
+            for i in range(3):
+                p[i] = reset_p[s, i] - (R[i, 0] * lever[0] + R[i, 1] * lever[1] + R[i, 2] * lever[2])
         if not math.isnan(reset_v[s, 0]):
-            v = reset_v[s].copy()
-        Rs[s] = R
-        ps[s] = p
-        vs[s] = v
+            for i in range(3):
+                v[i] = reset_v[s, i]
         if s == S - 1:
             break
         i0, i1 = kf_index[s], kf_index[s + 1]
         T = 0.0
         for k in range(i0, i1):
             T += dt[k]
+        g = gs[s]
         if coriolis:
-            g = gravitation(p + 0.5 * T * v, gcode)
+            g[0], g[1], g[2] = gravitation_vector(p[0] + 0.5 * T * v[0], p[1] + 0.5 * T * v[1],
+                                                  p[2] + 0.5 * T * v[2], gcode)
         else:
-            g = g_const.copy()
-        gs[s] = g
-        R, p, v = predict_segment_end(R, p, v, bias, acc, gyr, dt, i0, i1, g, w_ie, coriolis)
+            for i in range(3):
+                g[i] = g_const[i]
+        _predict_segment(R, p, v, bias, acc, gyr, dt, i0, i1, g, W, coriolis, Rs[s + 1], ps[s + 1], vs[s + 1])
     return Rs, ps, vs, gs
 
 
-# --- gravity (ports of fusion.earth, for per-segment calls without numpy overhead) ----
-GRAVITY_CODES = {"wgs84": 0, "grs80": 1, "zonal": 2}
-_E2 = earth.E2
-_F = earth.F
-_GE = earth.GAMMA_E
-_SK = earth.SOMIGLIANA_K
-_MR = earth.M_RATIO
-_W2 = earth.OMEGA_E ** 2
-
-
-@njit(cache=True)
+# --- gravity (per-segment calls) ----------------------------------------------------
 def gravitation(p, code):
-    """Gravitation ``G_e`` at ECEF ``p`` as ``earth.gravitation_ecef`` (model by code)."""
-    if code == 2:
-        return gravitation_zonal(p)
-    lat, lon, h = _geodetic_fast(p[0], p[1], p[2])
-    s2 = math.sin(lat) ** 2
-    if code == 1:
-        s4 = s2 * s2
-        g0 = 9.7803267715 * (1 + 0.0052790414 * s2 + 0.0000232718 * s4 + 0.0000001262 * s2 * s4
-                             + 0.0000000007 * s4 * s4)
-        g = g0 - (3.0877e-6 - 4.3e-9 * s2) * h + 0.72e-12 * h * h
-    else:
-        g0 = _GE * (1.0 + _SK * s2) / math.sqrt(1.0 - _E2 * s2)
-        g = g0 * (1.0 - 2.0 / _A * (1.0 + _F + _MR - 2.0 * _F * s2) * h + 3.0 * h * h / _A ** 2)
-    cl, sl = math.cos(lat), math.sin(lat)
-    co, so = math.cos(lon), math.sin(lon)
-    out = np.empty(3)
-    out[0] = -g * cl * co - _W2 * p[0]
-    out[1] = -g * cl * so - _W2 * p[1]
-    out[2] = -g * sl
-    return out
+    """Gravitation ``G_e`` (3,) at the ECEF point ``p`` as ``earth.gravitation_ecef``
+    (model by code, :data:`GRAVITY_CODES`): the segment's ``n_gravity``."""
+    return np.array(gravitation_vector(float(p[0]), float(p[1]), float(p[2]), int(code)))
 
 
-@njit(cache=True)
 def gravitation_many(P, code):
+    """:func:`gravitation` over (N, 3) points."""
+    P = np.ascontiguousarray(P, float)
     out = np.empty_like(P)
-    for k in range(P.shape[0]):
-        out[k] = gravitation(P[k], code)
+    gravitation_array(P, int(code), out)
     return out
 
 
@@ -562,47 +511,6 @@ def stream_rates(dtheta, dvel, dt0, src, compensate):
             acc[i, c] = dv_c[j, c] * r
             gyr[i, c] = dth_c[j, c] * r
     return dth_c, dv_c, acc, gyr
-
-
-@njit(cache=True)
-def _geodetic_trig(x, y, z):
-    """Heikkinen's closed-form ECEF -> geodetic (WGS84), no iteration: ``lat, lon, h`` and
-    ``sin lat, cos lat, sin lon, cos lon`` (from the same intermediates, no extra trig)."""
-    a, e2 = _A, _E2
-    b2 = a * a * (1.0 - e2)
-    ep2 = (a * a - b2) / b2
-    p2 = x * x + y * y
-    p = math.sqrt(p2)
-    z2 = z * z
-    F = 54.0 * b2 * z2
-    G = p2 + (1.0 - e2) * z2 - e2 * (a * a - b2)
-    c = e2 * e2 * F * p2 / (G * G * G)
-    s = (1.0 + c + math.sqrt(c * c + 2.0 * c)) ** (1.0 / 3.0)
-    k = s + 1.0 + 1.0 / s
-    P = F / (3.0 * k * k * G * G)
-    Q = math.sqrt(1.0 + 2.0 * e2 * e2 * P)
-    r0 = -(P * e2 * p) / (1.0 + Q) + math.sqrt(max(0.5 * a * a * (1.0 + 1.0 / Q)
-                                                   - P * (1.0 - e2) * z2 / (Q * (1.0 + Q)) - 0.5 * P * p2, 0.0))
-    u = p - e2 * r0
-    U = math.sqrt(u * u + z2)
-    V = math.sqrt(u * u + (1.0 - e2) * z2)
-    z0 = b2 * z / (a * V)
-    h = U * (1.0 - b2 / (a * V))
-    num = z + ep2 * z0
-    lat = math.atan2(num, p)
-    lon = math.atan2(y, x)
-    r = math.sqrt(num * num + p2)
-    if p > 0.0:
-        so, co = y / p, x / p
-    else:
-        so, co = 0.0, 1.0
-    return lat, lon, h, num / r, p / r, so, co
-
-
-@njit(cache=True)
-def _geodetic_fast(x, y, z):
-    lat, lon, h, _, _, _, _ = _geodetic_trig(x, y, z)
-    return lat, lon, h
 
 
 def full_rate_output(kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, grav, acc, gyr, dt, is_end, w_ie, coriolis,
@@ -657,6 +565,8 @@ def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, 
     pj = np.empty(3)
     vj = np.empty(3)
     vI0 = np.empty(3)
+    Rne = np.empty((3, 3))
+    Rnb = np.empty((3, 3))
     W = w_ie[2]
     o = o0
     for s in range(s0, s1):
@@ -685,22 +595,16 @@ def _output_segments(s0, s1, o0, kf_R, kf_p, kf_v, kf_bias, kf_scale, kf_index, 
             if not is_end[k]:
                 continue
             _predict_state(R0, p0, v0, vI0, R, pp, vv, T, g, W, coriolis, Rj, pj, vj)
-            la, lo, hh, sl, cl, so, co = _geodetic_trig(pj[0], pj[1], pj[2])
-            lat[o], lon[o], hgt[o] = la, lo, hh
-            n0, n1, n2 = -sl * co, -sl * so, cl
-            e0, e1 = -so, co
-            d0, d1, d2 = -cl * co, -cl * so, -sl
-            v_n[o, 0] = n0 * vj[0] + n1 * vj[1] + n2 * vj[2]
-            v_n[o, 1] = e0 * vj[0] + e1 * vj[1]
-            v_n[o, 2] = d0 * vj[0] + d1 * vj[1] + d2 * vj[2]
-            r00 = n0 * Rj[0, 0] + n1 * Rj[1, 0] + n2 * Rj[2, 0]
-            r10 = e0 * Rj[0, 0] + e1 * Rj[1, 0]
-            r20 = d0 * Rj[0, 0] + d1 * Rj[1, 0] + d2 * Rj[2, 0]
-            r21 = d0 * Rj[0, 1] + d1 * Rj[1, 1] + d2 * Rj[2, 1]
-            r22 = d0 * Rj[0, 2] + d1 * Rj[1, 2] + d2 * Rj[2, 2]
-            eul[o, 0] = math.atan2(r21, r22)
-            eul[o, 1] = math.atan2(-r20, math.hypot(r21, r22))
-            eul[o, 2] = math.atan2(r10, r00)
+            sl, cl, hh = geodetic_sc(pj[0], pj[1], pj[2])
+            so, co = lon_sc(pj[0], pj[1])
+            lat[o], lon[o], hgt[o] = math.atan2(sl, cl), math.atan2(pj[1], pj[0]), hh
+            rot_ne_sc(sl, cl, so, co, Rne)
+            _mm3(Rne, Rj, Rnb)
+            for i in range(3):
+                v_n[o, i] = Rne[i, 0] * vj[0] + Rne[i, 1] * vj[1] + Rne[i, 2] * vj[2]
+            eul[o, 0] = math.atan2(Rnb[2, 1], Rnb[2, 2])
+            eul[o, 1] = math.atan2(-Rnb[2, 0], math.hypot(Rnb[2, 1], Rnb[2, 2]))
+            eul[o, 2] = math.atan2(Rnb[1, 0], Rnb[0, 0])
             seg[o] = s
             o += 1
 
@@ -755,7 +659,9 @@ def combine_pieces(acc, gyr, dt, kf_index, n):
                 th[0], th[1], th[2] = gyr[j, 0] * h, gyr[j, 1] * h, gyr[j, 2] * h
                 _set_exp(th, Rs, trig)
                 _mm3(R, Rs, Rn)
-                R[:, :] = Rn
+                for a in range(3):
+                    for b in range(3):
+                        R[a, b] = Rn[a, b]
                 T += h
             # Log(R): angle from atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2), well conditioned
             # for small angles (the group rotation is never near pi)

@@ -42,6 +42,7 @@ import numpy as np
 from fusion import earth
 from fusion.attitude import dcm_to_quat, euler_to_dcm, quat_to_dcm
 from fusion.types import ImuData, Trajectory
+from fusion import earth_kernels as _ek
 from fusion.strapdown import _kernels as _k
 
 EARTH_MODELS = ("rotating", "spherical", "flat")
@@ -52,7 +53,7 @@ CORRECTIONS = {"none": 0, "two-sample": 1, "savage": 2}
 __all__ = ["EARTH_MODELS", "VERTICAL_MODES", "CORRECTIONS", "Mechanization", "StrapdownState", "StrapdownOutputs",
            "propagate", "navigate", "gravity", "geodetic"]
 
-_GRAVITY_CODE = {"wgs84": _k.G_WGS84, "grs80": _k.G_GRS80, "zonal": _k.G_ZONAL}
+_GRAVITY_CODE = _ek.GRAVITY_CODES
 
 
 @dataclass
@@ -114,10 +115,10 @@ class Mechanization:
             omega, gk, hk = self.omega_e, _GRAVITY_CODE[self.gravity_model], _k.HOLD_ELLIPSOID
             gprm[4] = self.omega_e
         elif self.earth_model == "spherical":
-            omega, gk, hk = 0.0, _k.G_CENTRAL, _k.HOLD_SPHERE
+            omega, gk, hk = 0.0, _ek.G_CENTRAL, _k.HOLD_SPHERE
             gprm[0] = self.g * self.radius ** 2
         else:
-            omega, gk, hk = 0.0, _k.G_CONSTANT, _k.HOLD_FLAT
+            omega, gk, hk = 0.0, _ek.G_CONSTANT, _k.HOLD_FLAT
             down_e = np.asarray(self.R_ne0, float)[2]
             gprm[1:4] = self.g * down_e
             hprm[2:5] = self.origin_e
@@ -351,7 +352,7 @@ def gravity(p_e, model: str = "wgs84", omega_e: float = earth.OMEGA_E) -> np.nda
     gprm = np.zeros(5)
     gprm[4] = omega_e
     out = np.empty_like(p)
-    _k.gravity_array(p, _GRAVITY_CODE[model], gprm, out)
+    _ek.gravity_array(p, _GRAVITY_CODE[model], gprm, out)
     return out.reshape(np.shape(p_e))
 
 
@@ -359,6 +360,6 @@ def geodetic(p_e):
     """The kernel's ECEF -> geodetic (lat, lon [rad], h [m]) over (..., 3) points."""
     p = np.ascontiguousarray(np.asarray(p_e, float).reshape(-1, 3))
     out = np.empty_like(p)
-    _k.geodetic_array(p, out)
+    _ek.geodetic_array(p, out)
     shp = np.shape(p_e)[:-1]
     return out[:, 0].reshape(shp), out[:, 1].reshape(shp), out[:, 2].reshape(shp)

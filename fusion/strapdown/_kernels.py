@@ -1,12 +1,12 @@
-"""Numba kernels of the strapdown mechanization: scalar Earth-model functions and the
-per-sample integration loop. Nothing here allocates inside its loop; vectors are
-carried as scalar triples so that LLVM keeps them in registers.
+"""Numba kernel of the strapdown mechanization: the per-sample integration loop and the
+output conversion. Nothing here allocates inside its loop; vectors are carried as scalar
+triples so that LLVM keeps them in registers. The Earth model (gravity, geodesy) and the
+quaternion algebra are the shared kernels of :mod:`fusion.earth_kernels`.
 
 The public API is :mod:`fusion.strapdown`; these kernels take plain arrays and codes:
 
-* gravity kind ``gk``: 0 WGS84 normal gravity, 1 GRS80 series, 2 zonal J2..J8 potential
-  (+ centrifugal), 3 central gravitation ``-GM p/|p|^3`` (spherical Earth, memo fig. 7),
-  4 a constant vector (flat Earth, memo fig. 5);
+* gravity kind ``gk``: the codes of :mod:`fusion.earth_kernels` (0 WGS84, 1 GRS80, 2 zonal,
+  3 central, 4 constant);
 * vertical hold ``hk``: 0 free, 1 ellipsoidal height (rotating), 2 radius (sphere),
   3 depth along the fixed down axis (flat).
 """
@@ -14,197 +14,16 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
-from fusion import earth as _earth
+# the Earth model the filter loop also reaches through this module (fusion.ekf.loop)
+from fusion.earth_kernels import (G_CENTRAL, G_CONSTANT, G_GRS80, G_WGS84, G_ZONAL,  # noqa: F401
+                                  geodetic_from_ecef, geodetic_sc, gravity_vector, lon_sc, qexp, qmul, qrot,
+                                  unit_sc)
 
-A = _earth.A
-B = _earth.B
-F = _earth.F
-E2 = _earth.E2
-EP2 = E2 / (1.0 - E2)             # second eccentricity squared
-GM = _earth.GM
-OMEGA_E = _earth.OMEGA_E
-GAMMA_E = _earth.GAMMA_E
-SOMIGLIANA_K = _earth.SOMIGLIANA_K
-M_RATIO = _earth.M_RATIO
-J2, J4, J6, J8 = (float(j) for j in _earth.J_ZONAL)
-
-G_WGS84, G_GRS80, G_ZONAL, G_CENTRAL, G_CONSTANT = 0, 1, 2, 3, 4
 HOLD_FREE, HOLD_ELLIPSOID, HOLD_SPHERE, HOLD_FLAT = 0, 1, 2, 3
 
 _JIT = dict(cache=True, fastmath=False, nogil=True)
-
-
-# --- geodesy ---------------------------------------------------------------------------
-@njit(**_JIT)
-def _unit(s, c):
-    """(s, c) scaled to unit length: the sine and cosine of atan2(s, c) without trig."""
-    r = math.sqrt(s * s + c * c)
-    if r == 0.0:
-        return 0.0, 1.0
-    return s / r, c / r
-
-
-@njit(**_JIT)
-def geodetic_sc(x, y, z):
-    """sin(lat), cos(lat) and height [m] of an ECEF point (WGS84), without trig calls.
-
-    Bowring's (1976) parametric-latitude iteration, two passes from the reduced-latitude
-    start ``tan(beta) = a z / (b rho)``, every angle carried as a (sin, cos) pair: below
-    1e-15 rad in latitude and 1e-8 m in height from the Earth's surface to GNSS orbits;
-    height from the well-conditioned ``rho cos(lat) + z sin(lat) - a sqrt(1 - e^2 sin^2)``.
-    Valid at the poles.
-    """
-    rho = math.sqrt(x * x + y * y)
-    sb, cb = _unit(A * z, B * rho)
-    sl, cl = 0.0, 1.0
-    for _ in range(2):
-        sl, cl = _unit(z + EP2 * B * sb * sb * sb, rho - E2 * A * cb * cb * cb)
-        sb, cb = _unit((1.0 - F) * sl, cl)
-    h = rho * cl + z * sl - A * math.sqrt(1.0 - E2 * sl * sl)
-    return sl, cl, h
-
-
-@njit(**_JIT)
-def geodetic_from_ecef(x, y, z):
-    """Geodetic latitude, longitude [rad] and height [m] of an ECEF point (WGS84); see
-    :func:`geodetic_sc`."""
-    sl, cl, h = geodetic_sc(x, y, z)
-    return math.atan2(sl, cl), math.atan2(y, x), h
-
-
-@njit(**_JIT)
-def normal_gravity_wgs84(sl2, h):
-    """WGS84 normal gravity (Somigliana + 2nd-order height term), as earth.normal_gravity."""
-    g0 = GAMMA_E * (1.0 + SOMIGLIANA_K * sl2) / math.sqrt(1.0 - E2 * sl2)
-    return g0 * (1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * sl2) * h + 3.0 * h * h / A ** 2)
-
-
-@njit(**_JIT)
-def normal_gravity_grs80(sl2, h):
-    """The GRS80 series of KF-GINS / OB_GINS (Torge & Mueller 2012), as earth.normal_gravity."""
-    s4 = sl2 * sl2
-    g0 = 9.7803267715 * (1 + 0.0052790414 * sl2 + 0.0000232718 * s4 + 0.0000001262 * sl2 * s4
-                         + 0.0000000007 * s4 * s4)
-    return g0 - (3.0877e-6 - 4.3e-9 * sl2) * h + 0.72e-12 * h * h
-
-
-@njit(**_JIT)
-def gravitation_zonal(x, y, z):
-    """Gradient of the J2..J8 normal potential at an ECEF point (earth.gravitation_zonal)."""
-    r = math.sqrt(x * x + y * y + z * z)
-    rx, ry, rz = x / r, y / r, z / r
-    u = rz
-    u2 = u * u
-    # grad u = (zhat - u rhat) / r
-    gux, guy, guz = -u * rx / r, -u * ry / r, (1.0 - u * rz) / r
-    k0 = -GM / (r * r)
-    ax, ay, az = k0 * rx, k0 * ry, k0 * rz
-    p2 = (3 * u2 - 1) / 2
-    p4 = (35 * u2 ** 2 - 30 * u2 + 3) / 8
-    p6 = (231 * u2 ** 3 - 315 * u2 ** 2 + 105 * u2 - 5) / 16
-    p8 = (6435 * u2 ** 4 - 12012 * u2 ** 3 + 6930 * u2 ** 2 - 1260 * u2 + 35) / 128
-    d2 = 3 * u
-    d4 = (140 * u2 * u - 60 * u) / 8
-    d6 = (1386 * u2 ** 2 * u - 1260 * u2 * u + 210 * u) / 16
-    d8 = (51480 * u2 ** 3 * u - 72072 * u2 ** 2 * u + 27720 * u2 * u - 2520 * u) / 128
-    for n in range(1, 5):
-        if n == 1:
-            jn, pn, dpn = J2, p2, d2
-        elif n == 2:
-            jn, pn, dpn = J4, p4, d4
-        elif n == 3:
-            jn, pn, dpn = J6, p6, d6
-        else:
-            jn, pn, dpn = J8, p8, d8
-        k = 2 * n + 1
-        c = GM * jn * A ** (2 * n)
-        t1 = -k * r ** (-k - 1) * pn
-        t2 = r ** (-k) * dpn
-        ax -= c * (t1 * rx + t2 * gux)
-        ay -= c * (t1 * ry + t2 * guy)
-        az -= c * (t1 * rz + t2 * guz)
-    return ax, ay, az
-
-
-@njit(**_JIT)
-def gravity_vector(x, y, z, gk, gprm):
-    """Gravity (gravitation + centrifugal, or the teaching models' field) at ``p``.
-
-    ``gprm``: for ``G_CENTRAL`` ``gprm[0]`` is GM of the sphere; for ``G_CONSTANT``
-    ``gprm[1:4]`` is the constant vector. Earth's rotation rate for the centrifugal term
-    of the zonal model is ``gprm[4]``.
-    """
-    if gk == G_WGS84 or gk == G_GRS80:
-        sl, cl, h = geodetic_sc(x, y, z)
-        sl2 = sl * sl
-        g = normal_gravity_wgs84(sl2, h) if gk == G_WGS84 else normal_gravity_grs80(sl2, h)
-        rho = math.sqrt(x * x + y * y)
-        if rho > 0.0:
-            co, so = x / rho, y / rho
-        else:
-            co, so = 1.0, 0.0
-        return -g * cl * co, -g * cl * so, -g * sl
-    if gk == G_ZONAL:
-        ax, ay, az = gravitation_zonal(x, y, z)
-        w2 = gprm[4] * gprm[4]
-        return ax + w2 * x, ay + w2 * y, az
-    if gk == G_CENTRAL:
-        r2 = x * x + y * y + z * z
-        k = -gprm[0] / (r2 * math.sqrt(r2))
-        return k * x, k * y, k * z
-    return gprm[1], gprm[2], gprm[3]
-
-
-@njit(**_JIT)
-def gravity_array(p, gk, gprm, out):
-    """``gravity_vector`` over an (N, 3) array (for tests and the filter)."""
-    for i in range(p.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2] = gravity_vector(p[i, 0], p[i, 1], p[i, 2], gk, gprm)
-
-
-@njit(**_JIT)
-def geodetic_array(p, out):
-    """``geodetic_from_ecef`` over an (N, 3) array -> (N, 3) lat, lon, h."""
-    for i in range(p.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2] = geodetic_from_ecef(p[i, 0], p[i, 1], p[i, 2])
-
-
-# --- quaternion helpers (Hamilton, scalar first) ---------------------------------------
-@njit(**_JIT)
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@njit(**_JIT)
-def _qexp(x, y, z):
-    """Quaternion of the rotation vector (x, y, z); series below 1e-2 rad (error < 1e-22)."""
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-4:
-        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0 - a2 * a2 * a2 / 46080.0
-        s = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0 - a2 * a2 * a2 / 645120.0
-    else:
-        a = math.sqrt(a2)
-        c = math.cos(0.5 * a)
-        s = math.sin(0.5 * a) / a
-    return c, s * x, s * y, s * z
-
-
-@njit(**_JIT)
-def _qrot(q0, q1, q2, q3, x, y, z):
-    """``R(q) @ (x, y, z)`` without forming the matrix."""
-    # t = 2 qv x v ; v' = v + q0 t + qv x t
-    tx = 2.0 * (q2 * z - q3 * y)
-    ty = 2.0 * (q3 * x - q1 * z)
-    tz = 2.0 * (q1 * y - q2 * x)
-    return (x + q0 * tx + q2 * tz - q3 * ty,
-            y + q0 * ty + q3 * tx - q1 * tz,
-            z + q0 * tz + q1 * ty - q2 * tx)
 
 
 # --- the mechanization -----------------------------------------------------------------
@@ -276,7 +95,7 @@ def mechanize(dt, dth, dvl, p, v, q, dthp, dvlp, has_prev, omega, gk, gprm, hk, 
         sx = ux + c1 * wx + c2 * (ty * wz - tz * wy) + cc * ((tpy * uz - tpz * uy) + (upy * tz - upz * ty))
         sy = uy + c1 * wy + c2 * (tz * wx - tx * wz) + cc * ((tpz * ux - tpx * uz) + (upz * tx - upx * tz))
         sz = uz + c1 * wz + c2 * (tx * wy - ty * wx) + cc * ((tpx * uy - tpy * ux) + (upx * ty - upy * tx))
-        fx, fy, fz = _qrot(q0, q1, q2, q3, sx, sy, sz)
+        fx, fy, fz = qrot(q0, q1, q2, q3, sx, sy, sz)
         zeta = omega * h
         # (I - [zeta_e x]/2) with zeta_e = (0, 0, zeta)
         fx, fy = fx + 0.5 * zeta * fy, fy - 0.5 * zeta * fx
@@ -305,19 +124,18 @@ def mechanize(dt, dth, dvl, p, v, q, dthp, dvlp, has_prev, omega, gk, gprm, hk, 
         bx = tx + cc * (tpy * tz - tpz * ty)
         by = ty + cc * (tpz * tx - tpx * tz)
         bz = tz + cc * (tpx * ty - tpy * tx)
-        r0, r1, r2, r3 = _qexp(bx, by, bz)
-        q0, q1, q2, q3 = _qmul(q0, q1, q2, q3, r0, r1, r2, r3)
+        r0, r1, r2, r3 = qexp(bx, by, bz)
+        q0, q1, q2, q3 = qmul(q0, q1, q2, q3, r0, r1, r2, r3)
         if zeta != 0.0:
-            e0, _e1, _e2, e3 = _qexp(0.0, 0.0, -zeta)
-            q0, q1, q2, q3 = _qmul(e0, 0.0, 0.0, e3, q0, q1, q2, q3)
+            e0, _e1, _e2, e3 = qexp(0.0, 0.0, -zeta)
+            q0, q1, q2, q3 = qmul(e0, 0.0, 0.0, e3, q0, q1, q2, q3)
         nq = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         q0, q1, q2, q3 = q0 * nq, q1 * nq, q2 * nq, q3 * nq
         # -- vertical hold
         if hk != HOLD_FREE:
             if hk == HOLD_ELLIPSOID:
                 sl, cl, hh = geodetic_sc(px, py, pz)
-                rho = math.sqrt(px * px + py * py)
-                co, so = (px / rho, py / rho) if rho > 0.0 else (1.0, 0.0)
+                so, co = lon_sc(px, py)
                 dx, dy, dz = -cl * co, -cl * so, -sl
                 dd = hh - hprm[0]          # moving along the normal keeps lat, lon
             elif hk == HOLD_SPHERE:
@@ -361,7 +179,7 @@ def nav_outputs(p, v, q, kind, R_ne0, radius, out_pos, out_vel, out_eul):
         x, y, z = p[i, 0], p[i, 1], p[i, 2]
         rho = math.sqrt(x * x + y * y)
         if kind == 1:
-            sl, cl = _unit(z, rho)
+            sl, cl = unit_sc(z, rho)
             h = math.sqrt(rho * rho + z * z) - radius
         else:
             sl, cl, h = geodetic_sc(x, y, z)
