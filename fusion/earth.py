@@ -1,5 +1,6 @@
 """The rotating-Earth model: WGS84 ellipsoid, radii of curvature, gravity and gravitation,
-Earth and transport rates (memo appendix E), and geodetic <-> ECEF conversion.
+Earth and transport rates (memo appendix E), and geodetic <-> ECEF conversion: the readable
+numpy reference of the compiled kernels in :mod:`fusion.earth_kernels`.
 
 All angles in radians, all lengths in metres, SI everywhere. Functions broadcast over
 numpy arrays; vectors carry their frame as a suffix (``p_e`` ECEF position, ``v_n`` NED
@@ -107,10 +108,26 @@ def geodetic_to_ecef(lat, lon, h):
 
 
 def ecef_to_geodetic(p_e):
-    """Geodetic latitude, longitude [rad] and ellipsoidal height [m] of ``p_e`` (via pymap3d)."""
+    """Geodetic latitude, longitude [rad] and ellipsoidal height [m] of ``p_e`` (WGS84).
+
+    Bowring's (1976) iteration on the parametric latitude ``beta``: from
+    ``tan(beta) = a z / (b rho)``, ``tan(lat) = (z + e'^2 b sin^3 beta) / (rho - e^2 a cos^3 beta)``
+    and ``tan(beta) = (1 - f) tan(lat)``, twice (below 1e-15 rad from the surface to GNSS
+    orbits); then ``h = rho cos(lat) + z sin(lat) - a sqrt(1 - e^2 sin^2 lat)``, well
+    conditioned at every latitude, the poles included. The compiled twin is
+    :func:`fusion.earth_kernels.geodetic_sc`, which carries the angles as (sin, cos) pairs.
+    """
     p_e = np.asarray(p_e, float)
-    lat, lon, h = pymap3d.ecef2geodetic(p_e[..., 0], p_e[..., 1], p_e[..., 2], deg=False)
-    return np.asarray(lat, float), np.asarray(lon, float), np.asarray(h, float)
+    x, y, z = p_e[..., 0], p_e[..., 1], p_e[..., 2]
+    rho = np.hypot(x, y)
+    ep2 = E2 / (1.0 - E2)
+    beta = np.arctan2(A * z, B * rho)
+    for _ in range(2):
+        lat = np.arctan2(z + ep2 * B * np.sin(beta) ** 3, rho - E2 * A * np.cos(beta) ** 3)
+        beta = np.arctan2((1.0 - F) * np.sin(lat), np.cos(lat))
+    sl = np.sin(lat)
+    h = rho * np.cos(lat) + z * sl - A * np.sqrt(1.0 - E2 * sl * sl)
+    return np.asarray(lat, float), np.asarray(np.arctan2(y, x), float), np.asarray(h, float)
 
 
 def centrifugal_ecef(p_e):

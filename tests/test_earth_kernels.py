@@ -101,6 +101,10 @@ def test_ecef_geodetic_round_trip(h):
     assert np.all(dlon * rho <= ulp4)
     back = _rows(ek.ecef_from_geodetic, LAT, LON, h)
     assert np.all(np.linalg.norm(back - p, axis=1) <= ulp4)
+    la, lo, hh = earth.ecef_to_geodetic(p)            # the numpy reference, same accuracy
+    assert np.abs(la - LAT).max() < 2e-15
+    assert np.all(np.abs(hh - h) <= ulp4)
+    assert np.all(np.abs(np.angle(np.exp(1j * (lo - LON)))) * rho <= ulp4)
     sc = _rows(ek.geodetic_sc, p[:, 0], p[:, 1], p[:, 2])
     assert np.abs(sc[:, 0] ** 2 + sc[:, 1] ** 2 - 1.0).max() <= 4 * np.finfo(float).eps
 

@@ -210,7 +210,7 @@ def test_rotation_compensation_exact_for_constant_rate():
 def test_kernel_gravity_matches_earth():
     """The numba gravity kernels reproduce earth.gravity_ecef to < 1e-12 m/s^2 near the
     Earth (all three models), and the exact normal-gravity formula at the true geodetic
-    point everywhere up to GNSS heights (where pymap3d's geodetic is the weaker one)."""
+    point everywhere up to GNSS heights."""
     rng = np.random.default_rng(7)
     n = 5000
     lat = rng.uniform(-np.pi / 2, np.pi / 2, n)
@@ -232,7 +232,7 @@ def test_kernel_gravity_matches_earth():
 def test_kernel_geodetic_matches_earth():
     """Kernel ECEF -> geodetic agrees with earth.ecef_to_geodetic (< 1e-6 m) from -1 km to
     20 km, and returns the generating point (< 1e-6 m, 1e-14 rad) up to GNSS orbits
-    (where pymap3d's one-step closed form drifts), poles included."""
+    (where a one-step closed form such as pymap3d's drifts), poles included."""
     rng = np.random.default_rng(3)
     n = 5000
     lat = rng.uniform(-np.pi / 2, np.pi / 2, n)
