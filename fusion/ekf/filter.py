@@ -467,33 +467,20 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     nx = P.shape[0]
     nxs = 12 + nx - NX                             # sensor errors (+ lever arm) in cov_x / node_x
 
-    fprm = np.zeros(_L.NF)
-    fprm[_L.F_OMEGA] = omega
-    fprm[_L.F_NODE_DT] = o.node_dt
-    fprm[_L.F_ZUPT_VMAX] = o.zupt_vmax
-    fprm[_L.F_ZUPT_STD] = o.zupt_std
-    fprm[_L.F_ZUPT_DT] = o.zupt_dt
-    fprm[_L.F_ZARU_STD] = o.zaru_std
+    gates = np.zeros(3)
     if o.gate_prob and o.gate_prob > 0:
-        fprm[_L.F_GATE1:_L.F_GATE3 + 1] = [chi2_quantile(o.gate_prob, m) for m in (1, 2, 3)]
-    fprm[_L.F_TOL] = 1e-7
-    fprm[_L.F_ARW_ZARU] = float(np.mean(arw2))
-    fprm[_L.F_ZUPT_DVMAX] = o.zupt_dvmax
-    fprm[_L.F_FEJ_ANGLE] = o.fej_angle
-    fprm[_L.F_FEJ_SIGMAS] = o.fej_sigmas
-    fprm[_L.F_ROT_GATE] = chi2_quantile(o.zupt_rot_prob, 3)
-    iprm = np.zeros(_L.NI, np.int64)
-    iprm[_L.I_NCOV] = cov_every
-    iprm[_L.I_ZUPT] = int(o.zupt)
-    iprm[_L.I_ZARU] = int(o.zaru)
-    iprm[_L.I_NODES] = int(store_nodes)
-    iprm[_L.I_MAXREJ] = o.max_reject
-    iprm[_L.I_LEVEL] = int(_sd.CORRECTIONS[st.mech.corrections])
-    iprm[_L.I_GK] = gk
-    iprm[_L.I_HK] = hk
-    iprm[_L.I_GRAD] = int(o.earth_model != "flat")
-    iprm[_L.I_FEJ] = int(o.standstill_fej)
-    iprm[_L.I_ZWIN] = max(1, int(round(o.zupt_window * imu_w.rate)))
+        gates[:] = [chi2_quantile(o.gate_prob, m) for m in (1, 2, 3)]
+    prm = _L.Params(
+        omega=float(omega), gk=int(gk), gprm=np.ascontiguousarray(gprm, float), hk=int(hk),
+        hprm=np.ascontiguousarray(hprm, float), level=int(_sd.CORRECTIONS[st.mech.corrections]),
+        gravity_gradient=o.earth_model != "flat",
+        ncov=cov_every, arw2=arw2, vrw2=vrw2, qgm=qgm, taus=taus, qlev=float(o.lever_rw) ** 2,
+        gates=gates, max_reject=int(o.max_reject),
+        zupt=bool(o.zupt), zaru=bool(o.zaru), zupt_window=max(1, int(round(o.zupt_window * imu_w.rate))),
+        zupt_vmax=float(o.zupt_vmax), zupt_dvmax=float(o.zupt_dvmax), rot_gate=chi2_quantile(o.zupt_rot_prob, 3),
+        zupt_dt=float(o.zupt_dt), zupt_std=float(o.zupt_std), zaru_std=float(o.zaru_std),
+        arw_mean=float(np.mean(arw2)), fej=bool(o.standstill_fej), fej_angle=float(o.fej_angle),
+        fej_sigmas=float(o.fej_sigmas), store_nodes=bool(store_nodes), node_dt=float(o.node_dt), tol=1e-7)
 
     out_p = np.full((n, 3), np.nan)
     out_v = np.full((n, 3), np.nan)
@@ -510,26 +497,20 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
         nn_max = int(span / o.node_dt) + m_ep + int(n_static / max(o.zupt_dt, 1e-3)) + nseg + 16
     else:
         nn_max = 0
-    node_t = np.empty(nn_max)
-    node_phi = np.empty((nn_max, nx, nx))
-    node_pm = np.empty((nn_max, nx, nx))
-    node_pp = np.empty((nn_max, nx, nx))
-    node_dx = np.empty((nn_max, nx))
-    node_x = np.empty((nn_max, nxs))
-    counts = np.zeros((2, _L.NK), np.int64)
+    nodes_out = _L.Nodes(np.empty(nn_max), np.empty((nn_max, nx, nx)), np.empty((nn_max, nx, nx)),
+                         np.empty((nn_max, nx, nx)), np.empty((nn_max, nx)), np.empty((nn_max, nxs)))
+    out = _L.Outputs(out_p, out_v, out_q, cov_t, cov_std, cov_x, np.zeros((2, _L.NK), np.int64))
     c = np.ascontiguousarray
-    ncs, nnodes = _L.filter_loop(
-        t, dt, dth, dvl, static, float(init.t),
-        c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
-        c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float),
-        p, v, q, xs, P, fprm, iprm, arw2, vrw2, qgm, taus, lev, float(o.lever_rw) ** 2,
-        gprm, hprm, out_p, out_v, out_q, cov_t, cov_std, cov_x,
-        node_t, node_phi, node_pm, node_pp, node_dx, node_x, counts, np.zeros((n, 3)), np.zeros((n, 3)))
+    smp = _L.Samples(t, dt, dth, dvl, static)
+    ep = _L.Epochs(c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
+                   c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float))
+    x = _L.Nominal(p, v, q, xs, lev, P)
+    ncs, nnodes = _L.filter_loop(smp, ep, float(init.t), x, prm, out, nodes_out)
+    counts = out.counts
     keep = t > init.t + 1e-7
     nodes = None
     if store_nodes and nnodes > 0:
-        nodes = dict(t=node_t[:nnodes], phi=node_phi[:nnodes], pm=node_pm[:nnodes], pp=node_pp[:nnodes],
-                     dx=node_dx[:nnodes], x=node_x[:nnodes])
+        nodes = {k: a[:nnodes] for k, a in nodes_out._asdict().items()}
     res = EkfResult(t[keep], out_p[keep], out_v[keep], out_q[keep], cov_t[:ncs], cov_std[:ncs], cov_x[:ncs],
                     dict(zip(KINDS, counts[0].tolist())), dict(zip(KINDS, counts[1].tolist())), st.mech, nodes,
                     meta=dict(static_samples=int(np.count_nonzero(static)), final_P=P.copy()))
