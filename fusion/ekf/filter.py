@@ -103,19 +103,8 @@ class EkfOptions:
     standstill_fej, fej_angle, fej_sigmas : at a standstill, linearize F at the
         standstill-mean rate and specific force and hold its attitude (first-estimates
         Jacobian) until the nominal has moved more than ``max(fej_angle [rad], fej_sigmas x
-        the heading sigma)`` from it. Without this a static alignment learns
-        heading from the jitter of its own corrections (they act like physical rotations)
-        and its heading sigma falls below the gyrocompass limit. Start a static alignment
-        from the analytic gyrocompass (:func:`fusion.alignment.gyrocompass`) so the held
-        linearization stays close. The hold must stay short of the estimate's real moves:
-        held while the nominal heading wanders 10 deg, F and the nominal disagree enough to
-        feed the heading corrections back (a static tactical IMU ran from 0.5 to -9 deg in
-        30 s, its accelerometer bias sigma collapsed to 0.13 of its prior with a 6-sigma
-        error, and after a 180 deg turn the filter diverged, 7 seeds of 8); 1 deg keeps the
-        jitter held (static bias sigma 0.93-0.98 of its prior) and every seed consistent
-        (tests/test_ekf.py), 0.5 deg lets the jitter through again (0.76). Where gyrocompassing
-        itself is weak (70 deg latitude, tactical gyro: a 11 deg limit) the converging
-        estimate moves by degrees: half its sigma is then the threshold.
+        the heading sigma)`` from it: without it a static alignment learns heading from the
+        jitter of its own corrections. Why 1 deg and half a sigma: docs/ekf_notes.md.
     estimate_lever : add 3 states for the GNSS antenna lever arm (body frame, a random
         constant; 24 states) starting from ``run_ekf``'s ``lever``, with initial std
         ``lever_std`` [m] (a float for every axis, or 3 values) and random-walk density

@@ -128,11 +128,12 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
     st, cv, up = _work(n, x.P.shape[0], prm.ncov)
     k, ie, rem = _start(smp, ep.t, t_start, tol)
     t_cur, t_node, t_zupt, seg_t = t_start, t_start, -1e300, 0.0
-    has_prev, seg_frozen = False, False
-    ncs, nnodes = 0, 0
+    # typed, not literal, initial values: helpers called with them compile once
+    has_prev, seg_frozen = np.bool_(False), np.bool_(False)
+    ncs, nnodes = np.int64(0), np.int64(0)
     if prm.store_nodes:
         up.Pm[:, :] = x.P
-        nnodes = _store_node(0, t_start, x, up.Pm, cv.Pacc, up.dx_tot, nodes)
+        nnodes = _store_node(nnodes, t_start, x, up.Pm, cv.Pacc, up.dx_tot, nodes)
     while k < n:
         # ---- gather the pieces of this covariance step, compensate, mechanize
         while ie < M and ep.t[ie] < t_cur - tol:

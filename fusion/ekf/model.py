@@ -15,7 +15,7 @@ errors, which are per body axis::
 The state size is taken from ``P.shape[0]`` everywhere (21, or 24 with the lever-arm
 states); the lever block is only touched when present, so the 21-state filter is unchanged.
 The lever arm is a random constant (optionally a random walk of PSD ``qlev`` [m^2/s]); it
-enters only the GNSS measurement models (:mod:`fusion.ekf.loop`): the antenna position
+enters only the GNSS measurement models (:mod:`fusion.ekf.measurements`): the antenna position
 ``p + R_eb l`` gives ``d z / d l = R_ne R_eb`` and the antenna velocity
 ``v + R_eb (w_eb x l)`` gives ``R_ne R_eb [w_eb x]``.
 
