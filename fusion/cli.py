@@ -91,6 +91,38 @@ def _cmd_simulate(args):
                   duration=args.duration)
 
 
+# --- fusion fleet (one self-contained block) -------------------------------------------------
+def _cmd_fleet(args):
+    from fusion.fleet import run_fleet
+    run_fleet(args.source, args.estimator, args.out, workers=args.workers, scheduler=args.scheduler,
+              grade=args.grade, overrides=args.set or (), dashboard=args.dashboard, quiet=args.quiet)
+
+
+def _add_fleet(sub):
+    from fusion.fleet import ESTIMATORS
+    fl = sub.add_parser("fleet", help="run an estimator on many flights in parallel (Dask)",
+                        description="Run smooth, filter, online or validate on every flight of a folder (searched "
+                                    "recursively for the logs and configs the readers recognise) or a manifest "
+                                    "(CSV or YAML: path, optional grade, set, name), one Dask task per flight, "
+                                    "each exactly as the subcommand run alone. Outputs in OUT/<flight>/; summary "
+                                    "OUT/fleet.md, fleet.json, fleet.csv, fleet.png. Flights whose inputs and "
+                                    "options are unchanged since the last run are not run again.")
+    fl.add_argument("source", metavar="DIR_OR_MANIFEST", help="folder of flights, or a .csv / .yaml manifest")
+    fl.add_argument("--estimator", required=True, choices=list(ESTIMATORS), help="the subcommand run per flight")
+    fl.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    where = fl.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="worker processes of a local cluster (default: the CPU count)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="use a running Dask cluster (`dask scheduler`, `dask worker`) instead")
+    fl.add_argument("--grade", choices=GRADES, default=None,
+                    help="IMU noise defaults for logs (default: the subcommand's; a manifest's grade wins)")
+    fl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every log (repeatable)")
+    fl.add_argument("--dashboard", action="store_true", help="serve the Dask dashboard (local cluster: :8787)")
+    fl.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress bar)")
+    fl.set_defaults(func=_cmd_fleet)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -155,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_simulate)
+    _add_fleet(sub)
     return p
 
 

@@ -1,0 +1,657 @@
+"""Many flights at once: ``fusion fleet DIR_OR_MANIFEST --estimator E --out DIR`` on Dask.
+
+The unit of work is one flight run through the ``fusion`` command itself:
+:func:`run_flight` builds the command line (:func:`flight_argv`, the only place that
+knows the subcommands' arguments) and calls :func:`fusion.cli.main` in-process, so a
+flight's ``.nav`` is byte for byte the file ``fusion smooth LOG --out X.nav`` writes when
+run alone. Dask workers receive file paths and return small dicts; every GTSAM object is
+built and dropped inside the worker (pickling GTSAM parameters loses ``omegaCoriolis``).
+
+Inputs (:func:`find_flights`): a folder, searched recursively for everything the readers
+recognise (:func:`fusion.io.detect.detect_format`: KF-GINS configs, ``.ulg``, ``.mat``,
+InertialNav zips/folders, comma2k19 segments, KITTI files, i2Nav IMU files), or a
+manifest (:func:`read_manifest`, CSV or YAML: ``path``, optional ``grade``, ``set`` and
+``name`` per flight).
+
+Outputs: ``DIR/<flight>/`` holds what the subcommand wrote (``<flight>.nav`` and
+``<flight>_std.txt``, or ``validate.md/json/png``) and ``<flight>.log`` (the command's
+printed lines). A flight's folder appears in one rename when the flight has finished
+(``DIR/.tmp/`` holds the work in progress), so a killed worker or client never leaves
+half a result. ``DIR/.fleet_state.json`` records per flight a key -- a SHA-256 over the
+input files' contents, the command line and the fusion version -- and the result;
+re-running skips a flight whose key is unchanged and whose files all exist. Input errors
+(:class:`~fusion.errors.InputError`: deterministic for the same input) are remembered the
+same way; crashes and lost workers are run again next time.
+
+Engine (:func:`run_fleet`): a :class:`distributed.LocalCluster` of ``workers`` processes
+(default: the CPU count) with one thread and one BLAS thread each, no dashboard unless
+asked, the scheduler's ``allowed-failures`` at 1 (a task whose worker dies is run once
+more on another worker, a second death marks it failed); or a running cluster
+(``scheduler="tcp://HOST:8786"``), whose workers must see the same paths. Flights are
+submitted largest input first. Summaries: :mod:`fusion.fleet_summary`.
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import os
+import re
+import shutil
+import sys
+import time
+import traceback
+import uuid
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from fusion.errors import InputError, OptionError
+
+ESTIMATORS = ("smooth", "filter", "online", "validate")
+STATE_FILE = ".fleet_state.json"
+TMP_DIR = ".tmp"
+#: one BLAS / OpenMP / numba thread per worker process (idle OpenBLAS threads stall GTSAM)
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "NUMBA_NUM_THREADS": "1"}
+_SKIP_NAMES = {"__pycache__", ".git", TMP_DIR}
+
+
+@dataclass
+class FlightSpec:
+    """One flight of a fleet: its input, output folder name, grade and ``--set`` pairs."""
+    path: str
+    name: str
+    grade: str | None = None
+    overrides: list = field(default_factory=list)   #: ``KEY=VALUE`` strings, as ``--set`` takes them
+    where: str | None = None                        #: manifest file:line it came from
+
+    def size(self) -> int:
+        return sum(f.stat().st_size for f in input_files(self.path))
+
+
+# --- the command line of one flight (the only place that knows the subcommands) -------------
+def has_subcommand(name: str) -> bool:
+    """Whether the ``fusion`` command has subcommand ``name`` (:func:`fusion.cli.build_parser`)."""
+    import argparse
+    from fusion.cli import build_parser
+    for act in build_parser()._actions:
+        if isinstance(act, argparse._SubParsersAction):
+            return name in act.choices
+    return False
+
+
+def flight_argv(path, estimator: str, out_dir, name: str, grade=None, overrides=()) -> list[str]:
+    """The ``fusion`` arguments that run ``estimator`` on one flight into ``out_dir``.
+
+    ``smooth`` / ``filter`` / ``online`` write ``out_dir/<name>.nav`` (and its
+    ``_std.txt``); ``validate`` writes its tables into ``out_dir``. ``grade`` and the
+    ``KEY=VALUE`` ``overrides`` are passed on as ``--grade`` / ``--set`` (the command
+    ignores them for a KF-GINS config, as when run by hand).
+    """
+    if estimator not in ESTIMATORS:
+        raise OptionError("--estimator", f"unknown {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    out = Path(out_dir)
+    argv = [estimator, str(path), "--out", str(out if estimator == "validate" else out / f"{name}.nav")]
+    if grade:
+        argv += ["--grade", str(grade)]
+    for kv in overrides or ():
+        argv += ["--set", str(kv)]
+    return argv
+
+
+_ERR_LINE = re.compile(r"^(?P<file>.+?):(?P<line>\d+): (?P<msg>.*)$")
+
+
+def _parse_error(text: str) -> dict:
+    """``fusion: error: FILE:LINE: problem`` (the CLI's InputError line) as a dict."""
+    msg = text.strip()
+    m = _ERR_LINE.match(msg)
+    if m and Path(m["file"]).exists():
+        return dict(file=m["file"], line=int(m["line"]), message=m["msg"])
+    head, sep, tail = msg.partition(": ")
+    if sep and Path(head).exists():
+        return dict(file=head, line=None, message=tail)
+    return dict(file=None, line=None, message=msg)
+
+
+def _run_cli(argv) -> tuple[int, str, dict | None]:
+    """``fusion.cli.main(argv)`` in-process: (exit code, printed text, error or None).
+
+    Stdout and stderr are captured; warnings are shown once per run (not once per worker
+    process). An exception escaping the command is an error of kind ``crash`` at its
+    innermost frame (file, line), an argparse rejection one of kind ``usage``.
+    """
+    from fusion.cli import main
+    buf = io.StringIO()
+    err = None
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf), warnings.catch_warnings():
+        warnings.simplefilter("default")
+        try:
+            rc = main(argv)
+        except SystemExit as e:             # argparse: usage error, message on stderr
+            rc = e.code if isinstance(e.code, int) else 2
+            err = dict(kind="usage", file=None, line=None, message=buf.getvalue().strip().splitlines()[-1:] or "")
+            err["message"] = err["message"][0] if err["message"] else "usage error"
+        except Exception as e:              # noqa: BLE001 -- a crash of one flight, recorded
+            rc = 1
+            fr = traceback.extract_tb(e.__traceback__)[-1]
+            err = dict(kind="crash", file=fr.filename, line=fr.lineno, message=f"{type(e).__name__}: {e}")
+            print(traceback.format_exc(), file=buf)
+    text = buf.getvalue()
+    if rc == 2 and err is None:
+        lines = [ln for ln in text.splitlines() if ln.startswith("fusion: error: ")]
+        err = dict(kind="input", **_parse_error(lines[-1][len("fusion: error: "):] if lines else text))
+    return rc, text, err
+
+
+# --- one flight ---------------------------------------------------------------------------
+def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: str | None = None) -> dict:
+    """Run one flight through the ``fusion`` command and move its outputs to ``out_dir``.
+
+    The command writes into a fresh folder ``<out_dir's parent>/.tmp/<name>-<random>``;
+    on success that folder (with ``<name>.log``, the printed lines) replaces ``out_dir``
+    in one rename. On failure ``out_dir`` is left as it was and the error is returned.
+
+    Returns a dict of plain values: ``status`` (``ok``, ``error`` for bad input, ``failed``
+    for a crash), ``error`` (kind, file, line, message), ``runtime`` [s], ``files``
+    (names in ``out_dir``), ``worker_pid`` and the figures of :func:`flight_figures`.
+    """
+    out_dir = Path(out_dir)
+    name = name or out_dir.name
+    tmp = out_dir.parent / TMP_DIR / f"{name}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir(parents=True)
+    argv = flight_argv(path, estimator, tmp, name, grade, overrides)
+    t0 = time.perf_counter()
+    rc, text, err = _run_cli(argv)
+    runtime = time.perf_counter() - t0
+    res = dict(name=name, path=str(path), estimator=estimator, grade=grade, overrides=list(overrides or ()),
+               runtime=runtime, worker_pid=os.getpid(), files=[], error=None)
+    if rc != 0:
+        shutil.rmtree(tmp, ignore_errors=True)
+        res.update(status="error" if err and err["kind"] == "input" else "failed",
+                   error=err or dict(kind="crash", file=None, line=None, message=f"exit code {rc}"))
+        res["log"] = text[-4000:]
+        return res
+    (tmp / f"{name}.log").write_text(text)
+    res.update(status="ok", **flight_figures(tmp, name, estimator, text))
+    res["files"] = sorted(p.name for p in tmp.iterdir())
+    _replace_dir(tmp, out_dir)
+    return res
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    """Put folder ``new`` at ``target`` (an old ``target`` is moved aside, then deleted)."""
+    old = None
+    if target.exists():
+        old = new.parent / f"{new.name}.old"
+        os.replace(target, old)
+    os.replace(new, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# --- figures of one flight's outputs --------------------------------------------------------
+_COUNT = re.compile(r"(\w+)=(\d+)")
+
+
+def _std_counts(path: Path) -> tuple[dict, dict] | None:
+    """The ``# accepted`` / ``# rejected`` trailer of an ``_std.txt`` (see fusion.ekf.run)."""
+    if not path.exists():
+        return None
+    acc = rej = None
+    with open(path, "rb") as fh:
+        fh.seek(max(0, path.stat().st_size - 4096))
+        for ln in fh.read().decode("utf-8", "replace").splitlines():
+            if ln.startswith("# accepted"):
+                acc = {k: int(v) for k, v in _COUNT.findall(ln)}
+            elif ln.startswith("# rejected"):
+                rej = {k: int(v) for k, v in _COUNT.findall(ln)}
+    return (acc, rej) if acc else None
+
+
+def _printed_counts(text: str) -> tuple[dict, dict] | None:
+    """GNSS update counts from the command's summary line (``updates gnss_pos 8, ...; rejected 0``)."""
+    acc = {k: int(v) for k, v in re.findall(r"\b(gnss_pos|gnss_vel)[ :=]+(\d+)", text)}
+    m = re.search(r"rejected:? (\d+)", text)
+    return (acc, {"total": int(m[1])} if m else {}) if acc else None
+
+
+def flight_figures(folder, name: str, estimator: str, text: str = "") -> dict:
+    """Summary figures of one flight's outputs in ``folder``.
+
+    From ``<name>.nav``: ``duration`` [s] and ``distance`` [m] (3-D path length, sum of
+    the ECEF chords between epochs). GNSS epochs used / rejected: the EKF's counts
+    (``_std.txt`` trailer or the printed summary line; ``gnss_rejected`` is then the total
+    of rejected updates of every kind when only the summary line gives it); the factor
+    graph rejects no fix (robust weights) and reports no count, so ``None``. From
+    ``validate.json``: the fixes seen / withheld and per estimator the withheld-GNSS scores.
+    """
+    folder = Path(folder)
+    out = dict(duration=None, distance=None, gnss_used=None, gnss_rejected=None, scores=None)
+    nav = folder / f"{name}.nav"
+    if nav.exists():
+        import numpy as np
+        from fusion.earth import geodetic_to_ecef
+        from fusion.io.i2nav import read_nav
+        tr = read_nav(nav)
+        if len(tr.t) > 1:
+            p = geodetic_to_ecef(tr.lat, tr.lon, tr.h)        # (N, 3)
+            out["duration"] = float(tr.t[-1] - tr.t[0])
+            out["distance"] = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+        counts = _std_counts(folder / f"{name}_std.txt") or _printed_counts(text)
+        if counts:
+            acc, rej = counts
+            out["gnss_used"] = acc.get("gnss_pos", 0)
+            out["gnss_rejected"] = rej.get("gnss_pos", rej.get("total")) if rej else None
+    vj = folder / "validate.json"
+    if vj.exists():
+        s = json.loads(vj.read_text())
+        fx = s.get("fixes") or {}
+        out["gnss_used"], out["gnss_withheld"] = fx.get("seen"), fx.get("withheld")
+        out["scores"] = {r.get("name"): {k: _pick(r, k) for k in ("max_horizontal", "final_horizontal", "seen_rms")}
+                         for r in s.get("results", [])}
+    return out
+
+
+def _pick(row: dict, key: str):
+    v = row.get(key)
+    return v.get("mean") if isinstance(v, dict) else v
+
+
+# --- inputs: a folder or a manifest ----------------------------------------------------------
+def _recognised(path: Path) -> str | None:
+    from fusion.io.detect import detect_format
+    try:
+        return detect_format(path)
+    except (InputError, OSError):
+        return None
+
+
+def _config_files(folder: Path) -> list[Path]:
+    return sorted(c for c in folder.iterdir() if c.is_file() and c.suffix.lower() in (".yaml", ".yml"))
+
+
+def _scan(folder: Path, found: list[Path]) -> None:
+    """Flights under ``folder``: its KF-GINS configs (the folder's other files are their
+    data), else the folder itself when it is a log folder, else each recognised file;
+    then the subfolders."""
+    configs = _config_files(folder)
+    if configs:
+        found.extend(configs)
+    elif _recognised(folder) in ("inertialnav", "comma2k19", "kitti_gtsam"):
+        found.append(folder)
+        return
+    else:
+        found.extend(f for f in sorted(folder.iterdir()) if f.is_file() and not f.name.startswith(".")
+                     and _recognised(f) is not None)
+    for sub in sorted(folder.iterdir()):
+        if sub.is_dir() and sub.name not in _SKIP_NAMES and not sub.name.startswith("."):
+            _scan(sub, found)
+
+
+def _names(paths: list[Path], root: Path) -> list[str]:
+    """Output folder names: the file stem (a config: its folder's name when it is the only
+    one there), lengthened by parent folders until unique."""
+    def parts(p: Path) -> list[str]:
+        rp, rr = p.resolve(), root.resolve()
+        q = list(rp.relative_to(rr).parts if rp.is_relative_to(rr) and rp != rr else rp.parts[1:])
+        if p.suffix.lower() in (".yaml", ".yml") and len(q) > 1 and len(_config_files(p.parent)) == 1:
+            q = q[:-1]
+        elif q:
+            q[-1] = Path(q[-1]).stem if p.is_file() else q[-1]
+        return [re.sub(r"[^\w.+-]", "_", s) for s in (q or [p.stem])]
+    ps = [parts(p) for p in paths]
+    depth = [1] * len(ps)
+    while True:
+        names = ["_".join(q[-d:]) for q, d in zip(ps, depth)]
+        dup = {n for n in names if names.count(n) > 1}
+        grow = [i for i, n in enumerate(names) if n in dup and depth[i] < len(ps[i])]
+        if not grow:
+            break
+        for i in grow:
+            depth[i] += 1
+    seen: dict = {}
+    for i, n in enumerate(names):           # identical paths to the end: number them
+        seen[n] = seen.get(n, 0) + 1
+        if seen[n] > 1:
+            names[i] = f"{n}-{seen[n]}"
+    return names
+
+
+def find_flights(folder) -> list[FlightSpec]:
+    """Every flight under ``folder`` (recursively) that the readers recognise."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise InputError("not a folder", folder)
+    found: list[Path] = []
+    _scan(root, found)
+    if not found:
+        raise InputError("no log or config the readers recognise in this folder (searched recursively)", folder)
+    return [FlightSpec(path=str(p.resolve()), name=n) for p, n in zip(found, _names(found, root))]
+
+
+def _set_pairs(value, where: str) -> list[str]:
+    """A manifest's ``set`` entry as ``KEY=VALUE`` strings: a mapping, a list of pairs, or
+    pairs separated by ``;``."""
+    if value is None or value == "":
+        return []
+    if isinstance(value, dict):
+        return [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in value.items()]
+    items = value if isinstance(value, list) else [s for s in str(value).split(";")]
+    out = [str(s).strip() for s in items if str(s).strip()]
+    bad = [s for s in out if "=" not in s or s.startswith("=")]
+    if bad:
+        raise InputError(f"set: expected KEY=VALUE pairs (separated by ';'), got {bad[0]!r}", *where)
+    return out
+
+
+_MANIFEST_KEYS = ("path", "grade", "set", "name")
+
+
+def _entry(raw: dict, base: Path, where) -> FlightSpec:
+    from fusion.cli import GRADES
+    unknown = [k for k in raw if k not in _MANIFEST_KEYS]
+    if unknown:
+        raise InputError(f"unknown column/key {unknown[0]!r}; expected {', '.join(_MANIFEST_KEYS)}", *where)
+    if not raw.get("path"):
+        raise InputError("missing path", *where)
+    p = Path(str(raw["path"])).expanduser()
+    p = p if p.is_absolute() else base / p
+    if not p.exists():
+        raise InputError(f"no such file or folder: {p}", *where)
+    grade = raw.get("grade") or None
+    if grade is not None and grade not in GRADES:
+        raise InputError(f"unknown grade {grade!r}; choose one of {', '.join(GRADES)}", *where)
+    return FlightSpec(path=str(p.resolve()), name=str(raw.get("name") or ""), grade=grade,
+                      overrides=_set_pairs(raw.get("set"), where), where=f"{where[0]}:{where[1]}")
+
+
+def read_manifest(path) -> list[FlightSpec]:
+    """Flights listed in a CSV (header ``path[,grade][,set][,name]``) or YAML manifest (a
+    list of paths or of mappings with those keys, or ``{flights: [...]}``). Relative paths
+    resolve against the manifest's folder; ``set`` is ``KEY=VALUE`` pairs (``;``-separated
+    in CSV; a mapping or list in YAML). Problems name the manifest's line."""
+    mp = Path(path)
+    base = mp.resolve().parent
+    specs: list[FlightSpec] = []
+    if mp.suffix.lower() == ".csv":
+        with open(mp, newline="") as fh:
+            rows = [r for r in csv.reader(fh)]
+        body = [(i + 1, r) for i, r in enumerate(rows) if r and any(c.strip() for c in r)
+                and not r[0].lstrip().startswith("#")]
+        if not body:
+            raise InputError("empty manifest", mp)
+        (hline, header), body = body[0], body[1:]
+        header = [h.strip().lower() for h in header]
+        if "path" not in header:
+            raise InputError("the header needs a 'path' column", mp, hline)
+        for line, r in body:
+            if len(r) > len(header):
+                raise InputError(f"{len(r)} fields, the header has {len(header)}", mp, line)
+            specs.append(_entry({h: (c.strip() or None) for h, c in zip(header, r)}, base, (mp, line)))
+    elif mp.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+        try:
+            node = yaml.compose(mp.read_text())
+        except yaml.YAMLError as e:
+            mk = getattr(e, "problem_mark", None)
+            raise InputError(f"not valid YAML: {getattr(e, 'problem', e)}", mp, mk.line + 1 if mk else None) from None
+        data = yaml.safe_load(mp.read_text())
+        if isinstance(data, dict) and "flights" in data:
+            items = data["flights"]
+            node = next(v for k, v in node.value if k.value == "flights")
+        else:
+            items = data
+        if not isinstance(items, list) or not items:
+            raise InputError("a manifest is a non-empty list of flights (paths, or mappings with path, grade, set, "
+                             "name)", mp, 1)
+        for item, sub in zip(items, node.value):
+            where = (mp, sub.start_mark.line + 1)
+            raw = {"path": item} if isinstance(item, str) else item
+            if not isinstance(raw, dict):
+                raise InputError("a flight is a path or a mapping with path, grade, set, name", *where)
+            specs.append(_entry(raw, base, where))
+    else:
+        raise InputError("a manifest is a .csv or .yaml file (or give a folder)", mp)
+    unnamed = [s for s in specs if not s.name]
+    for s, n in zip(unnamed, _names([Path(s.path) for s in unnamed], base)):
+        s.name = n
+    names = [s.name for s in specs]
+    dup = next((s for s in specs if names.count(s.name) > 1), None)
+    if dup is not None:
+        raise InputError(f"two flights named {dup.name!r}: give them distinct names", dup.where)
+    return specs
+
+
+def flights_from(source) -> list[FlightSpec]:
+    """:func:`find_flights` for a folder, :func:`read_manifest` for a file."""
+    p = Path(source)
+    if not p.exists():
+        raise InputError("no such file or folder", source)
+    return find_flights(p) if p.is_dir() else read_manifest(p)
+
+
+# --- content hashes and the state file ------------------------------------------------------
+def input_files(path) -> list[Path]:
+    """The files a flight's result depends on: every file of a log folder; a config and the
+    existing files its values name (its IMU, GNSS, ... files); else the file itself."""
+    p = Path(path)
+    if p.is_dir():
+        return sorted(f for f in p.rglob("*") if f.is_file() and "__pycache__" not in f.parts)
+    files = [p]
+    if p.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+        try:
+            data = yaml.safe_load(p.read_text())
+        except (yaml.YAMLError, OSError, UnicodeDecodeError):
+            data = None
+        stack = [data]
+        while stack:
+            v = stack.pop()
+            if isinstance(v, dict):
+                stack.extend(v.values())
+            elif isinstance(v, list):
+                stack.extend(v)
+            elif isinstance(v, str) and v and len(v) < 4096:
+                q = Path(v).expanduser()
+                q = q if q.is_absolute() else p.parent / q
+                with contextlib.suppress(OSError):
+                    if q.is_file() and q.resolve() != p.resolve():
+                        files.append(q)
+    return files
+
+
+def _file_hash(f: Path, cache: dict) -> str:
+    """SHA-256 of a file's bytes; reused from ``cache`` while its size and mtime are unchanged."""
+    st = f.stat()
+    key = str(f.resolve())
+    hit = cache.get(key)
+    if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+        return hit[2]
+    h = hashlib.sha256()
+    with open(f, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    cache[key] = [st.st_size, st.st_mtime_ns, h.hexdigest()]
+    return cache[key][2]
+
+
+def flight_key(spec: FlightSpec, estimator: str, cache: dict) -> str:
+    """SHA-256 over the flight's input contents, its command line and the fusion version."""
+    import fusion
+    root = Path(spec.path)
+    files = input_files(root)
+    base = root if root.is_dir() else root.parent
+    content = [[os.path.relpath(f, base), _file_hash(f, cache)] for f in files]
+    argv = flight_argv("INPUT", estimator, "OUT", spec.name, spec.grade, spec.overrides)
+    blob = json.dumps(dict(inputs=content, argv=argv, version=getattr(fusion, "__version__", None)), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file (same folder) renamed over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+
+
+def atomic_write_text(path, text: str) -> None:
+    """:func:`atomic_write_bytes` of UTF-8 text."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def load_state(out) -> dict:
+    p = Path(out) / STATE_FILE
+    try:
+        st = json.loads(p.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {"flights": {}, "hashes": {}}
+    st.setdefault("flights", {})
+    st.setdefault("hashes", {})
+    return st
+
+
+def is_current(entry: dict | None, key: str, out_dir: Path) -> bool:
+    """A state entry is current when its key matches and (after a success) all its files exist."""
+    if not entry or entry.get("key") != key:
+        return False
+    res = entry.get("result") or {}
+    if res.get("status") == "error":            # bad input: the same input fails the same way
+        return True
+    return res.get("status") == "ok" and all((out_dir / f).exists() for f in res.get("files", ()))
+
+
+# --- the engine -----------------------------------------------------------------------------
+@contextlib.contextmanager
+def fleet_client(workers: int | None = None, scheduler: str | None = None, dashboard: bool = False):
+    """A :class:`distributed.Client`: on a running scheduler (``tcp://HOST:8786``), or on a
+    new :class:`~distributed.LocalCluster` of ``workers`` processes (default: the CPU count),
+    one thread and one BLAS thread each, a task retried once when its worker dies."""
+    import logging
+
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("fusion fleet needs Dask: pip install 'fusion[fleet]' (dask, distributed)") from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as e:
+            raise OptionError("--scheduler", f"cannot reach {scheduler}: {e}") from None
+        with client:
+            yield client
+        return
+    n = int(workers or os.cpu_count() or 1)
+    if n < 1:
+        raise OptionError("--workers", f"must be at least 1, got {n}")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":8787" if dashboard else None, env=dict(WORKER_ENV),
+                               silence_logs=logging.CRITICAL)
+        with cluster, Client(cluster) as client:
+            yield client
+
+
+def _lost(spec: FlightSpec, estimator: str, exc: BaseException) -> dict:
+    """The result of a flight whose task did not come back (its worker died twice)."""
+    return dict(name=spec.name, path=spec.path, estimator=estimator, grade=spec.grade, overrides=spec.overrides,
+                status="failed", runtime=None, worker_pid=None, files=[],
+                error=dict(kind="lost", file=None, line=None, message=f"{type(exc).__name__}: {exc}"))
+
+
+def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler: str | None = None,
+              grade: str | None = None, overrides=(), dashboard: bool = False, quiet: bool = False,
+              client=None) -> dict:
+    """Run ``estimator`` on every flight of ``source`` (folder or manifest) into ``out``.
+
+    ``grade`` and ``overrides`` (``KEY=VALUE``) apply to every flight; a manifest's own
+    grade wins, its ``set`` pairs come after (and so win). ``client``: an existing
+    :class:`distributed.Client` to use instead of creating one (tests, notebooks).
+    Flights whose state entry is current (:func:`is_current`) are not run again.
+
+    Returns the summary (:func:`fusion.fleet_summary.write_summary`): ``rows`` (one dict
+    per flight, in input order), counts and timings; ``DIR/fleet.md|json|csv|png`` written.
+    """
+    from fusion.fleet_summary import write_summary
+    if estimator not in ESTIMATORS:
+        raise OptionError("--estimator", f"unknown {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    if estimator == "validate" and not has_subcommand("validate"):
+        raise OptionError("--estimator", "validate needs the `fusion validate` subcommand, which this "
+                                         "installation does not have")
+    t_wall = time.perf_counter()
+    specs = flights_from(source)
+    for s in specs:
+        s.grade = s.grade or grade
+        s.overrides = [*(overrides or ()), *s.overrides]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    state = load_state(out)
+    keys = {s.name: flight_key(s, estimator, state["hashes"]) for s in specs}
+    results, todo = {}, []
+    for s in specs:
+        entry = state["flights"].get(s.name)
+        if is_current(entry, keys[s.name], out / s.name):
+            results[s.name] = dict(entry["result"], ran=False)
+        else:
+            todo.append(s)
+    say = (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    say(f"fleet: {len(specs)} flights, {len(specs) - len(todo)} up to date, {len(todo)} to run ({estimator})")
+    info = dict(estimator=estimator, source=str(source), workers=None, scheduler=scheduler)
+    if todo:
+        ctx = contextlib.nullcontext(client) if client is not None else fleet_client(workers, scheduler, dashboard)
+        with ctx as c:
+            info["workers"] = len(c.scheduler_info().get("workers", {}))
+            if dashboard and getattr(c, "dashboard_link", None):
+                say(f"fleet: dashboard {c.dashboard_link}")
+            _compute(c, todo, estimator, out, keys, state, results, quiet)
+    shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+    info["wall"] = time.perf_counter() - t_wall
+    summary = write_summary([results[s.name] for s in specs], out, info)
+    say(f"fleet: {summary['counts']} in {info['wall']:.1f} s -> {out / 'fleet.md'}")
+    return summary
+
+
+def _compute(client, todo, estimator, out, keys, state, results, quiet):
+    """Submit the flights (largest input first), collect them as they finish and record each
+    in the state file at once (a client stopped half-way keeps what has finished)."""
+    from distributed import as_completed
+    from tqdm import tqdm
+    order = sorted(todo, key=lambda s: -s.size())
+    futs = {}
+    for rank, s in enumerate(order):
+        f = client.submit(run_flight, s.path, estimator, str(out / s.name), s.grade, list(s.overrides), s.name,
+                          key=f"flight-{s.name}-{keys[s.name][:12]}-{uuid.uuid4().hex[:6]}",
+                          priority=len(order) - rank, pure=False)
+        futs[f] = s
+    bar = tqdm(total=len(order), unit="flight", disable=True if quiet else None, file=sys.stderr)
+    try:
+        for f in as_completed(futs):
+            s = futs[f]
+            try:
+                res = f.result()
+            except Exception as e:          # noqa: BLE001 -- KilledWorker (died twice), lost scheduler
+                res = _lost(s, estimator, e)
+            res["ran"] = True
+            results[s.name] = res
+            if res["status"] in ("ok", "error"):
+                state["flights"][s.name] = dict(key=keys[s.name], result=res)
+            else:
+                state["flights"].pop(s.name, None)
+            atomic_write_text(out / STATE_FILE, json.dumps(state, indent=1, default=str) + "\n")
+            bar.set_postfix_str(f"{s.name}: {res['status']}", refresh=False)
+            bar.update()
+    finally:
+        bar.close()
