@@ -53,6 +53,7 @@ from fusion.errors import InputError, OptionError
 ESTIMATORS = ("smooth", "filter", "online", "validate")
 STATE_FILE = ".fleet_state.json"
 TMP_DIR = ".tmp"
+STATE_EVERY = 0.5          #: least time between two state-file writes while results come in [s]
 #: one BLAS / OpenMP / numba thread per worker process (idle OpenBLAS threads stall GTSAM)
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMBA_NUM_THREADS": "1"}
@@ -67,9 +68,16 @@ class FlightSpec:
     grade: str | None = None
     overrides: list = field(default_factory=list)   #: ``KEY=VALUE`` strings, as ``--set`` takes them
     where: str | None = None                        #: manifest file:line it came from
+    _files: list | None = field(default=None, repr=False, compare=False)
+
+    def files(self) -> list[Path]:
+        """:func:`input_files` of the flight (listed once)."""
+        if self._files is None:
+            self._files = input_files(self.path)
+        return self._files
 
     def size(self) -> int:
-        return sum(f.stat().st_size for f in input_files(self.path))
+        return sum(f.stat().st_size for f in self.files())
 
 
 # --- the command line of one flight (the only place that knows the subcommands) -------------
@@ -445,7 +453,7 @@ def input_files(path) -> list[Path]:
     if p.suffix.lower() in (".yaml", ".yml"):
         import yaml
         try:
-            data = yaml.safe_load(p.read_text())
+            data = yaml.load(p.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         except (yaml.YAMLError, OSError, UnicodeDecodeError):
             data = None
         stack = [data]
@@ -483,7 +491,7 @@ def flight_key(spec: FlightSpec, estimator: str, cache: dict) -> str:
     """SHA-256 over the flight's input contents, its command line and the fusion version."""
     import fusion
     root = Path(spec.path)
-    files = input_files(root)
+    files = spec.files()
     base = root if root.is_dir() else root.parent
     content = [[os.path.relpath(f, base), _file_hash(f, cache)] for f in files]
     argv = flight_argv("INPUT", estimator, "OUT", spec.name, spec.grade, spec.overrides)
@@ -491,8 +499,9 @@ def flight_key(spec: FlightSpec, estimator: str, cache: dict) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file (same folder) renamed over it."""
+def atomic_write_bytes(path, data: bytes, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` through a temporary file (same folder) renamed over it;
+    ``fsync``: flush it to the disk before the rename (durable across a power loss)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
@@ -500,16 +509,22 @@ def atomic_write_bytes(path, data: bytes) -> None:
         with open(tmp, "wb") as fh:
             fh.write(data)
             fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
 
 
-def atomic_write_text(path, text: str) -> None:
+def atomic_write_text(path, text: str, fsync: bool = True) -> None:
     """:func:`atomic_write_bytes` of UTF-8 text."""
-    atomic_write_bytes(path, text.encode("utf-8"))
+    atomic_write_bytes(path, text.encode("utf-8"), fsync)
+
+
+def save_state(out, state: dict) -> None:
+    """The state file, atomically (not fsynced: it is a cache, a lost one means re-runs)."""
+    atomic_write_text(Path(out) / STATE_FILE, json.dumps(state, separators=(",", ":"), default=str), fsync=False)
 
 
 def load_state(out) -> dict:
@@ -609,7 +624,9 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
             todo.append(s)
     say = (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     say(f"fleet: {len(specs)} flights, {len(specs) - len(todo)} up to date, {len(todo)} to run ({estimator})")
-    info = dict(estimator=estimator, source=str(source), workers=None, scheduler=scheduler)
+    info = dict(estimator=estimator, source=str(source), workers=None, scheduler=scheduler,
+                t_prepare=time.perf_counter() - t_wall)
+    t = time.perf_counter()
     if todo:
         ctx = contextlib.nullcontext(client) if client is not None else fleet_client(workers, scheduler, dashboard)
         with ctx as c:
@@ -618,9 +635,12 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
                 say(f"fleet: dashboard {c.dashboard_link}")
             _compute(c, todo, estimator, out, keys, state, results, quiet)
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
+    info["t_compute"] = time.perf_counter() - t
+    t = time.perf_counter()
     info["wall"] = time.perf_counter() - t_wall
     summary = write_summary([results[s.name] for s in specs], out, info)
-    say(f"fleet: {summary['counts']} in {info['wall']:.1f} s -> {out / 'fleet.md'}")
+    info["t_summary"] = time.perf_counter() - t
+    say(f"fleet: {summary['counts']} in {time.perf_counter() - t_wall:.1f} s -> {out / 'fleet.md'}")
     return summary
 
 
@@ -637,6 +657,7 @@ def _compute(client, todo, estimator, out, keys, state, results, quiet):
                           priority=len(order) - rank, pure=False)
         futs[f] = s
     bar = tqdm(total=len(order), unit="flight", disable=True if quiet else None, file=sys.stderr)
+    saved = time.perf_counter()
     try:
         for f in as_completed(futs):
             s = futs[f]
@@ -650,8 +671,11 @@ def _compute(client, todo, estimator, out, keys, state, results, quiet):
                 state["flights"][s.name] = dict(key=keys[s.name], result=res)
             else:
                 state["flights"].pop(s.name, None)
-            atomic_write_text(out / STATE_FILE, json.dumps(state, indent=1, default=str) + "\n")
+            if time.perf_counter() - saved > STATE_EVERY:
+                save_state(out, state)
+                saved = time.perf_counter()
             bar.set_postfix_str(f"{s.name}: {res['status']}", refresh=False)
             bar.update()
     finally:
+        save_state(out, state)
         bar.close()

@@ -12,6 +12,7 @@ of the distance at the outage's last fix, RMS residual on the seen fixes [m]), r
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -125,15 +126,30 @@ def write_summary(results: list[dict], out, info: dict) -> dict:
     ran = sum(r["ran"] for r in rows)
     counts = ", ".join(f"{st[k]} {k}" for k in ("ok", "error", "failed") if st[k]) + \
         f" ({ran} run now, {len(rows) - ran} up to date)"
-    summary = dict(info=info, counts=counts, n_flights=len(rows), n_ok=st["ok"], n_error=st["error"],
+    fig_key = _figure_key(rows, cols)
+    summary = dict(info=info, counts=counts, figure_key=fig_key, n_flights=len(rows), n_ok=st["ok"], n_error=st["error"],
                    n_failed=st["failed"], n_ran=ran, columns=cols, rows=rows)
-    atomic_write_text(out / "fleet.json", json.dumps(summary, indent=1, default=str) + "\n")
+    redraw = bool(rows) and (fig_key != _previous_figure_key(out) or not (out / "fleet.png").exists())
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
     w.writerows([{c: ("" if r[c] is None else r[c]) for c in cols} for r in rows])
     atomic_write_text(out / "fleet.csv", buf.getvalue())
     atomic_write_text(out / "fleet.md", markdown(rows, cols, info, counts))
-    if rows:
+    if redraw:
         figure(rows, cols, out / "fleet.png")
+    atomic_write_text(out / "fleet.json", json.dumps(summary, indent=1, default=str) + "\n")
     return summary
+
+
+def _figure_key(rows, cols) -> str:
+    """A hash of what the figure shows (a run that changed none of it keeps the figure)."""
+    shown = [c for c in cols if c in ("flight", "status", "runtime_s") or c.startswith("withheld_max_m[")]
+    return hashlib.sha256(json.dumps([[r[c] for c in shown] for r in rows], default=str).encode()).hexdigest()
+
+
+def _previous_figure_key(out: Path):
+    try:
+        return json.loads((out / "fleet.json").read_text()).get("figure_key")
+    except (FileNotFoundError, json.JSONDecodeError, AttributeError):
+        return None
