@@ -95,7 +95,8 @@ def _cmd_simulate(args):
 def _cmd_fleet(args):
     from fusion.fleet import run_fleet
     run_fleet(args.source, args.estimator, args.out, workers=args.workers, scheduler=args.scheduler,
-              grade=args.grade, overrides=args.set or (), dashboard=args.dashboard, quiet=args.quiet)
+              grade=args.grade, overrides=args.set or (), dashboard=args.dashboard, report=args.report,
+              quiet=args.quiet)
 
 
 def _add_fleet(sub):
@@ -118,6 +119,9 @@ def _add_fleet(sub):
     fl.add_argument("--grade", choices=GRADES, default=None,
                     help="IMU noise defaults for logs (default: the subcommand's; a manifest's grade wins)")
     fl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override for every log (repeatable)")
+    fl.add_argument("--report", action="store_true",
+                    help="also `fusion report` per flight into OUT/<flight>/report, against the truth.nav beside a "
+                         "config or a log's onboard estimate")
     fl.add_argument("--dashboard", action="store_true", help="serve the Dask dashboard (local cluster: :8787)")
     fl.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress bar)")
     fl.set_defaults(func=_cmd_fleet)

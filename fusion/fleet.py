@@ -110,6 +110,18 @@ def flight_argv(path, estimator: str, out_dir, name: str, grade=None, overrides=
     return argv
 
 
+def report_argv(path, nav, out_dir) -> list[str] | None:
+    """The ``fusion report`` arguments for a flight's ``nav`` against its reference: the
+    ``truth.nav`` beside a KF-GINS config (simulated flights), a log's own onboard estimate
+    (not truth: another estimator's output); None when the flight has no reference."""
+    p = Path(path)
+    if p.is_file() and p.suffix.lower() in (".yaml", ".yml"):
+        if not (p.parent / "truth.nav").exists():
+            return None
+        return ["report", str(nav), "--reference", str(p.parent), "--config", str(p), "--out", str(out_dir)]
+    return ["report", str(nav), "--reference", str(p), "--out", str(out_dir)]
+
+
 _ERR_LINE = re.compile(r"^(?P<file>.+?):(?P<line>\d+): (?P<msg>.*)$")
 
 
@@ -156,12 +168,15 @@ def _run_cli(argv) -> tuple[int, str, dict | None]:
 
 
 # --- one flight ---------------------------------------------------------------------------
-def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: str | None = None) -> dict:
+def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: str | None = None,
+               report: bool = False) -> dict:
     """Run one flight through the ``fusion`` command and move its outputs to ``out_dir``.
 
     The command writes into a fresh folder ``<out_dir's parent>/.tmp/<name>-<random>``;
     on success that folder (with ``<name>.log``, the printed lines) replaces ``out_dir``
     in one rename. On failure ``out_dir`` is left as it was and the error is returned.
+    ``report``: also ``fusion report`` into ``out_dir/report`` (:func:`report_argv`; a
+    failing report is noted in ``report``, the flight stays ``ok``).
 
     Returns a dict of plain values: ``status`` (``ok``, ``error`` for bad input, ``failed``
     for a crash), ``error`` (kind, file, line, message), ``runtime`` [s], ``files``
@@ -183,6 +198,12 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
                    error=err or dict(kind="crash", file=None, line=None, message=f"exit code {rc}"))
         res["log"] = text[-4000:]
         return res
+    nav = tmp / f"{name}.nav"
+    rargv = report_argv(path, nav, tmp / "report") if report and nav.exists() else None
+    if rargv is not None:
+        rrc, rtext, rerr = _run_cli(rargv)
+        text += rtext
+        res["report"] = "report/summary.md" if rrc == 0 else f"failed: {(rerr or {}).get('message')}"
     (tmp / f"{name}.log").write_text(text)
     res.update(status="ok", **flight_figures(tmp, name, estimator, text))
     res["files"] = sorted(p.name for p in tmp.iterdir())
@@ -487,7 +508,7 @@ def _file_hash(f: Path, cache: dict) -> str:
     return cache[key][2]
 
 
-def flight_key(spec: FlightSpec, estimator: str, cache: dict) -> str:
+def flight_key(spec: FlightSpec, estimator: str, cache: dict, report: bool = False) -> str:
     """SHA-256 over the flight's input contents, its command line and the fusion version."""
     import fusion
     root = Path(spec.path)
@@ -495,7 +516,8 @@ def flight_key(spec: FlightSpec, estimator: str, cache: dict) -> str:
     base = root if root.is_dir() else root.parent
     content = [[os.path.relpath(f, base), _file_hash(f, cache)] for f in files]
     argv = flight_argv("INPUT", estimator, "OUT", spec.name, spec.grade, spec.overrides)
-    blob = json.dumps(dict(inputs=content, argv=argv, version=getattr(fusion, "__version__", None)), sort_keys=True)
+    blob = json.dumps(dict(inputs=content, argv=argv, report=bool(report),
+                           version=getattr(fusion, "__version__", None)), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -589,11 +611,12 @@ def _lost(spec: FlightSpec, estimator: str, exc: BaseException) -> dict:
 
 def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler: str | None = None,
               grade: str | None = None, overrides=(), dashboard: bool = False, quiet: bool = False,
-              client=None) -> dict:
+              report: bool = False, client=None) -> dict:
     """Run ``estimator`` on every flight of ``source`` (folder or manifest) into ``out``.
 
     ``grade`` and ``overrides`` (``KEY=VALUE``) apply to every flight; a manifest's own
-    grade wins, its ``set`` pairs come after (and so win). ``client``: an existing
+    grade wins, its ``set`` pairs come after (and so win). ``report``: a ``fusion report``
+    per flight too (:func:`report_argv`). ``client``: an existing
     :class:`distributed.Client` to use instead of creating one (tests, notebooks).
     Flights whose state entry is current (:func:`is_current`) are not run again.
 
@@ -614,7 +637,8 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     state = load_state(out)
-    keys = {s.name: flight_key(s, estimator, state["hashes"]) for s in specs}
+    report = bool(report) and estimator != "validate"
+    keys = {s.name: flight_key(s, estimator, state["hashes"], report) for s in specs}
     results, todo = {}, []
     for s in specs:
         entry = state["flights"].get(s.name)
@@ -633,7 +657,7 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
             info["workers"] = len(c.scheduler_info().get("workers", {}))
             if dashboard and getattr(c, "dashboard_link", None):
                 say(f"fleet: dashboard {c.dashboard_link}")
-            _compute(c, todo, estimator, out, keys, state, results, quiet)
+            _compute(c, todo, estimator, out, keys, state, results, quiet, report)
     shutil.rmtree(out / TMP_DIR, ignore_errors=True)
     info["t_compute"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -644,7 +668,7 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
     return summary
 
 
-def _compute(client, todo, estimator, out, keys, state, results, quiet):
+def _compute(client, todo, estimator, out, keys, state, results, quiet, report=False):
     """Submit the flights (largest input first), collect them as they finish and record each
     in the state file at once (a client stopped half-way keeps what has finished)."""
     from distributed import as_completed
@@ -652,7 +676,7 @@ def _compute(client, todo, estimator, out, keys, state, results, quiet):
     order = sorted(todo, key=lambda s: -s.size())
     futs = {}
     for rank, s in enumerate(order):
-        f = client.submit(run_flight, s.path, estimator, str(out / s.name), s.grade, list(s.overrides), s.name,
+        f = client.submit(run_flight, s.path, estimator, str(out / s.name), s.grade, list(s.overrides), s.name, report,
                           key=f"flight-{s.name}-{keys[s.name][:12]}-{uuid.uuid4().hex[:6]}",
                           priority=len(order) - rank, pure=False)
         futs[f] = s

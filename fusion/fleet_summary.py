@@ -7,7 +7,7 @@ distance [m] of the estimate, GNSS epochs used / rejected (the EKF's position up
 ``validate``: fixes seen, and withheld), withheld-GNSS scores per estimator of
 ``validate`` (mean over the outages of the largest horizontal distance to a withheld fix,
 of the distance at the outage's last fix, RMS residual on the seen fixes [m]), runtime
-[s] in the worker, and the error (file, line, message).
+[s] in the worker, the report's summary (``--report``), and the error (file, line, message).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from collections import Counter
 from pathlib import Path
 
 COLUMNS = ("flight", "status", "ran", "estimator", "grade", "duration_s", "distance_m", "gnss_used",
-           "gnss_rejected", "gnss_withheld", "runtime_s", "error_file", "error_line", "error", "path")
+           "gnss_rejected", "gnss_withheld", "report", "runtime_s", "error_file", "error_line", "error", "path")
 SCORES = (("max_horizontal", "withheld_max_m"), ("final_horizontal", "withheld_end_m"), ("seen_rms", "seen_rms_m"))
 
 
@@ -43,7 +43,8 @@ def table_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
                    grade=r.get("grade") or "", duration_s=_num(r.get("duration"), 2),
                    distance_m=_num(r.get("distance"), 1), gnss_used=r.get("gnss_used"),
                    gnss_rejected=r.get("gnss_rejected"), gnss_withheld=r.get("gnss_withheld"),
-                   runtime_s=_num(r.get("runtime"), 2), error_file=e.get("file"), error_line=e.get("line"),
+                   report=r.get("report"), runtime_s=_num(r.get("runtime"), 2), error_file=e.get("file"),
+                   error_line=e.get("line"),
                    error=e.get("message"), path=r.get("path"))
         for n in est_names:
             sc = (r.get("scores") or {}).get(n) or {}
@@ -127,8 +128,8 @@ def write_summary(results: list[dict], out, info: dict) -> dict:
     counts = ", ".join(f"{st[k]} {k}" for k in ("ok", "error", "failed") if st[k]) + \
         f" ({ran} run now, {len(rows) - ran} up to date)"
     fig_key = _figure_key(rows, cols)
-    summary = dict(info=info, counts=counts, figure_key=fig_key, n_flights=len(rows), n_ok=st["ok"], n_error=st["error"],
-                   n_failed=st["failed"], n_ran=ran, columns=cols, rows=rows)
+    summary = dict(info=info, counts=counts, figure_key=fig_key, n_flights=len(rows), n_ok=st["ok"],
+                   n_error=st["error"], n_failed=st["failed"], n_ran=ran, columns=cols, rows=rows)
     redraw = bool(rows) and (fig_key != _previous_figure_key(out) or not (out / "fleet.png").exists())
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")

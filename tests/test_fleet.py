@@ -159,9 +159,15 @@ def test_run_flight_failure_leaves_previous_outputs(tmp_path):
     res = run_flight(tmp_path / "missing.ulg", "filter", target)
     assert res["status"] == "error" and res["error"]["message"]
     assert (target / "old.txt").read_text() == "previous result"
-    res = run_flight(cfg, "filter", target)
-    assert res["status"] == "ok"
-    assert sorted(os.listdir(target)) == ["sample.log", "sample.nav", "sample_std.txt"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_flight(cfg, "filter", target, report=True)
+    assert res["status"] == "ok" and res["report"] == "report/summary.md"
+    assert sorted(os.listdir(target)) == ["report", "sample.log", "sample.nav", "sample_std.txt"]
+    # the report scores against the truth.nav beside the config: the filter, combining 1 Hz
+    # fixes of 5 cm (1 sigma per axis), must beat a single fix
+    rms = json.loads((target / "report" / "summary.json").read_text())["results"][0]["rms"]
+    assert rms["horizontal"] < 0.05
     assert res["duration"] == pytest.approx(300120 - 300000.005, abs=0.01)     # the config's window
     assert not list((tmp_path / "f" / ".tmp").iterdir())
 
