@@ -153,8 +153,8 @@ def _run_cli(argv) -> tuple[int, str, dict | None]:
             rc = main(argv)
         except SystemExit as e:             # argparse: usage error, message on stderr
             rc = e.code if isinstance(e.code, int) else 2
-            err = dict(kind="usage", file=None, line=None, message=buf.getvalue().strip().splitlines()[-1:] or "")
-            err["message"] = err["message"][0] if err["message"] else "usage error"
+            last = buf.getvalue().strip().splitlines()[-1:]
+            err = dict(kind="usage", file=None, line=None, message=last[0] if last else "usage error")
         except Exception as e:              # noqa: BLE001 -- a crash of one flight, recorded
             rc = 1
             fr = traceback.extract_tb(e.__traceback__)[-1]
@@ -189,12 +189,11 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
     argv = flight_argv(path, estimator, tmp, name, grade, overrides)
     t0 = time.perf_counter()
     rc, text, err = _run_cli(argv)
-    runtime = time.perf_counter() - t0
     res = dict(name=name, path=str(path), estimator=estimator, grade=grade, overrides=list(overrides or ()),
-               runtime=runtime, worker_pid=os.getpid(), files=[], error=None)
+               runtime=time.perf_counter() - t0, worker_pid=os.getpid(), files=[], error=None)
     if rc != 0:
         shutil.rmtree(tmp, ignore_errors=True)
-        res.update(status="error" if err and err["kind"] == "input" else "failed",
+        res.update(status="error" if err and err["kind"] in ("input", "usage") else "failed",
                    error=err or dict(kind="crash", file=None, line=None, message=f"exit code {rc}"))
         res["log"] = text[-4000:]
         return res
@@ -204,10 +203,17 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
         rrc, rtext, rerr = _run_cli(rargv)
         text += rtext
         res["report"] = "report/summary.md" if rrc == 0 else f"failed: {(rerr or {}).get('message')}"
-    (tmp / f"{name}.log").write_text(text)
-    res.update(status="ok", **flight_figures(tmp, name, estimator, text))
-    res["files"] = sorted(p.name for p in tmp.iterdir())
-    _replace_dir(tmp, out_dir)
+    res["runtime"] = time.perf_counter() - t0
+    try:
+        (tmp / f"{name}.log").write_text(text)
+        res.update(status="ok", **flight_figures(tmp, name, estimator, text))
+        res["files"] = sorted(p.name for p in tmp.iterdir())
+        _replace_dir(tmp, out_dir)
+    except Exception as e:                  # noqa: BLE001 -- unreadable output, full disk: recorded
+        shutil.rmtree(tmp, ignore_errors=True)
+        fr = traceback.extract_tb(e.__traceback__)[-1]
+        res.update(status="failed", files=[], error=dict(kind="crash", file=fr.filename, line=fr.lineno,
+                                                         message=f"{type(e).__name__}: {e}"))
     return res
 
 
@@ -591,6 +597,10 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None, dashb
         with client:
             yield client
         return
+    if dashboard:
+        import importlib.util
+        if importlib.util.find_spec("bokeh") is None:
+            raise OptionError("--dashboard", "Dask's dashboard needs bokeh: pip install 'bokeh>=3.1'")
     n = int(workers or os.cpu_count() or 1)
     if n < 1:
         raise OptionError("--workers", f"must be at least 1, got {n}")

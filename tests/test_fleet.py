@@ -106,7 +106,7 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
 
         # the killed worker's flight was run again elsewhere and finished
         assert killed, "no worker was killed"
-        victim = killed["key"].split("-")[1]
+        victim = killed["key"][len("flight-"):].rsplit("-", 2)[0]       # flight-<name>-<key>-<nonce>
         state = json.loads((out / ".fleet_state.json").read_text())
         assert state["flights"][victim]["result"]["status"] == "ok"
         assert state["flights"][victim]["result"]["worker_pid"] != killed["pid"]
