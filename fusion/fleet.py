@@ -367,9 +367,12 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None, dashb
     if n < 1:
         raise OptionError("--workers", f"must be at least 1, got {n}")
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        # without a dashboard the scheduler's plain HTTP routes (health, metrics) take a free
+        # port rather than 8787, which another user's cluster may hold
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":8787" if dashboard else None, env=dict(WORKER_ENV),
-                               silence_logs=logging.CRITICAL)
+                               dashboard_address=":8787" if dashboard else None,
+                               scheduler_kwargs=None if dashboard else {"dashboard": False, "dashboard_address": ":0"},
+                               env=dict(WORKER_ENV), silence_logs=logging.CRITICAL)
         with cluster, Client(cluster) as client:
             yield client
 
