@@ -9,8 +9,9 @@
    of :func:`fusion.fleet.run_flight` in this process (also warmed); the difference over
    the number of flights is the engine's cost per flight.
 
-The machine's load average is printed with each figure: on a shared machine the
-speed-up is bounded by the cores the other users leave.
+The machine's load average is printed with each figure, and a control measures the
+parallel headroom itself (a CPU burn in 1 and 2 processes, no Dask): on a shared machine
+the speed-up is bounded by the cores the other users leave.
 
     python scripts/bench_fleet.py [--estimator smooth] [--sims 6] [--tiny 40] [--skip-speedup]
 """
@@ -63,6 +64,39 @@ def build_fleet(folder: Path, sims: int) -> None:
     simulate(folder / "sim", sims, 240.0, "car")
 
 
+def _burn(n: int = 20_000_000) -> float:
+    t, s = time.perf_counter(), 0
+    for i in range(n):
+        s += i
+    return time.perf_counter() - t
+
+
+def headroom() -> None:
+    """The machine's own ceiling: a pure-Python CPU burn twice in one process, then in two
+    processes at once (no Dask, no fusion). On an idle 2-core machine ~2x; lower means the
+    other users hold the cores."""
+    import multiprocessing as mp
+    before = load()
+    t = time.perf_counter()
+    _burn(), _burn()
+    t1 = time.perf_counter() - t
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_noop, [0, 1])
+        t = time.perf_counter()
+        pool.map(_burn_arg, [0, 1])
+        t2 = time.perf_counter() - t
+    print(f"control (CPU burn, no Dask): 2 burns in 1 process {t1:.2f} s, in 2 processes {t2:.2f} s: "
+          f"{t1 / t2:.2f}x available; {before} -> {load()}", flush=True)
+
+
+def _noop(_):
+    return None
+
+
+def _burn_arg(_):
+    return _burn()
+
+
 def speedup(folder: Path, work: Path, estimator: str) -> None:
     n = len(flights_from(folder))
     walls = {}
@@ -78,6 +112,7 @@ def speedup(folder: Path, work: Path, estimator: str) -> None:
         print(f"{estimator}, {n} flights, {nw} worker(s): wall {walls[nw]:.1f} s (cluster start {t_start:.1f} s "
               f"apart), sum of per-flight runtimes {cpu:.1f} s, {s['counts']}; {before} -> {load()}", flush=True)
     print(f"speed-up 2 workers / 1 worker: {walls[1] / walls[2]:.2f}x", flush=True)
+    headroom()
 
 
 def overhead(work: Path, n: int, rounds: int = 3) -> None:
