@@ -4,6 +4,7 @@ results are byte for byte those of each flight run alone, while a worker is kill
 mid-run; a second run does no work, a changed input re-runs only its flight."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -17,8 +18,8 @@ import pytest
 
 from fusion import cli
 from fusion.errors import InputError, OptionError
-from fusion.fleet import (find_flights, fleet_client, flight_argv, has_subcommand, read_manifest, run_fleet,
-                          run_flight)
+from fusion.fleet import (find_flights, fleet_client, flight_argv, flight_key, has_subcommand, read_manifest,
+                          run_fleet, run_flight)
 
 ROOT = Path(__file__).resolve().parents[1]
 # ../shared/data beside the project (main checkout) or beside the worktrees' folder
@@ -132,7 +133,7 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
                                                                      for r in summary["rows"]}
         assert mtimes == {p: p.stat().st_mtime_ns for p in out.rglob("*.nav")}
 
-        # a changed input re-runs that flight only; changed options re-run every flight's key
+        # a changed input re-runs that flight only
         sim = fleet_dir / "sim" / "car3_industrial" / "gnss.txt"
         lines = sim.read_text().splitlines(keepends=True)
         del lines[len(lines) // 2]                          # one fix fewer, mid-drive
@@ -187,6 +188,11 @@ def test_manifests_csv_and_yaml(tmp_path):
     assert flight_argv(b.path, "online", "/o", b.name, b.grade, b.overrides) == [
         "online", b.path, "--out", "/o/sample_flight.nav", "--grade", "consumer", "--set", "antlever=[0.1, 0, 0]",
         "--set", "baro=false"]
+    # the state key follows the inputs and the command line (estimator, grade, --set)
+    k = flight_key(b, "filter", {})
+    assert k == flight_key(b, "filter", {}) and k != flight_key(b, "smooth", {})
+    assert k != flight_key(dataclasses.replace(b, grade="tactical"), "filter", {})
+    assert k != flight_key(dataclasses.replace(b, overrides=[]), "filter", {})
     # problems name the manifest's line
     (tmp_path / "bad.csv").write_text(f"path,grade\n{log},tactical\n{tmp_path / 'nope.ulg'},consumer\n")
     with pytest.raises(InputError) as e:
