@@ -109,7 +109,7 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
         assert killed, "no worker was killed"
         victim = killed["key"][len("flight-"):].rsplit("-", 2)[0]       # flight-<name>-<key>-<nonce>
         state = json.loads((out / ".fleet_state.json").read_text())
-        assert state["flights"][victim]["result"]["status"] == "ok"
+        assert state["flights"][victim]["result"]["status"] == ("error" if victim == "car_bad_imu" else "ok")
         assert state["flights"][victim]["result"]["worker_pid"] != killed["pid"]
 
         # byte-identical to each flight alone, through the command's own entry point
