@@ -2,7 +2,7 @@
 __version__ = "0.1.0"
 
 # --- eco: the Python API (fusion/api.py), imported on first use so `import fusion` stays light ---
-_API = ("navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report")
+_API = ("navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report", "write_validation")
 
 
 def __getattr__(name):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report"]
+__all__ = ["navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report", "write_validation"]
 
 
 def _estimate(source, estimator: str, grade: str = "consumer", overrides=None, rts: bool = False, lag=None,
@@ -159,3 +159,24 @@ def write_report(results, reference, out_dir, labels=None):
     from fusion.report import report
     return report(list(results) if isinstance(results, (list, tuple)) else [results], reference, out_dir,
                   labels=labels, quiet=True)
+
+
+def write_validation(source, out_dir, outage=None, estimators=None, grade: str = "consumer", overrides=None,
+                     lag: float = 10.0):
+    """Score estimators on GNSS withheld in outages (``fusion validate``;
+    :func:`fusion.validate.validate`): writes ``validate.md`` / ``.json`` / ``.png`` into
+    ``out_dir`` and returns the summary dict, with the estimates (``summary["estimates"]``:
+    name -> Trajectory) and the withheld fixes (``summary["withheld"]``).
+
+    Parameters
+    ----------
+    source : a recorded log or a KF-GINS YAML config.
+    outage : ``(T0, LEN, PERIOD)`` [s], T0 from the start of the data; default by grade.
+    estimators : names of :data:`fusion.validate.ESTIMATORS` (default: batch, EKF + RTS, EKF
+        forward, fixed lag).
+
+    (Named ``write_validation``: ``fusion.validate`` is the module behind it.)
+    """
+    from fusion.validate import DEFAULT_ESTIMATORS, validate
+    return validate(source, out_dir, outage=outage, estimators=estimators or DEFAULT_ESTIMATORS, grade=grade,
+                    overrides=overrides, lag=lag, quiet=True, keep_estimates=True)

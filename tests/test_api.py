@@ -74,3 +74,21 @@ def test_example_notebook_executes(tmp_path):
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "batch smoother  horizontal residual to the fixes: RMS" in text
     assert (tmp_path / "api_example.png").stat().st_size > 10000 and (tmp_path / "px4_fixedwing.kml").is_file()
+
+
+def test_write_validation_returns_the_estimates_it_scored(tmp_path):
+    """The API's validation is the command's: the JSON it writes holds the scores it returns,
+    and the estimate it returns reproduces the score from the withheld fixes."""
+    import json
+
+    import fusion
+    from fusion.validate import antenna_distance
+    s = fusion.write_validation(SAMPLE, tmp_path, outage=(30.0, 15.0, 45.0), estimators=["ekf"])
+    on_disk = json.loads((tmp_path / "validate.json").read_text())
+    row = on_disk["results"][0]
+    assert row["name"] == "ekf" and row["max_horizontal"]["mean"] == pytest.approx(
+        s["results"][0]["max_horizontal"]["mean"])
+    from fusion.pipeline import load
+    lever = load(SAMPLE)[2].antlever
+    inside, d = antenna_distance(s["estimates"]["ekf"], s["withheld"], lever)
+    assert np.max(d[inside]) == pytest.approx(row["max_horizontal"]["max"], rel=1e-9)
