@@ -42,6 +42,7 @@ import numpy as np
 
 from fusion import metrics
 from fusion.errors import InputError
+from fusion.io.textparse import atomic_write_text
 from fusion.types import GnssData, Trajectory
 
 R2D = 180.0 / np.pi
@@ -465,23 +466,25 @@ def _markdown(s: dict) -> str:
     return "\n".join(L)
 
 
-def _write_text(path, text):
-    from fusion.io._textparse import atomic_write
-    with atomic_write(path) as fh:
-        fh.write(text.encode())
+#: summaries and JSON files are written atomically
+write_text = atomic_write_text
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` with numpy scalars and arrays as plain Python numbers and lists (non-finite
+    floats as None), for :func:`json.dumps`."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return jsonable(x.tolist())
     if isinstance(x, (np.floating, float)):
         return float(x) if np.isfinite(x) else None
     if isinstance(x, np.integer):
         return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
     return x
 
 
@@ -751,9 +754,9 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
                    gnss=None if gnss is None else int(len(gnss.t)), notes=notes, figures=figures, results=rows)
     md_path, js_path = out_dir / "summary.md", out_dir / "summary.json"
     summary["summary_md"], summary["summary_json"] = str(md_path), str(js_path)
-    summary = _jsonable(summary)
-    _write_text(md_path, _markdown(summary))
-    _write_text(js_path, json.dumps(summary, indent=2) + "\n")
+    summary = jsonable(summary)
+    write_text(md_path, _markdown(summary))
+    write_text(js_path, json.dumps(summary, indent=2) + "\n")
     if not quiet:
         wall = time.perf_counter() - t_wall
         print(f"report: {len(rows)} result(s) against {ref_name} in {wall:.1f} s")

@@ -90,20 +90,6 @@ def detect_standstill(imu: ImuData, window: float, acc_std: float, gyro_std: flo
     return flags
 
 
-def detect_standstill(imu: ImuData, window: float, acc_std: float, gyro_std: float) -> np.ndarray:
-    """Standstill flags per IMU sample: the trailing ``window`` [s] of rates has specific
-    force and angular rate standard deviations (root of summed per-axis variances) below
-    ``acc_std`` [m/s^2] and ``gyro_std`` [rad/s] (a moving-variance detector)."""
-    dt = np.ascontiguousarray(imu.dt, float)
-    n = len(dt)
-    w = max(2, int(round(window * imu.rate)))
-    flags = np.zeros(n, np.bool_)
-    if n >= w:
-        _moving_variance_flags(dt, np.ascontiguousarray(imu.dtheta, float), np.ascontiguousarray(imu.dvel, float),
-                               w, acc_std * acc_std, gyro_std * gyro_std, flags)
-    return flags
-
-
 def noise_thresholds(arw, vrw, rate: float, factor: float = 3.0, acc_std=None, gyro_std=None):
     """Detector thresholds (acc [m/s^2], gyro [rad/s]): ``acc_std`` / ``gyro_std`` when given,
     else ``factor`` x the white-noise level of the samples (``sqrt(3 VRW^2 rate)``,

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError, OptionError
+from fusion.report import jsonable, write_text
 
 #: estimator name -> label
 ESTIMATORS = {
@@ -585,8 +586,8 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         plots.save(fig, out / "validate.png")
         summary["figure"] = str(out / "validate.png")
     summary["wall_s"] = time.perf_counter() - t_all
-    _write(out / "validate.json", json.dumps(_jsonable(summary), indent=1) + "\n")
-    _write(out / "validate.md", markdown(summary))
+    write_text(out / "validate.json", json.dumps(jsonable(summary), indent=1) + "\n")
+    write_text(out / "validate.md", markdown(summary))
     if keep_estimates:
         summary["estimates"], summary["withheld"] = kept, held
     say(f"  -> {out / 'validate.md'}, {out / 'validate.json'}" + (", validate.png" if figure else "")
@@ -635,23 +636,3 @@ def markdown(s: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def _write(path, text):
-    from fusion.io._textparse import atomic_write
-    with atomic_write(path) as fh:
-        fh.write(text.encode())
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    return x

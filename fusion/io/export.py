@@ -34,6 +34,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io.textparse import atomic_write_text
 
 FORMATS = ("csv", "kml", "gpx", "geojson")
 KML_NS = "http://www.opengis.net/kml/2.2"
@@ -84,12 +85,6 @@ def to_dataframe(traj):
     return pd.DataFrame(cols)
 
 
-def _write_text(path, text: str):
-    from fusion.io._textparse import atomic_write
-    with atomic_write(path) as f:
-        f.write(text.encode("utf-8"))
-
-
 def write_csv(path, traj):
     """Comma-separated values, one header line ``name[unit],...`` (see :func:`trajectory_columns`)."""
     from fusion.io._textparse import _format_chunks, atomic_write
@@ -125,7 +120,7 @@ def write_kml(path, traj, name=None):
             f'<Placemark>\n<name>{nm}</name>\n<styleUrl>#track</styleUrl>\n<LineString>\n<tessellate>1</tessellate>\n'
             f'<altitudeMode>absolute</altitudeMode>\n<coordinates>\n{coords}\n</coordinates>\n</LineString>\n'
             '</Placemark>\n</Document>\n</kml>\n')
-    _write_text(path, text)
+    atomic_write_text(path, text)
 
 
 def write_gpx(path, traj, name=None):
@@ -139,7 +134,7 @@ def write_gpx(path, traj, name=None):
     nm = escape(_name(traj, name))
     text = (f'<?xml version="1.0" encoding="UTF-8"?>\n<gpx version="1.1" creator="fusion" xmlns="{GPX_NS}">\n'
             f'<trk>\n<name>{nm}</name>\n<trkseg>\n' + "\n".join(pts) + "\n</trkseg>\n</trk>\n</gpx>\n")
-    _write_text(path, text)
+    atomic_write_text(path, text)
 
 
 def write_geojson(path, traj, name=None):
@@ -156,7 +151,7 @@ def write_geojson(path, traj, name=None):
     feat = {"type": "Feature", "properties": props,
             "geometry": {"type": "LineString", "coordinates": np.column_stack([np.round(coords[:, :2], 9),
                                                                       np.round(coords[:, 2], 3)]).tolist()}}
-    _write_text(path, json.dumps({"type": "FeatureCollection", "features": [feat]}, separators=(",", ":")) + "\n")
+    atomic_write_text(path, json.dumps({"type": "FeatureCollection", "features": [feat]}, separators=(",", ":")) + "\n")
 
 
 WRITERS = {"csv": write_csv, "kml": write_kml, "gpx": write_gpx, "geojson": write_geojson}

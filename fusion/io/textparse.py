@@ -873,3 +873,9 @@ def atomic_write(path):
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_write`."""
+    with atomic_write(path) as fh:
+        fh.write(text.encode("utf-8"))
