@@ -160,7 +160,7 @@ def bench_variants(imu, repeat):
 def whole_process(data: Path, repeat: int = 1):
     """read -> batch graph -> solve -> full-rate .nav, on an i2nav_synth A15 folder."""
     from fusion.config import Config, ImuNoise
-    from fusion.graph.smoother import GraphOptions, smooth
+    from fusion.graph.smoother import GraphOptions, solve_graph
     from fusion.io.i2nav import read_gnss, read_imu, read_nav, write_nav
     from fusion.types import Flight
 
@@ -193,7 +193,7 @@ def whole_process(data: Path, repeat: int = 1):
     gnss = read_gnss(gnss_file)
     stages["read"] = (time.perf_counter() - t, time.process_time() - c)
     t, c = time.perf_counter(), time.process_time()
-    traj = smooth(Flight(imu, gnss, meta={"week": int(truth.week)}), cfg, GraphOptions(), "batch")
+    traj = solve_graph(Flight(imu, gnss, meta={"week": int(truth.week)}), cfg, GraphOptions(), "batch")
     stages["graph (all)"] = (time.perf_counter() - t, time.process_time() - c)
     t, c = time.perf_counter(), time.process_time()
     with tempfile.TemporaryDirectory() as td:

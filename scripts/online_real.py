@@ -113,7 +113,7 @@ def score(traj, lever, seen, out, k):
 
 def run_graph(fl, cfg, estimator, lag, extra):
     from fusion.graph.run import options_from_dict
-    from fusion.graph.smoother import smooth
+    from fusion.graph.smoother import solve_graph
     from fusion.logsetup import _gnss_in_window
     gopt = dict(cfg.extra.get("sections", {}).get("graph", {}))
     gopt.update(extra)
@@ -122,7 +122,7 @@ def run_graph(fl, cfg, estimator, lag, extra):
         gopt["lag"] = float(lag)
     f2 = copy.copy(fl)
     f2.gnss = _gnss_in_window(fl, cfg)
-    return smooth(f2, cfg, options_from_dict(gopt)[0], estimator=estimator)
+    return solve_graph(f2, cfg, options_from_dict(gopt)[0], estimator=estimator)
 
 
 def _value(s):

@@ -21,7 +21,7 @@ import pytest
 
 from fusion import earth
 from fusion.ekf import EkfOptions, InitialState, Measurements, run_ekf
-from fusion.ekf.rts import smooth
+from fusion.ekf.rts import rts_smooth
 from fusion.ekf.run import write_std
 
 DEG = np.pi / 180.0
@@ -67,7 +67,7 @@ def test_lever_states_converge_and_fix_the_position(drive):
     e24, e21 = _horizontal_rms(res, fl.truth), _horizontal_rms(wrong, fl.truth)
     assert e21 > 0.2 and e24 < 0.03 and e24 < 0.1 * e21, (e24, e21)
     # the smoother handles the larger state: a random constant is smoothed to the final estimate
-    sm = smooth(res)
+    sm = rts_smooth(res)
     assert sm.node_std.shape[1] == 24 and sm.node_x.shape[1] == 15
     assert np.allclose(sm.lever[0], res.lever[-1], atol=1e-6) and np.allclose(sm.lever_std[0], sig, rtol=1e-3)
     assert _horizontal_rms(sm, fl.truth) <= e24

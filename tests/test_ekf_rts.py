@@ -8,7 +8,7 @@ import pytest
 
 from fusion import earth
 from fusion.ekf import EkfOptions, InitialState, Measurements, run_ekf
-from fusion.ekf.rts import smooth
+from fusion.ekf.rts import rts_smooth
 from fusion.ekf.run import run_filter, std_path
 
 DEG = np.pi / 180.0
@@ -33,7 +33,7 @@ def test_rts_bridges_a_gnss_outage(car):
     meas = Measurements.build(fl.gnss)
     res = run_ekf(fl.imu, init, m.to_noise(), meas, lever=fl.meta["antlever"], options=EkfOptions(),
                   store_nodes=True)
-    sm = smooth(res)
+    sm = rts_smooth(res)
     k = np.searchsorted(tr.t, res.t - 1e-9)
     lat_f, lon_f, h_f, _, eul_f = res.nav()
     lat_s, lon_s, h_s, _, eul_s = sm.nav()

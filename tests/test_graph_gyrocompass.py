@@ -12,7 +12,7 @@ import pytest
 from fusion import earth
 from fusion.attitude import euler_to_dcm
 from fusion.graph import factors as F
-from fusion.graph.smoother import GraphOptions, smooth
+from fusion.graph.smoother import GraphOptions, solve_graph
 from fusion.sensors import corrupt, preset
 from fusion.types import Flight, ImuData
 
@@ -54,7 +54,7 @@ def _static_flight(seed):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_heading_converges_to_the_gyrocompass_limit(seed):
     fl, cfg, b_n, ini = _static_flight(seed)
-    traj = smooth(fl, cfg, GraphOptions(marginals=True), "batch")
+    traj = solve_graph(fl, cfg, GraphOptions(marginals=True), "batch")
     W = earth.OMEGA_E * np.cos(LAT)
     yaw_err = (traj.euler[-1, 2] - EUL[2] + np.pi) % (2 * np.pi) - np.pi
     predicted = -b_n[1] / W                               # analytic gyrocompass error
@@ -76,9 +76,9 @@ def test_frozen_attitude_zero_rate_factor_keeps_the_wrong_heading():
     """The old zero-rate factor (a bias prior projecting the Earth rate with the attitude at
     build time) freezes the initial heading error: why the estimators use the pose form."""
     fl, cfg, b_n, ini = _static_flight(1)
-    traj = smooth(fl, cfg, GraphOptions(zero_rate="bias"), "batch")
+    traj = solve_graph(fl, cfg, GraphOptions(zero_rate="bias"), "batch")
     yaw_err = (traj.euler[-1, 2] - EUL[2] + np.pi) % (2 * np.pi) - np.pi
-    good = smooth(fl, cfg, GraphOptions(), "batch")
+    good = solve_graph(fl, cfg, GraphOptions(), "batch")
     yaw_good = (good.euler[-1, 2] - EUL[2] + np.pi) % (2 * np.pi) - np.pi
     assert abs(yaw_err) > 2 * abs(yaw_good)
 

@@ -21,7 +21,7 @@ from gtsam.symbol_shorthand import B, S
 
 from fusion import earth, sensors
 from fusion.graph import factors as F
-from fusion.graph.smoother import GraphOptions, GraphProblem, smooth
+from fusion.graph.smoother import GraphOptions, GraphProblem, solve_graph
 from fusion.simulate import simulate
 from fusion.simulate.dataset import flight_config
 
@@ -120,7 +120,7 @@ def test_online_scale_estimates_and_outage(scale_car):
     assert abs(truth[5]) > 5e-3 and abs(truth[0]) > 1.5e-3
     err = {}
     for sc in (True, False):
-        traj = smooth(f, c, GraphOptions(lag=10.0, scale_states=sc, output="causal"), "fixed_lag")
+        traj = solve_graph(f, c, GraphOptions(lag=10.0, scale_states=sc, output="causal"), "fixed_lag")
         err[sc] = _outage_end_error(traj, f)
         if sc:
             kf = traj.meta["keyframes"]
@@ -143,7 +143,7 @@ def test_isam2_scale_states_and_continuity(scale_car):
     keyframe's estimate: the causal prediction over a segment is the IMU factor's."""
     f, c = scale_car
     truth = np.r_[f.meta["imu_errors"]["accel_scale"], f.meta["imu_errors"]["gyro_scale"]]
-    traj = smooth(f, c, GraphOptions(scale_states=True, marginals=True), "isam2")
+    traj = solve_graph(f, c, GraphOptions(scale_states=True, marginals=True), "isam2")
     kf = traj.meta["keyframes"]                          # final (smoothed) estimates
     assert abs(kf.scale[-1, 5] - truth[5]) < 300e-6, (kf.scale[-1] * 1e6, truth * 1e6)
     # every axis within 3 sigma of the truth (measured |z| <= 1.7: accel z, which the

@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import V, X
 
 from fusion import earth
 from fusion.graph import smoother as S
-from fusion.graph.smoother import GraphOptions, GraphProblem, smooth
+from fusion.graph.smoother import GraphOptions, GraphProblem, solve_graph
 from fusion.simulate import simulate
 from fusion.simulate.dataset import flight_config
 
@@ -40,7 +40,7 @@ def tactical_car():
 
 def test_batch_with_perfect_sensors_is_the_truth(perfect_car):
     f, c = perfect_car
-    traj = smooth(f, c, GraphOptions(), "batch")
+    traj = solve_graph(f, c, GraphOptions(), "batch")
     assert len(traj) == len(f.imu) - 1            # every IMU epoch after the start
     d_ned, dv, da = _errors(traj, f)
     assert np.abs(d_ned).max() < 1e-3, np.abs(d_ned).max(0)       # mm level (measured ~2e-5 m)
@@ -53,7 +53,7 @@ def test_batch_with_perfect_sensors_is_the_truth(perfect_car):
 @pytest.mark.parametrize("estimator", ["batch", "isam2", "fixed_lag"])
 def test_position_error_below_gnss_noise(tactical_car, estimator):
     f, c = tactical_car
-    traj = smooth(f, c, GraphOptions(lag=5.0), estimator)
+    traj = solve_graph(f, c, GraphOptions(lag=5.0), estimator)
     d_ned, dv, da = _errors(traj, f)
     rms = np.sqrt((d_ned ** 2).mean(0))
     gnss_std = np.asarray(f.gnss.pos_std[0])
@@ -66,7 +66,7 @@ def test_position_error_below_gnss_noise(tactical_car, estimator):
 
 def test_full_rate_output_is_continuous_at_keyframes(tactical_car):
     f, c = tactical_car
-    traj = smooth(f, c, GraphOptions(), "batch")
+    traj = solve_graph(f, c, GraphOptions(), "batch")
     kf = traj.meta["keyframes"]
     k = np.searchsorted(traj.t, kf.t[1:-1])          # epochs at interior keyframes
     p_out = earth.geodetic_to_ecef(traj.lat[k], traj.lon[k], traj.h[k])
@@ -78,7 +78,7 @@ def test_rough_model_is_worse_than_rotating(perfect_car):
     f, c = perfect_car
     errs = {}
     for rot in (True, False):
-        traj = smooth(f, c, GraphOptions(earth_rotation=rot), "batch")
+        traj = solve_graph(f, c, GraphOptions(earth_rotation=rot), "batch")
         errs[rot] = np.abs(_errors(traj, f)[0]).max()
     assert errs[False] > 10 * errs[True], errs
 
@@ -148,7 +148,7 @@ def test_extra_factors_and_no_gnss(perfect_car):
     k = pr.K - 1
     j = np.searchsorted(f.truth.t, pr.kf_t[k])
     pr.extra_factors[k] = [F.height_factor(X(k), f.truth.lat[j], f.truth.lon[j], f.truth.h[j], 0.01)]
-    traj = smooth(fl, c, estimator="batch", problem=pr)
+    traj = solve_graph(fl, c, estimator="batch", problem=pr)
     d_ned, dv, _ = _errors(traj, f)
     assert np.abs(d_ned).max() < 1e-3, np.abs(d_ned).max(0)       # perfect IMU, exact start
 
@@ -164,7 +164,7 @@ def test_short_flight_through_a_60s_outage(short_outage_flight, estimator):
     outage; the same limits (batch at GNSS level, fixed lag < 1 m: no smoothing across the
     outage)."""
     f = short_outage_flight
-    traj = smooth(f, flight_config(f), GraphOptions(), estimator)
+    traj = solve_graph(f, flight_config(f), GraphOptions(), estimator)
     d_ned, dv, da = _errors(traj, f)
     rms = np.sqrt((d_ned ** 2).mean(0))
     limit = 1.0 if estimator == "fixed_lag" else 0.05
@@ -176,7 +176,7 @@ def test_short_flight_through_a_60s_outage(short_outage_flight, estimator):
 def test_flight_profile_with_outages(estimator):
     # 15 min flight, tactical IMU, two GNSS outages: smoothed errors stay at GNSS level
     f = simulate("flight", grade="tactical", seed=2, outages=[(300, 360), (600, 630)])
-    traj = smooth(f, flight_config(f), GraphOptions(), estimator)
+    traj = solve_graph(f, flight_config(f), GraphOptions(), estimator)
     d_ned, dv, da = _errors(traj, f)
     rms = np.sqrt((d_ned ** 2).mean(0))
     limit = 1.0 if estimator == "fixed_lag" else 0.05       # fixed lag: no smoothing across a 60 s outage
@@ -194,7 +194,7 @@ def test_causal_zupt_in_outages_only_at_rest():
     res = {}
     for on in (False, True):
         p = GraphProblem(f, cfg, GraphOptions(causal_zupt=on))
-        tr = smooth(f, cfg, p.options, "fixed_lag", problem=p)
+        tr = solve_graph(f, cfg, p.options, "fixed_lag", problem=p)
         _, dv, _ = _errors(tr, f)
         i = np.searchsorted(tr.t, t0 + 25.0) - 1
         res[on] = (tr.meta["stats"]["causal_zupts"], float(np.linalg.norm(dv[i])))
@@ -219,12 +219,12 @@ def test_relinearize_threshold_per_quantity(perfect_car):
     with pytest.raises(ValueError, match="unknown relinearize_threshold keys"):
         relinearize_thresholds({"heading": 1.0})
     flight, cfg = perfect_car
-    a = smooth(flight, cfg, GraphOptions(relinearize_threshold=0.01), "isam2")
-    b = smooth(flight, cfg, GraphOptions(relinearize_threshold={k: 0.01 for k in
+    a = solve_graph(flight, cfg, GraphOptions(relinearize_threshold=0.01), "isam2")
+    b = solve_graph(flight, cfg, GraphOptions(relinearize_threshold={k: 0.01 for k in
                                                                 ("rotation", "position", "velocity")}), "isam2")
     assert np.max(np.abs(a.lat - b.lat)) * 6.4e6 < 1e-6
     # with scale states the map covers their symbol too (GTSAM refuses a map missing one)
-    c = smooth(flight, cfg, GraphOptions(scale_states=True, relinearize_threshold={"scale": 1e-4}), "isam2")
+    c = solve_graph(flight, cfg, GraphOptions(scale_states=True, relinearize_threshold={"scale": 1e-4}), "isam2")
     assert np.max(np.abs(c.lat - a.lat)) * 6.4e6 < 1e-2
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion.graph.smoother import GraphOptions, smooth
+from fusion.graph.smoother import GraphOptions, solve_graph
 from fusion.simulate import simulate
 from fusion.simulate.dataset import flight_config
 
@@ -44,7 +44,7 @@ def test_wrong_heading_with_confident_prior_is_reanchored(car, estimator):
     for rp in (None, 1e-4):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            tr = smooth(f, bad, GraphOptions(lag=5.0, reset_prob=rp, output="causal"), estimator)
+            tr = solve_graph(f, bad, GraphOptions(lag=5.0, reset_prob=rp, output="causal"), estimator)
         runs[rp] = (tr.meta["stats"]["resets"], *_horizontal(tr, f))
     resets, t, h = runs[1e-4]
     _, t0, h0 = runs[None]
@@ -61,7 +61,7 @@ def test_sound_run_has_no_false_alarm(car):
     # consistent estimator, honest initial state: 120 fixes at P(NIS > gate) = 1e-4 each
     # (5 in a row needed) -- no reset
     f, cfg = car
-    tr = smooth(f, cfg, GraphOptions(lag=5.0), "fixed_lag")
+    tr = solve_graph(f, cfg, GraphOptions(lag=5.0), "fixed_lag")
     assert tr.meta["stats"]["resets"] == []
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from fusion import earth
 from fusion.ekf.filter import EkfOptions, InitialState, Measurements, run_ekf
-from fusion.graph.smoother import GraphOptions, smooth
+from fusion.graph.smoother import GraphOptions, solve_graph
 from fusion.simulate import polar_crossing, simulate
 from fusion.simulate.dataset import flight_config
 
@@ -49,7 +49,7 @@ def _check(traj, f, kin, limit):
 
 def test_graph_batch_across_the_pole(polar):
     f, cfg, kin = polar
-    traj = smooth(f, cfg, GraphOptions(), "batch")
+    traj = solve_graph(f, cfg, GraphOptions(), "batch")
     gnss_std = float(np.asarray(f.gnss.pos_std)[0, 0])
     _check(traj, f, kin, 0.6 * gnss_std)
 

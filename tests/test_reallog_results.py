@@ -289,14 +289,14 @@ def test_run_log_writes_nav(tmp_path):
 
 # --- the graph batch smoother on the same set-up ---------------------------------------------
 def _graph(name):
-    from fusion.graph.smoother import GraphOptions, smooth
+    from fusion.graph.smoother import GraphOptions, solve_graph
     from fusion.logsetup import setup_from_log
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         flight, cfg = setup_from_log(_need(name), grade="consumer")
     # the set-up's graph options (as run_log uses them): scale sigmas counted as noise
     gopt = GraphOptions(**cfg.extra["sections"].get("graph", {}))
-    return flight, cfg, smooth(flight, cfg, gopt, estimator="batch")
+    return flight, cfg, solve_graph(flight, cfg, gopt, estimator="batch")
 
 
 def test_graph_batch_testlog2():

@@ -5,14 +5,14 @@
   lever arm, ``EkfOptions.estimate_lever``), numba loop over every IMU sample with
   the strapdown kernel of :mod:`fusion.strapdown`; GNSS position/velocity with lever arm
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
-* :func:`rts_smooth` (formerly ``smooth``) — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
+* :func:`rts_smooth` — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
 * :func:`estimate` — the estimator entry ``(flight, init, config, smooth)`` on a prepared flight.
 * :func:`run_filter` — ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` (a thin wrapper of
   :func:`fusion.pipeline.run`).
 """
 from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements, chi2_quantile,
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
-from fusion.ekf.rts import SmoothedResult, rts_smooth, smooth
+from fusion.ekf.rts import SmoothedResult, rts_smooth
 from fusion.ekf.run import estimate, run_filter
 
 
@@ -24,5 +24,5 @@ def __getattr__(name):
 
 
 __all__ = ["estimate", "EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
-           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth", "smooth",
+           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth",
            "std_path"]

@@ -284,7 +284,7 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     lever : GNSS antenna lever arm in the body frame [m] (the initial estimate with
         ``options.estimate_lever``; the final one is ``result.meta["lever"]``).
     options : :class:`EkfOptions`.
-    store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.smooth`).
+    store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.rts_smooth`).
     static : optional standstill flags per IMU sample, for the processed window or for all
         of ``imu`` (default: :func:`detect_standstill`).
     """

@@ -166,8 +166,3 @@ def rts_smooth(result) -> SmoothedResult:
     _node_std(ps, np.ascontiguousarray(out_p[k]), node_std)
     node_x = nodes["x"] - s[:, 9:nx]
     return SmoothedResult(result.t, out_p, out_v, out_q, nodes["t"], node_x, node_std, result.mech, result.week)
-
-
-#: the former name of :func:`rts_smooth` (kept for a short while: "smooth" also names the
-#: graph's estimator)
-smooth = rts_smooth

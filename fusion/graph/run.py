@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.config import build_options
-from fusion.graph.smoother import ESTIMATORS, GraphOptions, GraphProblem, smooth
+from fusion.graph.smoother import ESTIMATORS, GraphOptions, GraphProblem, solve_graph
 from fusion.standstill import StandstillOptions, standstill_intervals
 from fusion.types import sensor_table
 
@@ -75,7 +75,7 @@ def std_table(traj):
 def estimate(flight, init, config, options: GraphOptions | None = None, estimator: str = "batch",
              consume: bool = False):
     """The factor graph on a prepared flight: ``estimator`` "batch", "isam2" or "fixed_lag"
-    (:func:`fusion.graph.smoother.smooth` on a :class:`GraphProblem` started from ``init``,
+    (:func:`fusion.graph.smoother.solve_graph` on a :class:`GraphProblem` started from ``init``,
     an :class:`~fusion.types.InitialState`), standstill factors on ``flight.zupt`` (the
     detector is not re-run here).
 
@@ -85,7 +85,7 @@ def estimate(flight, init, config, options: GraphOptions | None = None, estimato
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
     problem = GraphProblem(flight, config, options, estimator=estimator, init=init)
-    traj = smooth(flight, config, options, estimator, problem=problem, consume=consume)
+    traj = solve_graph(flight, config, options, estimator, problem=problem, consume=consume)
     st = traj.meta["stats"]
     if estimator != "batch":
         st["latency"] = latency_stats(st.get("update_ms", ()))

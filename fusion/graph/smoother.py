@@ -89,18 +89,11 @@ class GraphOptions:
     lm_max_iterations: int = 100
     batch_method: str = "lm"              #: batch optimizer: Levenberg-Marquardt ("lm") or Gauss-Newton ("gn")
     #: batch linear solver: "MULTIFRONTAL_QR", "MULTIFRONTAL_CHOLESKY" or "auto" (QR when the
-    #: graph has standstill pose factors, else Cholesky). Standstill factors make heading a
-    #: direction of small curvature next to stiff ones; Cholesky of the normal equations
-    #: squares that condition number and LM then crawls (a static gyrocompass start stays
-    #: 3-5 deg off after 200 iterations), QR converges in 5-6. Cholesky is faster and
-    #: reports indeterminant systems (QR solves through them), so it stays the default
-    #: without standstills.
+    #: graph has standstill pose factors, whose small heading curvature Cholesky squares;
+    #: else Cholesky; docs/graph_options.md)
     linear_solver: str = "auto"
     lm_relative_tol: float = 1e-4         #: stop when the cost falls by less, relatively ...
-    #: ... or absolutely (GTSAM's cost is chi2 / 2: 0.5 is a chi2 change of 1). The batch is
-    #: nearly linear and Gauss-Newton-like steps converge linearly (A15: cost falls by 360,
-    #: 0.48, 0.04, 0.005 after the first step), so the estimate is then within a fraction of
-    #: a sigma of the optimum
+    #: ... or absolutely (GTSAM's cost is chi2 / 2: 0.5 is a chi2 change of 1)
     lm_absolute_tol: float = 0.5
     refine_gravity: bool = True           #: batch: re-centre gravity on the solution, resume LM ...
     refine_gravity_tol: float = 1e-6      #: ... when it moved by more than this [m/s^2] (1e-6: 5e-7 m in 1 s)
@@ -110,16 +103,12 @@ class GraphOptions:
     #: every component, or per quantity ``{"rotation": rad, "position": m, "velocity": m/s,
     #: "accel_bias": m/s^2, "gyro_bias": rad/s, "scale": -}`` (missing ones: 0.01), or "auto":
     #: positions from a tenth of the median GNSS position sigma (at least 0.1 mm), the rest
-    #: 0.01 — a linearization point within a fraction of the measurement noise. With the RTK
-    #: fixes of the i2Nav drives (1 cm) that is 1 mm instead of 0.01 m: fixed-lag outage end
-    #: errors A15 0.239/0.670 -> 0.239/0.649 m, ADIS16465 3.721/9.530 -> 3.586/9.310 m, at
-    #: ~+30 % update time; consumer fixes (metres) relinearize less than with 0.01
+    #: 0.01 — a linearization point within a fraction of the measurement noise
     relinearize_threshold: float | dict | str = "auto"
     relinearize_skip: int = 1
     #: iSAM2: look for variables to relinearize only in the cliques an update touches, not in
-    #: the whole tree (the full check grows with the graph: O(K^2) over a drive; A15 iSAM2
-    #: 9.1 -> 6.9 s, causal outage end errors 0.238/0.668 -> 0.239/0.665 m). None: on for
-    #: iSAM2, off for the fixed lag (its window is small: no gain)
+    #: the whole tree (the full check grows with the graph). None: on for iSAM2, off for the
+    #: fixed lag (its window is small: no gain)
     partial_relinearization_check: bool | None = None
     lag: float = 10.0                     #: fixed-lag window [s]
     output: str = "final"                 #: online estimators: "final" or "causal" trajectory
@@ -128,34 +117,25 @@ class GraphOptions:
     #: IMU samples merged into one GTSAM integration step (exact rotation and velocity
     #: composition; :func:`~fusion.graph._kernels.combine_pieces`): the per-call pybind cost
     #: (~1 us) is what the preintegration spends. 1: every sample; None: as many as fit in
-    #: ``preint_step`` (200 Hz: 4; below 75 Hz: 1). On the i2Nav drives 4 changes the batch
-    #: errors by < 1e-5 m (tests/test_graph_preintegration.py bounds the merge at 0.7 rad/s)
+    #: ``preint_step`` (200 Hz: 4; below 75 Hz: 1)
     preint_combine: int | None = None
     preint_step: float = 0.02             #: [s] longest merged step of ``preint_combine=None``
     compensate: bool = True               #: coning / sculling compensation of the increments
     #: without scale-factor states (``scale_states`` off): count the config's scale sigmas
     #: (``noise.gs_std``, ``noise.as_std``) as extra white noise per segment
-    #: (:func:`~fusion.graph.preintegration.scale_noise_mats`).
-    #: A trade-off on the i2Nav drives: the online causal horizontal outage errors fall (end max
-    #: A15 0.77 -> 0.71 m, ADIS16465 10.3 -> 9.6 m) but the vertical ones grow (max |down| in
-    #: outages A15 0.27 -> 0.61 m, ADIS16465 1.07 -> 1.48 m: the accelerometer scale times gravity
-    #: is a slow error, not white noise) and the batch gets worse (A15 yaw RMS 0.0034 -> 0.0047 deg)
+    #: (:func:`~fusion.graph.preintegration.scale_noise_mats`); the default for logs, a
+    #: trade-off on the simulated drives (docs/graph_options.md)
     scale_noise: bool = False
     #: accelerometer and gyro scale-factor states ``S(k)`` (see the module docstring): prior
     #: from the config's ``init_accel_scale``/``init_gyro_scale`` and their std, random walk
     #: ``2 sigma^2 / tau`` from ``noise.as_std``/``noise.gs_std`` and ``noise.corr_time`` (the
     #: EKF's Gauss-Markov model). None: on for the online estimators (isam2, fixed_lag) when
-    #: the config has nonzero scale sigmas, off for the batch (which meets its targets
-    #: without, at a lower cost). On the i2Nav drives (outages 60 s every 150 s, fixed lag
-    #: 10 s) they close the gap to the EKF (figures: docs/benchmarks.md); the max |down| in
-    #: outages grows as the EKF's (the accelerometer z scale times gravity competes with the
-    #: z bias). Independent of ``scale_noise`` (both on: the white noise also covers what the
-    #: scale states do not model, e.g. misalignment; :data:`fusion.logsetup.GRAPH_DEFAULTS`).
+    #: the config has nonzero scale sigmas, off for the batch. Independent of ``scale_noise``
+    #: (both on: the white noise also covers what the scale states do not model, e.g.
+    #: misalignment). Measured effects: docs/graph_options.md, docs/benchmarks.md
     scale_states: bool | None = None
     #: one scale variable per block of this length [s] (piecewise constant, the random walk
-    #: between blocks): the scales move over hours, and a variable per keyframe made every
-    #: keyframe clique 21- instead of 15+6-dimensional (fixed lag 10 s on A15: update mean
-    #: 1.07 ms per keyframe, 0.6 ms with 60 s blocks). <= 0: one per keyframe
+    #: between blocks: the scales move over hours). <= 0: one per keyframe
     scale_block: float = 60.0
     #: online estimators: zero-velocity factors on standstills that no GNSS can confirm (in
     #: outages), as the EKF's ZUPT: IMU moving-variance detector (the EKF's thresholds), and,
@@ -1109,7 +1089,7 @@ def release_heap():
         pass
 
 
-def smooth(flight, config, options: GraphOptions | None = None, estimator: str = "batch",
+def solve_graph(flight, config, options: GraphOptions | None = None, estimator: str = "batch",
            problem: GraphProblem | None = None, consume: bool = False) -> Trajectory:
     """Estimate the trajectory of ``flight`` with a GTSAM factor graph.
 
