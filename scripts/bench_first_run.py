@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """First and second run of the README's main job, as a new user meets it.
 
-The main job is ``fusion smooth data/px4_fixedwing/InputFilesPX4_flow.zip --out OUT.nav``
-then ``fusion report OUT.nav --reference <the zip> --out DIR``. "First run" means no numba
-cache: both commands run with ``NUMBA_CACHE_DIR`` pointing at a new empty folder (numba then
+The main job is ``fusion validate data/px4_fixedwing/InputFilesPX4_flow.zip --out DIR
+--outage 30 20 40``, ``fusion smooth <the zip> --out OUT.nav`` and ``fusion report OUT.nav
+--reference <the zip> --out DIR``. "First run" means no numba
+cache: the commands run with ``NUMBA_CACHE_DIR`` pointing at a new empty folder (numba then
 ignores any ``__pycache__`` caches in the tree), so every kernel a command uses compiles; the
 second run repeats the job with the cache the first one wrote. Each command is a whole
 process (``python -m fusion.cli``, cwd = the repository); the script prints wall time and
@@ -56,7 +57,8 @@ finally:
 
 def commands(out: Path):
     nav = out / "px4_fixedwing.nav"
-    return [("smooth", ["smooth", LOG, "--out", str(nav)]),
+    return [("validate", ["validate", LOG, "--out", str(out / "px4_validate"), "--outage", "30", "20", "40"]),
+            ("smooth", ["smooth", LOG, "--out", str(nav)]),
             ("report", ["report", str(nav), "--reference", LOG, "--out", str(out / "px4_fixedwing_report")])]
 
 
@@ -103,7 +105,7 @@ def main() -> None:
     finally:
         if a.keep is None:
             shutil.rmtree(base, ignore_errors=True)
-    print("\nmain job (smooth + report), best of", a.repeat)
+    print("\nmain job (validate + smooth + report), best of", a.repeat)
     for which in ("first", "second"):
         tot = {}
         for rep, w, name, wall, cpu in rows:
