@@ -21,36 +21,20 @@ import numpy as np
 import pytest
 
 from fusion import earth
-from fusion.attitude import euler_to_dcm, wrap_angle
+from fusion.attitude import wrap_angle
 from fusion.ekf import EkfOptions, InitialState, run_ekf
-from fusion.sensors import corrupt, preset
-from fusion.types import ImuData
-
-LAT, LON, H = np.radians(30.5), np.radians(114.4), 20.0
-RATE, T_STATIC = 100.0, 600.0
-EUL = np.radians([1.0, -2.0, 60.0])
-GYRO = dict(gyro_bias=0.2, gyro_bias_instability=0.02, arw=0.01)   # as the graph test
+from static_imu import EUL, H, LAT, LON, T_STATIC, static_imu
 
 
 def _static_run(seed):
-    n = int(T_STATIC * RATE)
-    dt = 1.0 / RATE
-    R_ne = earth.rot_ne(LAT, LON)
-    R_nb = euler_to_dcm(*EUL)
-    w_b = R_nb.T @ R_ne @ earth.W_IE_E
-    p_e = earth.geodetic_to_ecef(LAT, LON, H)
-    f_b = -(R_nb.T @ R_ne @ earth.gravity_ecef(p_e, "wgs84"))
-    t = 1000.0 + dt * np.arange(1, n + 1)
-    model = preset("tactical", **GYRO)
-    dth, dv, err = corrupt(np.tile(w_b * dt, (n, 1)), np.tile(f_b * dt, (n, 1)), dt, model, rng=seed)
-    imu = ImuData(t, dth, dv, t0=1000.0)
+    imu, model, b_n = static_imu(seed)
+    n = len(imu)
     ini = model.init_std()
     init = InitialState(1000.0, LAT, LON, H, np.zeros(3), EUL + np.radians([0.0, 0.0, 5.0]), np.full(3, 1.0),
                         np.full(3, 0.1), np.radians([1.0, 1.0, 30.0]), ini["gyro_bias"], ini["accel_bias"],
                         ini["gyro_scale"], ini["accel_scale"])
     noise = dataclasses.replace(model.to_noise(), corr_time=np.inf)
     r = run_ekf(imu, init, noise, options=EkfOptions(), static=np.ones(n, bool))
-    b_n = R_nb @ err["gyro_bias"].mean(0)          # the drawn bias in NED, mean over the run
     return r, b_n, ini, noise
 
 

@@ -10,34 +10,15 @@ import numpy as np
 import pytest
 
 from fusion import earth
-from fusion.attitude import euler_to_dcm
 from fusion.graph import factors as F
 from fusion.graph.smoother import GraphOptions, solve_graph
-from fusion.sensors import corrupt, preset
-from fusion.types import Flight, ImuData
-
-LAT, LON, H = np.radians(30.5), np.radians(114.4), 20.0
-RATE, T_STATIC = 100.0, 600.0
-EUL = np.radians([1.0, -2.0, 60.0])
-#: a tactical IMU with a better gyro (0.2 deg/h turn-on, 0.02 deg/h in-run, ARW 0.01 deg/sqrt(h)):
-#: the bias bound, 0.9 deg, is then well below the 5 deg initial error and the ARW part
-#: (0.1 deg over 600 s); with the stock 1 deg/h the bound is 4.6 deg
-GYRO = dict(gyro_bias=0.2, gyro_bias_instability=0.02, arw=0.01)
+from fusion.types import Flight
+from static_imu import EUL, H, LAT, LON, T_STATIC, static_imu
 
 
 def _static_flight(seed):
-    n = int(T_STATIC * RATE)
-    dt = 1.0 / RATE
-    R_ne = earth.rot_ne(LAT, LON)
-    R_nb = euler_to_dcm(*EUL)
-    w_b = R_nb.T @ R_ne @ earth.W_IE_E
-    p_e = earth.geodetic_to_ecef(LAT, LON, H)
-    g_e = earth.gravity_ecef(p_e, "wgs84")             # normal gravity (incl. centrifugal)
-    f_b = -(R_nb.T @ R_ne @ g_e)
-    t = 1000.0 + dt * np.arange(1, n + 1)
-    model = preset("tactical", **GYRO)
-    dth, dv, err = corrupt(np.tile(w_b * dt, (n, 1)), np.tile(f_b * dt, (n, 1)), dt, model, rng=seed)
-    imu = ImuData(t, dth, dv, t0=1000.0)
+    imu, model, b_n = static_imu(seed)
+    t = imu.t
     fl = Flight(imu, None, zupt=np.array([[1000.0, t[-1]]]), meta=dict(antlever=np.zeros(3)))
     ini = model.init_std()
     cfg = SimpleNamespace(
@@ -46,8 +27,6 @@ def _static_flight(seed):
         init_gyro_bias=np.zeros(3), init_accel_bias=np.zeros(3), init_gyro_bias_std=ini["gyro_bias"],
         init_accel_bias_std=ini["accel_bias"], noise=model.to_noise(), antlever=np.zeros(3),
         start_time=1000.0, end_time=np.inf, gravity_model="wgs84", earth_model="rotating")
-    # the east component of the true gyro bias (mean over the run)
-    b_n = R_nb @ err["gyro_bias"].mean(0)
     return fl, cfg, b_n, ini
 
 
