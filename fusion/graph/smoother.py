@@ -721,17 +721,17 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
     problem.pre.release_steps()
     if problem.options.marginals:
         t = time.perf_counter()
-        try:
-            cov_of = gtsam.Marginals(graph, result).marginalCovariance      # Cholesky
+        try:               # Cholesky (GTSAM eliminates lazily: the first covariance can throw too)
+            _std_from_marginals(problem, est, gtsam.Marginals(graph, result).marginalCovariance)
         except RuntimeError as err:
             if not _is_indeterminant(err):
                 raise
-            # tight standstill sigmas can defeat Cholesky: QR through a one-shot iSAM2
+            # tight standstill sigmas or a weakly observed heading defeat Cholesky: QR through
+            # a one-shot iSAM2
             isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
             isam.update(graph, result)
-            cov_of = isam.marginalCovariance
+            _std_from_marginals(problem, est, isam.marginalCovariance)
             stats["marginals_qr"] = True
-        _std_from_marginals(problem, est, cov_of)
         stats["t_marginals"] = time.perf_counter() - t
     return est
 
