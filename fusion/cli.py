@@ -39,8 +39,8 @@ def _overrides(pairs):
 def _run(args, name, **kw):
     """One estimator command: :func:`fusion.pipeline.run` on a config or a log."""
     from fusion.pipeline import run
-    run(args.config, name, args.out, grade=args.grade, overrides=_overrides(args.set),
-        allow_unknown_keys=args.allow_unknown_keys, quiet=args.quiet, **kw)
+    return run(args.config, name, args.out, grade=args.grade, overrides=_overrides(args.set),
+               allow_unknown_keys=args.allow_unknown_keys, quiet=args.quiet, **kw)
 
 
 def _cmd_navigate(args):
@@ -56,7 +56,17 @@ def _cmd_smooth(args):
 
 
 def _cmd_online(args):
-    _run(args, "isam2" if args.lag is None else "fixed_lag", lag=args.lag)
+    if args.smoothed_out is not None:
+        if args.lag is None:
+            raise InputError("--smoothed-out needs --lag (the fixed-lag smoother's second output)")
+        from fusion.io.outpath import check_output_path
+        check_output_path(args.smoothed_out)
+    traj = _run(args, "isam2" if args.lag is None else "fixed_lag", lag=args.lag)
+    if args.smoothed_out is not None:
+        from fusion.io.navfile import write_nav
+        write_nav(args.smoothed_out, traj.meta["smoothed"])
+        if not args.quiet:
+            print(f"  smoothed output (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}")
 
 
 def _cmd_report(args):
@@ -344,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--out", required=True, help="output .nav file")
     o.add_argument("--lag", type=_positive_seconds, default=None, metavar="SECONDS",
                    help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
+    o.add_argument("--smoothed-out", default=None, metavar="FILE.nav",
+                   help="with --lag: also write the fixed lag's smoothed output (each state as it leaves the "
+                        "window, LAG seconds late)")
     o.set_defaults(func=_cmd_online)
 
     r = sub.add_parser("report", help="figures and summary tables of results against a reference",
