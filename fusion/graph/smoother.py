@@ -40,6 +40,7 @@ from __future__ import annotations
 import logging
 import re
 import time
+from types import SimpleNamespace
 from dataclasses import dataclass
 
 import gtsam
@@ -346,23 +347,16 @@ class GraphProblem:
         return max(1, int(np.floor(opt.preint_step / h + 1e-6)))
 
     def _init_state(self, c, init=None):
-        if init is not None:
-            self._init_from(init)
-            return
-        lat, lon, h = (float(x) for x in np.asarray(c.init_pos, float))
-        R_ne = earth.rot_ne(lat, lon)
-        R_nb = euler_to_dcm(*np.asarray(c.init_att, float))
-        self.R0 = R_ne.T @ R_nb
-        self.p0 = earth.geodetic_to_ecef(lat, lon, h)
-        self.v0 = R_ne.T @ np.asarray(c.init_vel, float)
-        self.lat0, self.lon0 = lat, lon
-        self.bias0 = np.r_[np.asarray(c.init_accel_bias, float), np.asarray(c.init_gyro_bias, float)]
-        self.att_std0 = np.maximum(np.asarray(c.init_att_std, float), 1e-6)
-        self.pos_std0 = np.maximum(np.asarray(c.init_pos_std, float), 1e-4)
-        self.vel_std0 = np.maximum(np.asarray(c.init_vel_std, float), 1e-5)
-        bstd = np.r_[np.asarray(_cfg(c, "init_accel_bias_std", c.noise.ab_std), float),
-                     np.asarray(_cfg(c, "init_gyro_bias_std", c.noise.gb_std), float)]
-        self.bias_std0 = np.maximum(bstd, np.r_[np.full(3, 1e-6), np.full(3, 1e-9)])
+        """Prior of keyframe 0: ``init`` (an :class:`~fusion.types.InitialState`), else the
+        config's ``init_*`` (bias sigmas default to the noise model's)."""
+        if init is None:
+            p = np.asarray(c.init_pos, float)
+            init = SimpleNamespace(lat=p[0], lon=p[1], h=p[2], euler=c.init_att, v_n=c.init_vel,
+                                   att_std=c.init_att_std, pos_std=c.init_pos_std, vel_std=c.init_vel_std,
+                                   accel_bias=c.init_accel_bias, gyro_bias=c.init_gyro_bias,
+                                   ab_std=_cfg(c, "init_accel_bias_std", c.noise.ab_std),
+                                   gb_std=_cfg(c, "init_gyro_bias_std", c.noise.gb_std))
+        self._init_from(init)
 
     def _init_from(self, s):
         """Prior of keyframe 0 from an :class:`~fusion.types.InitialState`."""
