@@ -212,7 +212,7 @@ _COUNT = re.compile(r"(\w+)=(\d+)")
 
 
 def _std_counts(path: Path) -> tuple[dict, dict] | None:
-    """The ``# accepted`` / ``# rejected`` trailer of an ``_std.txt`` (see fusion.ekf.run)."""
+    """The ``# accepted`` / ``# rejected`` trailer of an ``_std.txt`` (see fusion.io.navfile)."""
     if not path.exists():
         return None
     acc = rej = None

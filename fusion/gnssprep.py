@@ -13,7 +13,6 @@ import dataclasses
 import numpy as np
 
 from fusion import earth
-from fusion.metrics import outage_mask
 from fusion.types import GnssData
 
 
@@ -37,7 +36,7 @@ def in_window(g: GnssData | None, t_start: float, t_end: float) -> GnssData | No
 
 def drop_outages(g: GnssData | None, t0: float, length: float, period: float):
     """OB_GINS outages: the epochs T0 + kP ... T0 + kP + L - 1 dropped
-    (:func:`fusion.metrics.outage_mask`). Returns ``(gnss, number dropped)``."""
+    (:func:`outage_mask`). Returns ``(gnss, number dropped)``."""
     if g is None:
         return None, 0
     drop = outage_mask(g.t, t0, length, period)
@@ -145,3 +144,30 @@ def latency_from_velocity(g: GnssData, traj, lags=np.arange(-0.1, 0.61, 0.02), m
 def shift(g: GnssData, latency: float) -> GnssData:
     """The fixes moved ``latency`` [s] earlier (to the IMU clock)."""
     return dataclasses.replace(g, t=g.t - latency)
+
+
+def outage_mask(t_gnss, t0: float, length: float, period: float, eps: float = 1e-3) -> np.ndarray:
+    """Epochs removed by the OB_GINS outage convention: ``t0 + kP <= t < t0 + kP + L``.
+
+    OB_GINS (``isuseoutage``, ``outagetime``, ``outagelen``, ``outageperiod``) skips, at
+    1 Hz, the epochs ``T0 + kP ... T0 + kP + L - 1``, k = 0, 1, ...
+    """
+    rel = np.asarray(t_gnss, float) - t0
+    if period <= 0 or length <= 0:
+        return np.zeros(rel.shape, bool)
+    k = np.floor((rel + eps) / period)
+    return (rel >= -eps) & (rel - k * period < length - eps)
+
+
+def outage_windows(t0: float, length: float, period: float, t_end: float, interval: float = 1.0):
+    """The GNSS gaps of the OB_GINS convention, as (start, end) pairs.
+
+    With epochs ``T0 + kP ... T0 + kP + L - 1`` removed (1 Hz, ``interval`` in general)
+    the gap of outage k runs from the last epoch kept, ``T0 + kP - interval``, to the
+    first epoch back, ``T0 + kP + L``; one window for each ``T0 + kP <= t_end``.
+    """
+    if period <= 0:
+        raise ValueError("outage period must be positive")
+    k = np.arange(0, int(np.floor((t_end - t0) / period + 1e-9)) + 1) if t_end >= t0 else np.arange(0)
+    starts = t0 + k * period
+    return [(float(s - interval), float(s + length)) for s in starts]

@@ -20,6 +20,7 @@ import numpy as np
 
 from fusion.attitude import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, rotvec_to_dcm, wrap_angle
 from fusion.earth import geodetic_to_ecef, rot_ne
+from fusion.gnssprep import outage_mask, outage_windows  # noqa: F401 (their home: GNSS preparation)
 from fusion.types import Trajectory
 
 _AXES = ("north", "east", "down", "vn", "ve", "vd", "roll", "pitch", "yaw")
@@ -143,33 +144,6 @@ def format_summary(s: dict) -> str:
 
 
 # --- GNSS outages ---------------------------------------------------------------------------
-def outage_mask(t_gnss, t0: float, length: float, period: float, eps: float = 1e-3) -> np.ndarray:
-    """Epochs removed by the OB_GINS outage convention: ``t0 + kP <= t < t0 + kP + L``.
-
-    OB_GINS (``isuseoutage``, ``outagetime``, ``outagelen``, ``outageperiod``) skips, at
-    1 Hz, the epochs ``T0 + kP ... T0 + kP + L - 1``, k = 0, 1, ...
-    """
-    rel = np.asarray(t_gnss, float) - t0
-    if period <= 0 or length <= 0:
-        return np.zeros(rel.shape, bool)
-    k = np.floor((rel + eps) / period)
-    return (rel >= -eps) & (rel - k * period < length - eps)
-
-
-def outage_windows(t0: float, length: float, period: float, t_end: float, interval: float = 1.0):
-    """The GNSS gaps of the OB_GINS convention, as (start, end) pairs.
-
-    With epochs ``T0 + kP ... T0 + kP + L - 1`` removed (1 Hz, ``interval`` in general)
-    the gap of outage k runs from the last epoch kept, ``T0 + kP - interval``, to the
-    first epoch back, ``T0 + kP + L``; one window for each ``T0 + kP <= t_end``.
-    """
-    if period <= 0:
-        raise ValueError("outage period must be positive")
-    k = np.arange(0, int(np.floor((t_end - t0) / period + 1e-9)) + 1) if t_end >= t0 else np.arange(0)
-    starts = t0 + k * period
-    return [(float(s - interval), float(s + length)) for s in starts]
-
-
 def outage_errors(errors: dict, windows) -> dict:
     """Error growth during GNSS outages.
 
@@ -252,3 +226,31 @@ def nees(err, cov=None, std=None, confidence: float = 0.95) -> dict:
     return dict(nees=eps[0] if np.ndim(err) == 2 else eps, epoch_mean=eps.mean(0),
                 epoch_band=nees_band(n, 1, M, confidence), mean=mean, band=band,
                 consistent=bool(band[0] <= mean <= band[1]))
+
+
+def antenna_distance(traj, gnss, lever) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal distance [m] between the fixes and the estimate's antenna position.
+
+    The estimate is interpolated at the fix times (:func:`interpolate_trajectory`)
+    and moved to the antenna, ``p_ant = p_e + R_en R_nb l_b``; the difference is resolved in
+    the fix's NED frame. Returns ``(mask of the fixes inside the estimate's span, distances)``.
+    """
+    t = np.asarray(gnss.t, float)
+    inside = (t >= traj.t[0]) & (t <= traj.t[-1])
+    d = np.full(len(t), np.nan)
+    if inside.sum() == 0:
+        return inside, d
+    lever = np.asarray(lever, float)
+    if np.any(lever):
+        s = interpolate_trajectory(traj, t[inside])
+        R_ne = rot_ne(s["lat"], s["lon"])
+        lever_n = np.einsum("nij,j->ni", s["R_nb"], lever)
+        p_ant = geodetic_to_ecef(s["lat"], s["lon"], s["h"]) + np.einsum("nji,nj->ni", R_ne, lever_n)
+    else:                                   # no lever arm: the attitude plays no part
+        ti, tr = t[inside], np.asarray(traj.t, float)
+        p_ant = geodetic_to_ecef(np.interp(ti, tr, traj.lat), wrap_angle(np.interp(ti, tr, np.unwrap(traj.lon))),
+                                 np.interp(ti, tr, traj.h))
+    p_fix = geodetic_to_ecef(gnss.lat[inside], gnss.lon[inside], gnss.h[inside])
+    dn = np.einsum("nij,nj->ni", rot_ne(gnss.lat[inside], gnss.lon[inside]), p_fix - p_ant)
+    d[inside] = np.hypot(dn[:, 0], dn[:, 1])
+    return inside, d

@@ -528,6 +528,31 @@ def run(path, name: str, out_path, grade: str | None = None, overrides: dict | N
     return traj
 
 
+
+def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False, std_rate: float = 10.0,
+               overrides: dict | None = None, grade: str | None = None):
+    """The EKF (and the RTS pass with ``smooth``) on a config or a log, written to
+    ``out_path`` (.nav at IMU rate) and its ``_std.txt``: :func:`run` with ``"filter"`` /
+    ``"filter_rts"``. Returns the forward :class:`~fusion.ekf.filter.EkfResult`
+    (``.smoothed`` set when ``smooth``)."""
+    traj = run(config_path, "filter_rts" if smooth else "filter", out_path, grade=grade, overrides=overrides,
+               quiet=quiet, std_rate=std_rate)
+    return traj.meta["ekf_result"]
+
+
+def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None = None, quiet: bool = False,
+              options=None, overrides: dict | None = None, grade: str | None = None) -> Trajectory:
+    """The factor graph on a config or a log, written to ``out_path`` with its ``_std.txt``:
+    :func:`run` with ``estimator`` "batch", "isam2" or "fixed_lag" (``lag`` [s] overrides the
+    config's ``graph: lag``; ``options`` a :class:`~fusion.graph.GraphOptions` replacing the
+    config's ``graph:`` section). Returns the written :class:`~fusion.types.Trajectory`."""
+    names = {"batch": "smooth", "isam2": "isam2", "fixed_lag": "fixed_lag"}
+    if estimator not in names:
+        raise ValueError(f"unknown estimator {estimator!r}; choose one of {tuple(names)}")
+    return run(config_path, names[estimator], out_path, grade=grade, overrides=overrides, quiet=quiet, lag=lag,
+               graph_options=options)
+
+
 def summary_line(name, path, traj, wall, n_out, cfg, opts) -> str:
     """The one line a ``fusion`` command prints."""
     n = len(traj.t)

@@ -5,7 +5,7 @@ Inputs
 ------
 * results: ``.nav`` trajectories (or :class:`~fusion.types.Trajectory` objects). Beside a
   ``.nav`` the companion files are read when present: the reference filter's
-  ``OUT_std.txt`` (:func:`fusion.ekf.run.std_path`: t, pos/vel/att std, sensor errors and
+  ``OUT_std.txt`` (:func:`fusion.io.navfile.std_path`: t, pos/vel/att std, sensor errors and
   their std), or KF-GINS's ``*_STD.txt`` (22 columns) and ``*_IMU_ERR.txt`` (13 columns)
   next to ``*_Navresult.nav``.
 * reference: a ``.nav`` (the truth of a synthetic drive; also a folder holding
@@ -42,6 +42,7 @@ import numpy as np
 
 from fusion import metrics
 from fusion.errors import InputError
+from fusion.io.navfile import read_companion  # noqa: F401 (re-exported; its home is the .nav format's module)
 from fusion.io.textparse import atomic_write_text
 from fusion.types import GnssData, Trajectory
 
@@ -97,7 +98,7 @@ def gnss_residuals(traj: Trajectory, gnss: GnssData, lever=None) -> Optional[dic
     """Horizontal residuals of ``traj`` against the GNSS fixes (the independent measurement).
 
     The estimate is moved to the antenna (``lever``, body [m]) and compared with each fix
-    inside its span (:func:`fusion.validate.antenna_distance`), at the fixes' time tags and
+    inside its span (:func:`fusion.metrics.antenna_distance`), at the fixes' time tags and
     with the fixes moved by the shift in :data:`LAG_GRID` that fits best (``lag`` > 0: the
     trajectory lags the fixes, it is where the fixes were ``lag`` seconds earlier).
 
@@ -105,9 +106,8 @@ def gnss_residuals(traj: Trajectory, gnss: GnssData, lever=None) -> Optional[dic
     ``max``, ``median`` [m] at the tags, ``lag`` [s] and ``rms_at_lag`` [m], and ``t``,
     ``d`` (the residuals at the tags, for the figure).
     """
-    from fusion.validate import antenna_distance
     lever = np.zeros(3) if lever is None else np.asarray(lever, float)
-    ok, d = antenna_distance(traj, gnss, lever)
+    ok, d = metrics.antenna_distance(traj, gnss, lever)
     if ok.sum() < 2:
         return None
     d = d[ok]
@@ -115,7 +115,7 @@ def gnss_residuals(traj: Trajectory, gnss: GnssData, lever=None) -> Optional[dic
     import dataclasses as dc
 
     def rms_at(s):
-        k, ds = antenna_distance(traj, dc.replace(gnss, t=np.asarray(gnss.t, float) + s), lever)
+        k, ds = metrics.antenna_distance(traj, dc.replace(gnss, t=np.asarray(gnss.t, float) + s), lever)
         return float(np.sqrt(np.mean(ds[k] ** 2))) if k.sum() >= 0.9 * ok.sum() else np.inf
     coarse = LAG_GRID[::5]                                # 0.05 s, then 0.01 s around the best
     lag = float(coarse[int(np.argmin([rms_at(x) for x in coarse]))])
@@ -137,61 +137,6 @@ def _table(path, ncols, header=False):
     if n not in ncols or np.any(tab.ncols != n):
         raise InputError(f"expected {' or '.join(map(str, ncols))} columns, got {n}", path, int(tab.lines[0]))
     return tab.values[:, :n]
-
-
-def read_companion(nav_path) -> tuple[Optional[dict], list]:
-    """Standard deviations and sensor-error estimates written next to a ``.nav`` result.
-
-    Returns (dict or None, notes). The dict has ``files`` and, each on its own time base,
-    ``std_t`` with ``pos_std`` [m], ``vel_std`` [m/s], ``att_std`` [rad] (K, 3); ``sens_t``
-    with ``gyro_bias`` [rad/s], ``accel_bias`` [m/s^2], ``gyro_scale``, ``accel_scale``
-    [-] and their ``*_std`` (when the file has them).
-    """
-    p = Path(nav_path)
-    notes, out = [], {"files": []}
-    ours = p.with_name(p.stem + "_std.txt")
-    kf_std = kf_err = None
-    if p.name.endswith("Navresult.nav"):
-        prefix = p.name[: -len("Navresult.nav")]
-        kf_std, kf_err = p.with_name(prefix + "STD.txt"), p.with_name(prefix + "IMU_ERR.txt")
-
-    def sens(v, c0, into, std=False):
-        sfx = "_std" if std else ""
-        into["gyro_bias" + sfx] = v[:, c0:c0 + 3] * DEGH
-        into["accel_bias" + sfx] = v[:, c0 + 3:c0 + 6] * MGAL
-        into["gyro_scale" + sfx] = v[:, c0 + 6:c0 + 9] * PPM
-        into["accel_scale" + sfx] = v[:, c0 + 9:c0 + 12] * PPM
-
-    try:
-        if ours.is_file():
-            v = _table(ours, (34,), header=True)
-            out.update(std_t=v[:, 0], pos_std=v[:, 1:4], vel_std=v[:, 4:7], att_std=v[:, 7:10] / R2D,
-                       sens_t=v[:, 0])
-            sens(v, 10, out)
-            sens(v, 22, out, std=True)
-            out["files"].append(str(ours))
-        else:
-            if kf_std is not None and kf_std.is_file():
-                v = _table(kf_std, (22,))
-                out.update(std_t=v[:, 0], pos_std=v[:, 1:4], vel_std=v[:, 4:7], att_std=v[:, 7:10] / R2D)
-                sens_std = {}
-                sens(v, 10, sens_std, std=True)
-                out["_sens_std"] = (v[:, 0], sens_std)
-                out["files"].append(str(kf_std))
-            if kf_err is not None and kf_err.is_file():
-                v = _table(kf_err, (13,))
-                out["sens_t"] = v[:, 0]
-                sens(v, 1, out)
-                out["files"].append(str(kf_err))
-    except InputError as e:
-        notes.append(f"companion file ignored: {e}")
-        return None, notes
-    ss = out.pop("_sens_std", None)
-    if ss is not None and "sens_t" in out:           # KF-GINS std on the sensor-error time base
-        t_std, d = ss
-        for k, a in d.items():
-            out[k] = np.column_stack([np.interp(out["sens_t"], t_std, a[:, j]) for j in range(3)])
-    return (out if out["files"] else None), notes
 
 
 def _scale_line(text, key):

@@ -10,7 +10,7 @@ Protocol
    noise from ``grade``; a KF-GINS YAML config: its initial state, its outage keys taken
    over as the default outages). The set-up's automatic GNSS latency estimate is switched
    off here (it looks at every fix) and redone in step 4 on the seen fixes only.
-2. Outages, one rule: :func:`fusion.metrics.outage_mask` (OB_GINS semantics: the fixes at
+2. Outages, one rule: :func:`fusion.gnssprep.outage_mask` (OB_GINS semantics: the fixes at
    ``T0 + kP <= t < T0 + kP + L`` are withheld), with ``T0`` counted from the start of the
    data -- the first IMU epoch of a log, the ``starttime`` of a config. An outage starting
    before the alignment has finished with the GNSS (the end of the set-up's heading fit
@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError, OptionError
+from fusion.metrics import antenna_distance  # noqa: F401 (re-exported; its home is metrics)
 from fusion.report import jsonable, write_text
 
 #: estimator name -> label
@@ -238,8 +239,8 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
 
 
 def withhold_mask(t, plan) -> np.ndarray:
-    """Fixes withheld by the plan: :func:`fusion.metrics.outage_mask`, outages from ``first_k`` on."""
-    from fusion.metrics import outage_mask
+    """Fixes withheld by the plan: :func:`fusion.gnssprep.outage_mask`, outages from ``first_k`` on."""
+    from fusion.gnssprep import outage_mask
     t = np.asarray(t, float)
     m = outage_mask(t, plan["t0"], plan["length"], plan["period"])
     k = np.floor((t - plan["t0"] + _EPS) / plan["period"])
@@ -423,37 +424,6 @@ def prepare_gnss(flight, cfg, plan):
 
 
 # --- scoring ----------------------------------------------------------------------------
-def antenna_distance(traj, gnss, lever) -> tuple[np.ndarray, np.ndarray]:
-    """Horizontal distance [m] between the fixes and the estimate's antenna position.
-
-    The estimate is interpolated at the fix times (:func:`fusion.metrics.interpolate_trajectory`)
-    and moved to the antenna, ``p_ant = p_e + R_en R_nb l_b``; the difference is resolved in
-    the fix's NED frame. Returns ``(mask of the fixes inside the estimate's span, distances)``.
-    """
-    from fusion.attitude import wrap_angle
-    from fusion.earth import geodetic_to_ecef, rot_ne
-    from fusion.metrics import interpolate_trajectory
-    t = np.asarray(gnss.t, float)
-    inside = (t >= traj.t[0]) & (t <= traj.t[-1])
-    d = np.full(len(t), np.nan)
-    if inside.sum() == 0:
-        return inside, d
-    lever = np.asarray(lever, float)
-    if np.any(lever):
-        s = interpolate_trajectory(traj, t[inside])
-        R_ne = rot_ne(s["lat"], s["lon"])
-        lever_n = np.einsum("nij,j->ni", s["R_nb"], lever)
-        p_ant = geodetic_to_ecef(s["lat"], s["lon"], s["h"]) + np.einsum("nji,nj->ni", R_ne, lever_n)
-    else:                                   # no lever arm: the attitude plays no part
-        ti, tr = t[inside], np.asarray(traj.t, float)
-        p_ant = geodetic_to_ecef(np.interp(ti, tr, traj.lat), wrap_angle(np.interp(ti, tr, np.unwrap(traj.lon))),
-                                 np.interp(ti, tr, traj.h))
-    p_fix = geodetic_to_ecef(gnss.lat[inside], gnss.lon[inside], gnss.h[inside])
-    dn = np.einsum("nij,nj->ni", rot_ne(gnss.lat[inside], gnss.lon[inside]), p_fix - p_ant)
-    d[inside] = np.hypot(dn[:, 0], dn[:, 1])
-    return inside, d
-
-
 def score(traj, seen, held, plan, lever) -> dict:
     """The withheld-GNSS figures of one estimate (module docstring, step 6)."""
     P = plan["period"]

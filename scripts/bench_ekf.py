@@ -106,7 +106,7 @@ ekf:
 
 
 def run_process(cfg, out, smooth):
-    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); from fusion.ekf.run import run_filter; "
+    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); from fusion.pipeline import run_filter; "
             f"run_filter({str(cfg)!r}, {str(out)!r}, smooth={smooth}, quiet=False)")
     t = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -99,8 +99,7 @@ def rough_config(cfg):
 
 def run_one(kind, opts, cfg, out, lag):
     """Run one estimator in-process: (wall s, samples)."""
-    from fusion.ekf.run import run_filter
-    from fusion.graph.run import run_graph
+    from fusion.pipeline import run_filter, run_graph
     t = time.perf_counter()
     if kind == "ekf":
         res = run_filter(cfg, out, smooth=opts["smooth"], quiet=True)
@@ -122,8 +121,7 @@ def warm_up(cfg, work):
     short = work / "warmup.yaml"
     lines = [ln if not ln.startswith("endtime:") else f"endtime: {c.start_time + 60.0}" for ln in text.splitlines()]
     short.write_text("\n".join(lines) + "\n")
-    from fusion.ekf.run import run_filter
-    from fusion.graph.run import run_graph
+    from fusion.pipeline import run_filter, run_graph
     run_filter(short, work / "warmup.nav", smooth=True, quiet=True)
     run_graph(short, work / "warmup.nav", estimator="fixed_lag", lag=10.0, quiet=True)
     run_graph(short, work / "warmup.nav", estimator="batch", quiet=True)

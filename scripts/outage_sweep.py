@@ -82,8 +82,7 @@ def main():
     ap.add_argument("--lengths", nargs="+", type=float, default=[10, 20, 30, 60, 90, 120])
     ap.add_argument("--out", default=None, help="output folder (default out/outage_sweep_<drive>)")
     a = ap.parse_args()
-    from fusion.ekf.run import run_filter
-    from fusion.graph.run import run_graph
+    from fusion.pipeline import run_filter, run_graph
     from fusion.io.i2nav import read_nav
     from fusion.metrics import nav_errors
 

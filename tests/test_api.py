@@ -24,7 +24,7 @@ def test_import_fusion_stays_light():
 def test_filter_on_a_config_is_the_command(tmp_path):
     """fusion.filter(config, rts=False) is `fusion filter CONFIG` (the .nav rounds to 1e-11 deg)."""
     import fusion
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     from fusion.io.i2nav import read_nav
     tr = fusion.filter(SAMPLE, rts=False)
     run_filter(SAMPLE, tmp_path / "f.nav", quiet=True)

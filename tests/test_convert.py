@@ -39,7 +39,7 @@ def test_round_trip_filter_matches_log_run_to_a_centimetre(tmp_path):
     """PX4 fixed wing (150 s, 148 Hz with 750 logging dropouts): converting, then the EKF on
     the KF-GINS config, against the EKF on the log. The settings are those a KF-GINS config
     can carry: without the barometric heights and the GNSS-confirmed standstills."""
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     from fusion.logsetup import run_log
     sets = {"baro": False, "ekf": {"zupt": False}}
     with warnings.catch_warnings():
@@ -66,7 +66,7 @@ def test_outage_keys_and_cli(tmp_path):
     assert len(g) > 20 and g.vel_n is not None
     imu = read_imu(out / "imu.txt", 7, cfg["imudatarate"])           # no gaps left: the config reader takes it
     assert len(imu) > 1300
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     res = run_filter(out / "config.yaml", tmp_path / "o.nav", quiet=True)
     drop = outage_mask(g.t, cfg["outagetime"], 2.0, 3.0)
     assert res.meta["gnss_outage_epochs"] == np.count_nonzero(drop) > 5

@@ -22,7 +22,7 @@ import pytest
 from fusion import earth
 from fusion.ekf import EkfOptions, InitialState, Measurements, run_ekf
 from fusion.ekf.rts import rts_smooth
-from fusion.ekf.run import write_std
+from fusion.io.navfile import write_std
 
 DEG = np.pi / 180.0
 TRUE_LEVER = np.array([1.0, -0.5, -1.2])

@@ -9,7 +9,8 @@ import pytest
 from fusion import earth
 from fusion.ekf import EkfOptions, InitialState, Measurements, run_ekf
 from fusion.ekf.rts import rts_smooth
-from fusion.ekf.run import run_filter, std_path
+from fusion.pipeline import run_filter
+from fusion.io.navfile import std_path
 
 DEG = np.pi / 180.0
 

@@ -105,7 +105,7 @@ def test_decimation_and_cli(tmp_path):
 
 
 def test_std_file_header_reads_with_pandas(tmp_path):
-    from fusion.ekf.run import write_std
+    from fusion.io.navfile import write_std
     from fusion.report import read_companion
     k = 7
     std = np.tile(np.r_[np.full(3, 0.5), np.full(3, 0.1), np.full(3, np.radians(1.0)),
@@ -143,7 +143,7 @@ def test_nav_round_trip_through_export(tmp_path):
 def test_csv_of_a_filter_result_carries_its_companion(tmp_path):
     """`fusion filter` writes OUT_std.txt beside the .nav: the CSV export carries its std and
     sensor errors, each epoch with the companion's last row at or before it."""
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     cfg = ROOT / "data" / "sample_flight" / "config.yaml"
     res = run_filter(cfg, tmp_path / "f.nav", quiet=True)
     export(tmp_path / "f.nav", "csv", tmp_path / "f.csv", rate=1.0)

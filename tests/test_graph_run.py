@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fusion.cli import main
-from fusion.graph.run import latency_stats, options_from_dict, run_graph
+from fusion.graph.run import latency_stats, options_from_dict
+from fusion.pipeline import run_graph
 from fusion.io.i2nav import read_gnss, read_nav, write_gnss
 from fusion.metrics import nav_errors, summary
 from fusion.simulate import write_dataset
@@ -120,7 +121,7 @@ def test_graph_section_options(drive, tmp_path):
 def test_bad_section_options_name_file_and_line(drive, tmp_path, section, text, message, estimator):
     # an estimator option a user got wrong: an InputError at the option's own line, and
     # no output file written
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     from fusion.errors import InputError
     _, paths = drive
     base = Path(paths["config"]).read_text().replace('"./', f'"{Path(paths["config"]).parent}/')

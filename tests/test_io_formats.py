@@ -39,7 +39,7 @@ def _config(paths, tmp_path, **keys):
 
 
 def _filter(cfg, out):
-    from fusion.ekf.run import run_filter
+    from fusion.pipeline import run_filter
     from fusion.io.i2nav import read_nav
     run_filter(cfg, out, quiet=True)
     return read_nav(out)

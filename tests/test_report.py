@@ -41,7 +41,7 @@ def _displace(ref, d_ned, d_vel=(0, 0, 0), yaw=0.0):
 
 
 def _write_std(path, t, pos_std=1.0, bg_degh=(1.0, -2.0, 3.0), ba_mgal=(50.0, 0.0, -50.0)):
-    """A companion file in the EKF's 34-column layout (fusion/ekf/run.py)."""
+    """A companion file in the EKF's 34-column layout (fusion/io/navfile.py)."""
     n = len(t)
     cols = [t, *np.full((3, n), pos_std), *np.full((3, n), 0.05), *np.full((3, n), 0.02)]
     cols += [*(np.outer(bg_degh, np.ones(n)) * (1 + 0.1 * np.exp(-(t - t[0]) / 30))),

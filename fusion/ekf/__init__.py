@@ -7,22 +7,16 @@
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
 * :func:`rts_smooth` — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
 * :func:`estimate` — the estimator entry ``(flight, init, config, smooth)`` on a prepared flight.
-* :func:`run_filter` — ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` (a thin wrapper of
-  :func:`fusion.pipeline.run`).
+
+``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` is :func:`fusion.pipeline.run`
+(:func:`fusion.pipeline.run_filter`); this package imports nothing from the pipeline or ``io``.
 """
 from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements, chi2_quantile,
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
 from fusion.ekf.rts import SmoothedResult, rts_smooth
-from fusion.ekf.run import estimate, run_filter
+from fusion.ekf.run import estimate
 
-
-def __getattr__(name):
-    if name == "std_path":                      # its home is fusion.io.navfile
-        from fusion.io.navfile import std_path
-        return std_path
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["estimate", "EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
-           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "run_filter", "rts_smooth",
-           "std_path"]
+           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "rts_smooth"]

@@ -182,8 +182,8 @@ def chi2_quantile(prob: float, dof: int) -> float:
 
 def outage_keep(t, t0: float, length: float, period: float) -> np.ndarray:
     """The GNSS epochs kept under OB_GINS's outage rule (complement of
-    :func:`fusion.metrics.outage_mask`: epochs T0+kP ... T0+kP+L-1 are dropped)."""
-    from fusion.metrics import outage_mask
+    :func:`fusion.gnssprep.outage_mask`: epochs T0+kP ... T0+kP+L-1 are dropped)."""
+    from fusion.gnssprep import outage_mask
     return ~outage_mask(t, t0, length, period)
 
 

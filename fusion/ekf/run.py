@@ -2,8 +2,9 @@
 
 :func:`estimate` is the EKF's estimator entry (``(flight, init, config)`` of
 :func:`fusion.pipeline.load` in, the :class:`~fusion.ekf.filter.EkfResult` out);
-:func:`run_filter` a thin wrapper of :func:`fusion.pipeline.run` (``"filter"`` /
-``"filter_rts"``), kept for existing callers.
+the file-to-file job is :func:`fusion.pipeline.run` (``"filter"`` / ``"filter_rts"``;
+:func:`fusion.pipeline.run_filter` keeps the older signature). This module imports nothing
+from the pipeline or ``io`` (the layers of ARCHITECTURE.md).
 
 Outputs
 -------
@@ -29,15 +30,6 @@ from fusion.ekf.rts import rts_smooth
 from fusion.gnssprep import in_window
 from fusion.standstill import flags_from_intervals
 
-
-
-def __getattr__(name):
-    """``std_path`` / ``write_std`` re-exported from :mod:`fusion.io.navfile` (their home;
-    deferred so that the estimators import nothing from ``io``)."""
-    if name in ("std_path", "write_std"):
-        from fusion.io import navfile
-        return getattr(navfile, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def ekf_measurements(flight, config):
@@ -72,17 +64,3 @@ def estimate(flight, init, config, smooth: bool = False):
     res.smoothed = rts_smooth(res) if smooth else None
     return res
 
-
-def run_filter(config_path, out_path, smooth: bool = False, quiet: bool = False, std_rate: float = 10.0,
-               overrides: dict | None = None, grade: str | None = None):
-    """Run the EKF (and optionally the RTS smoother) on a config or a log and write
-    ``out_path`` (.nav at IMU rate) with its ``_std.txt`` (thin wrapper of
-    :func:`fusion.pipeline.run`; see the module docstring).
-
-    Returns the forward :class:`~fusion.ekf.filter.EkfResult` (with ``.smoothed`` set to
-    the :class:`~fusion.ekf.rts.SmoothedResult` when ``smooth``).
-    """
-    from fusion.pipeline import run          # deferred: the pipeline sits above the estimators
-    traj = run(config_path, "filter_rts" if smooth else "filter", out_path, grade=grade, overrides=overrides,
-               quiet=quiet, std_rate=std_rate)
-    return traj.meta["ekf_result"]

@@ -1,8 +1,8 @@
 """The factor-graph estimators' entry (:func:`estimate`: ``(flight, init, config)`` in, a
 :class:`~fusion.types.Trajectory` out) and ``fusion smooth`` / ``fusion online``.
 
-:func:`run_graph` (a thin wrapper of :func:`fusion.pipeline.run`, kept for existing
-callers) mirrors :func:`fusion.ekf.run.run_filter`: it reads the config
+The file-to-file job (:func:`fusion.pipeline.run`; :func:`fusion.pipeline.run_graph` keeps
+the older signature) reads the config
 (:func:`fusion.io.kfgins_yaml.load_config`: initial state and its std, IMU noise, lever arm,
 gravity / Earth model, the OB_GINS outage keys ``isuseoutage``/``outagetime``/``outagelen``/
 ``outageperiod`` which drop the GNSS epochs in [T0 + kP, T0 + kP + L)), the IMU and GNSS
@@ -41,7 +41,7 @@ import numpy as np
 
 from fusion.config import build_options
 from fusion.graph.smoother import ESTIMATORS, GraphOptions, GraphProblem, solve_graph
-from fusion.standstill import StandstillOptions, standstill_intervals
+from fusion.standstill import StandstillOptions
 from fusion.types import sensor_table
 
 
@@ -95,50 +95,3 @@ def estimate(flight, init, config, options: GraphOptions | None = None, estimato
 
 #: graph ``solve`` under the name the issue tracker asked for (the estimator entry)
 solve = estimate
-
-
-def load_flight(cfg, standstill: StandstillOptions | None = None):
-    """IMU, GNSS (outages dropped), standstill intervals of a config: (Flight, dropped epochs).
-    (Older helper; :func:`fusion.pipeline.load` is the pipeline's reader.)"""
-    from fusion.pipeline import read_inputs          # deferred: the pipeline sits above the estimators
-    from fusion.types import Flight
-
-    imu, gnss, n_out = read_inputs(cfg)
-    t1 = cfg.end_time if np.isfinite(cfg.end_time) and cfg.end_time > 0 else np.inf
-    zupt = standstill_intervals(imu, cfg.noise, gnss, standstill, t_start=cfg.start_time, t_end=t1,
-                                lat=float(np.asarray(cfg.init_pos, float)[0]),
-                                gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
-    fl = Flight(imu, gnss, zupt=zupt, meta=dict(antlever=np.asarray(cfg.antlever, float), source=str(cfg.source)))
-    return fl, n_out
-
-
-def write_companion(out_path, traj):
-    """``OUT_std.txt`` beside the ``.nav`` from :func:`std_table` (alone; a result goes
-    through :func:`fusion.io.navfile.write_result`, which writes both). Returns its path."""
-    from fusion.io.navfile import std_path, write_table      # deferred: estimators import no io
-    table = std_table(traj)
-    if table is None:
-        return None
-    path = std_path(out_path)
-    write_table(path, table)
-    return path
-
-
-def run_graph(config_path, out_path, estimator: str = "batch", lag: float | None = None, quiet: bool = False,
-              options: GraphOptions | None = None, overrides: dict | None = None, grade: str | None = None):
-    """Run the factor graph on a config (or a log) and write ``out_path`` (.nav, IMU rate)
-    with its ``_std.txt``: a thin wrapper of :func:`fusion.pipeline.run`.
-
-    ``estimator``: "batch", "isam2" or "fixed_lag" (``lag`` [s] overrides the config's
-    ``graph: lag``). Online estimators write the causal output (see the module docstring).
-    ``options`` replaces the config's ``graph:`` section (standstill settings still from it).
-
-    Returns the written :class:`~fusion.types.Trajectory`; ``meta["stats"]`` has the
-    timings, ``update_ms`` (per-update times, online) and ``latency`` (their statistics).
-    """
-    from fusion.pipeline import run
-    if estimator not in ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
-    name = {"batch": "smooth", "isam2": "isam2", "fixed_lag": "fixed_lag"}[estimator]
-    return run(config_path, name, out_path, grade=grade, overrides=overrides, quiet=quiet, lag=lag,
-               graph_options=options)

@@ -179,7 +179,7 @@ def read_result(nav_path):
     as :meth:`fusion.ekf.filter.EkfResult.trajectory` does), when the companion is there."""
     import warnings
     from fusion.io.i2nav import read_nav
-    from fusion.report import read_companion
+    from fusion.io.navfile import read_companion
     traj = read_nav(nav_path)
     comp, notes = read_companion(nav_path)
     for n in notes:

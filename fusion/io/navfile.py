@@ -25,6 +25,7 @@ import os
 import signal
 import threading
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -203,3 +204,75 @@ def write_result(out_path, traj: Trajectory, table: StdTable | None = None) -> P
             if p.exists():
                 p.unlink()
     return comp if table is not None else None
+
+
+#: units of the companion files: deg/h, mGal, ppm -> rad/s, m/s^2, 1; deg -> rad
+_R2D, _DEGH, _MGAL, _PPM = 180.0 / np.pi, np.pi / 180.0 / 3600.0, 1e-5, 1e-6
+
+
+def _numeric_table(path, ncols, header=False):
+    from fusion.io.textparse import parse_table
+    tab = parse_table(Path(path), max(ncols), header=header)
+    if tab.bad_line:
+        raise InputError(f"field {tab.bad_field} is not a number: {tab.bad_text!r}", path, tab.bad_line)
+    if len(tab) == 0:
+        raise InputError("no data lines", path)
+    n = int(tab.ncols[0])
+    if n not in ncols or np.any(tab.ncols != n):
+        raise InputError(f"expected {' or '.join(map(str, ncols))} columns, got {n}", path, int(tab.lines[0]))
+    return tab.values[:, :n]
+
+
+def read_companion(nav_path) -> tuple[Optional[dict], list]:
+    """Standard deviations and sensor-error estimates written next to a ``.nav`` result.
+
+    Returns (dict or None, notes). The dict has ``files`` and, each on its own time base,
+    ``std_t`` with ``pos_std`` [m], ``vel_std`` [m/s], ``att_std`` [rad] (K, 3); ``sens_t``
+    with ``gyro_bias`` [rad/s], ``accel_bias`` [m/s^2], ``gyro_scale``, ``accel_scale``
+    [-] and their ``*_std`` (when the file has them).
+    """
+    p = Path(nav_path)
+    notes, out = [], {"files": []}
+    ours = p.with_name(p.stem + "_std.txt")
+    kf_std = kf_err = None
+    if p.name.endswith("Navresult.nav"):
+        prefix = p.name[: -len("Navresult.nav")]
+        kf_std, kf_err = p.with_name(prefix + "STD.txt"), p.with_name(prefix + "IMU_ERR.txt")
+
+    def sens(v, c0, into, std=False):
+        sfx = "_std" if std else ""
+        into["gyro_bias" + sfx] = v[:, c0:c0 + 3] * _DEGH
+        into["accel_bias" + sfx] = v[:, c0 + 3:c0 + 6] * _MGAL
+        into["gyro_scale" + sfx] = v[:, c0 + 6:c0 + 9] * _PPM
+        into["accel_scale" + sfx] = v[:, c0 + 9:c0 + 12] * _PPM
+
+    try:
+        if ours.is_file():
+            v = _numeric_table(ours, (34,), header=True)
+            out.update(std_t=v[:, 0], pos_std=v[:, 1:4], vel_std=v[:, 4:7], att_std=v[:, 7:10] / _R2D,
+                       sens_t=v[:, 0])
+            sens(v, 10, out)
+            sens(v, 22, out, std=True)
+            out["files"].append(str(ours))
+        else:
+            if kf_std is not None and kf_std.is_file():
+                v = _numeric_table(kf_std, (22,))
+                out.update(std_t=v[:, 0], pos_std=v[:, 1:4], vel_std=v[:, 4:7], att_std=v[:, 7:10] / _R2D)
+                sens_std = {}
+                sens(v, 10, sens_std, std=True)
+                out["_sens_std"] = (v[:, 0], sens_std)
+                out["files"].append(str(kf_std))
+            if kf_err is not None and kf_err.is_file():
+                v = _numeric_table(kf_err, (13,))
+                out["sens_t"] = v[:, 0]
+                sens(v, 1, out)
+                out["files"].append(str(kf_err))
+    except InputError as e:
+        notes.append(f"companion file ignored: {e}")
+        return None, notes
+    ss = out.pop("_sens_std", None)
+    if ss is not None and "sens_t" in out:           # KF-GINS std on the sensor-error time base
+        t_std, d = ss
+        for k, a in d.items():
+            out[k] = np.column_stack([np.interp(out["sens_t"], t_std, a[:, j]) for j in range(3)])
+    return (out if out["files"] else None), notes

@@ -1,0 +1,124 @@
+"""The layers of ARCHITECTURE.md, checked on the source: no module imports from a layer above
+its own, deferred (function-level) imports included, so that a back door cannot hide in a
+function body.
+
+Layers, bottom up (a module may import its own layer and those below):
+
+0. the data contract and the physics: ``types``, ``errors``, ``config``, ``earth``,
+   ``earth_kernels``, ``attitude``, ``sensors``, ``allan``
+1. ``io`` (one module per format, the ``.nav`` + ``_std.txt`` pair)
+2. the set-up stages: ``standstill``, ``gnssprep``, ``gnss_screen``, ``alignment``, ``overrides``
+3. the mechanization: ``strapdown``
+4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
+5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
+6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``
+7. ``cli``
+
+``strapdown`` sits below the estimators because the EKF propagates its nominal state with
+the strapdown mechanization (memo figs 5, 7, 9); ARCHITECTURE.md draws them side by side.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / "fusion"
+
+LAYERS = {
+    0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "allan"),
+    1: ("io",),
+    2: ("standstill", "gnssprep", "gnss_screen", "alignment", "overrides"),
+    3: ("strapdown",),
+    4: ("ekf", "graph"),
+    5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
+    6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary"),
+    7: ("cli",),
+}
+LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
+
+#: imports that cross a layer upwards on purpose, each with its reason
+ALLOWED = {
+    # a fleet task is one ``fusion`` command run in the worker (the single-flight code path)
+    ("fleet", "cli"), ("fleet_inputs", "cli"),
+    # transfer alignment (memo appendix A) is the EKF with a reference velocity as its measurement
+    ("alignment", "ekf"),
+    # Trajectory.to_dataframe delegates to the exports' column table (pandas stays optional)
+    ("types", "io"),
+}
+
+
+def _top(module: str) -> str | None:
+    """``fusion.graph.smoother`` -> ``graph``; None for modules outside fusion."""
+    parts = module.split(".")
+    if parts[0] != "fusion" or len(parts) < 2:
+        return None
+    return parts[1]
+
+
+def _imports(path: Path, module: str):
+    """Every fusion module ``path`` imports, at any depth of the file, as (line, name)."""
+    tree = ast.parse(path.read_text())
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - (node.level - 1)]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            if name == "fusion":                # ``from fusion import earth``: the submodules
+                for a in node.names:
+                    yield node.lineno, f"fusion.{a.name}"
+            else:
+                yield node.lineno, name
+
+
+def _modules():
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT.parent).with_suffix("")
+        module = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+        if module != "fusion":
+            yield path, module
+
+
+def test_every_module_has_a_layer():
+    missing = sorted({_top(m) for _, m in _modules()} - set(LAYER_OF))
+    assert not missing, f"modules without a layer in tests/test_layers.py: {missing}"
+
+
+def test_no_import_from_a_layer_above():
+    bad = []
+    for path, module in _modules():
+        me = _top(module)
+        for line, name in _imports(path, module):
+            other = _top(name)
+            if other is None or other == me or other not in LAYER_OF:
+                continue
+            if LAYER_OF[other] > LAYER_OF[me] and (me, other) not in ALLOWED:
+                bad.append(f"{path.relative_to(ROOT.parent)}:{line}: {me} (layer {LAYER_OF[me]}) "
+                           f"imports {name} (layer {LAYER_OF[other]})")
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("estimator,other", [("ekf", "graph"), ("graph", "ekf")])
+def test_estimators_import_neither_each_other_nor_io(estimator, other):
+    bad = []
+    for path, module in _modules():
+        if _top(module) != estimator:
+            continue
+        for line, name in _imports(path, module):
+            if _top(name) in (other, "io"):
+                bad.append(f"{path.relative_to(ROOT.parent)}:{line}: imports {name}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_check_sees_a_deferred_import(tmp_path):
+    """The scanner finds an import inside a function body (the back door it is for)."""
+    p = tmp_path / "m.py"
+    p.write_text("def f():\n    from fusion.pipeline import run\n    return run\n")
+    assert list(_imports(p, "fusion.ekf.m")) == [(2, "fusion.pipeline")]
