@@ -80,6 +80,9 @@ class Config:
     ekf: Optional[object] = None
     graph: Optional[object] = None
     standstill: Optional[object] = None
+    #: odometer / non-holonomic aiding (:class:`fusion.odometer.OdometerOptions`; None: off),
+    #: from the config's ``odometer:`` / ``nhc:`` sections
+    odometer: Optional[object] = None
 
 
 # --- typed option sections: one generic loader ------------------------------------------

@@ -23,7 +23,7 @@ from fusion.strapdown import StrapdownOutputs, StrapdownState
 from fusion.standstill import detect_standstill, noise_thresholds  # noqa: F401 (re-exported)
 from fusion.types import GnssData, ImuData, InitialState, Trajectory  # noqa: F401 (InitialState re-exported)
 
-KINDS = ("gnss_pos", "gnss_vel", "height", "zupt", "zaru")
+KINDS = ("gnss_pos", "gnss_vel", "height", "zupt", "zaru", "odometer")
 
 
 @dataclass
@@ -198,6 +198,17 @@ def _noise_vectors(noise: ImuNoise):
     return arw2, vrw2, qgm, taus
 
 
+def _odometer_params(odo) -> dict:
+    """The loop's odometer fields (:class:`fusion.ekf.loop.Params`) of
+    :class:`fusion.odometer.OdometerOptions` ``odo`` (None: off)."""
+    on = odo is not None and odo.active
+    return dict(odo_use=bool(on and odo.use_odometer), nhc=bool(on and odo.nhc),
+                odo_std=float(odo.std) if on else 1.0, nhc_std=np.asarray(odo.nhc_std if on else (1.0, 1.0), float),
+                odo_scale_std=float(odo.scale_std) if on else 0.0, odo_dt=float(odo.dt) if on else 1.0,
+                odo_lever=np.ascontiguousarray(odo.lever if on else np.zeros(3), float),
+                odo_Rvb=np.ascontiguousarray(odo.R_vb if on else np.eye(3), float))
+
+
 def initial_covariance(init: InitialState) -> np.ndarray:
     """``P0``: NED position/velocity/attitude variances rotated to ECEF, sensor errors diagonal."""
     R_en = earth.rot_ne(init.lat, init.lon).T
@@ -272,7 +283,7 @@ class EkfResult:
 
 def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Measurements] = None,
             lever=(0.0, 0.0, 0.0), options: Optional[EkfOptions] = None, t_end: float = np.inf,
-            store_nodes: bool = False, static: Optional[np.ndarray] = None) -> EkfResult:
+            store_nodes: bool = False, static: Optional[np.ndarray] = None, odometer=None) -> EkfResult:
     """Run the forward filter over the IMU samples in ``(init.t, t_end]``.
 
     Parameters
@@ -287,6 +298,9 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     store_nodes : keep what the RTS smoother needs (:func:`fusion.ekf.rts.rts_smooth`).
     static : optional standstill flags per IMU sample, for the processed window or for all
         of ``imu`` (default: :func:`detect_standstill`).
+    odometer : :class:`fusion.odometer.OdometerOptions`: the odometer speed of ``imu``
+        (``imu.odometer``) and / or the non-holonomic constraints as measurements
+        (:func:`fusion.ekf.measurements.vehicle_velocity`); None: neither.
     """
     o = options or EkfOptions()
     meas = meas or Measurements.empty()
@@ -355,7 +369,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
         zupt_vmax=float(o.zupt_vmax), zupt_dvmax=float(o.zupt_dvmax), rot_gate=chi2_quantile(o.zupt_rot_prob, 3),
         zupt_dt=float(o.zupt_dt), zupt_std=float(o.zupt_std), zaru_std=float(o.zaru_std),
         arw_mean=float(np.mean(arw2)), fej=bool(o.standstill_fej), fej_angle=float(o.fej_angle),
-        fej_sigmas=float(o.fej_sigmas), store_nodes=bool(store_nodes), node_dt=float(o.node_dt), tol=1e-7)
+        fej_sigmas=float(o.fej_sigmas), store_nodes=bool(store_nodes), node_dt=float(o.node_dt), tol=1e-7,
+        **_odometer_params(odometer))
 
     out_p = np.full((n, 3), np.nan)
     out_v = np.full((n, 3), np.nan)
@@ -370,13 +385,16 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
         n_static = int(np.count_nonzero(static)) / imu_w.rate if o.zupt else 0.0
         nseg = int(np.count_nonzero(np.diff(static.astype(np.int8)) == 1)) + 1
         nn_max = int(span / o.node_dt) + m_ep + int(n_static / max(o.zupt_dt, 1e-3)) + nseg + 16
+        if odometer is not None and odometer.active:
+            nn_max += int(span / max(odometer.dt, cov_every / imu_w.rate)) + 2
     else:
         nn_max = 0
     nodes_out = _L.Nodes(np.empty(nn_max), np.empty((nn_max, nx, nx)), np.empty((nn_max, nx, nx)),
                          np.empty((nn_max, nx, nx)), np.empty((nn_max, nx)), np.empty((nn_max, nxs)))
     out = _L.Outputs(out_p, out_v, out_q, cov_t, cov_std, cov_x, np.zeros((2, _L.NK), np.int64))
     c = np.ascontiguousarray
-    smp = _L.Samples(t, dt, dth, dvl, static)
+    odo = np.full(n, np.nan) if imu_w.odometer is None else c(imu_w.odometer, float)
+    smp = _L.Samples(t, dt, dth, dvl, static, odo)
     ep = _L.Epochs(c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
                    c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float))
     x = _L.Nominal(p, v, q, xs, lev, P)

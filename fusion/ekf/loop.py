@@ -50,7 +50,8 @@ _JIT = dict(cache=True, nogil=True)
 
 # measurement kinds (rows of the counters; fusion.ekf.filter.KINDS)
 K_POS, K_VEL, K_HGT, K_ZUPT, K_ZARU = range(5)
-NK = 5
+K_ODO = 5                 # odometer speed / non-holonomic constraints (fusion.odometer)
+NK = 6
 
 #: Filter settings. Mechanization: ``omega`` Earth rate [rad/s] (0: non-rotating), ``gk``,
 #: ``gprm``, ``hk``, ``hprm``, ``level`` the strapdown kernel's gravity model, height hold and
@@ -65,17 +66,22 @@ NK = 5
 #: the tests of :func:`_at_standstill`, ``zupt_dt`` [s] the update interval, ``zupt_std``
 #: [m/s], ``zaru_std`` [rad/s] the noise, ``arw_mean`` [rad^2/s] the mean gyro white-noise
 #: PSD; ``fej``, ``fej_angle`` [rad], ``fej_sigmas`` the standstill linearization hold.
-#: Output: ``store_nodes``, ``node_dt`` [s]. ``tol`` [s]: time tolerance.
+#: Output: ``store_nodes``, ``node_dt`` [s]. ``tol`` [s]: time tolerance. Odometer
+#: (:mod:`fusion.odometer`): ``odo_use``, ``nhc`` switches, ``odo_std`` [m/s], ``nhc_std``
+#: (2,) [m/s], ``odo_scale_std`` [-], ``odo_dt`` [s], ``odo_lever`` (3,) [m], ``odo_Rvb``
+#: (3, 3) the body-to-vehicle rotation.
 Params = namedtuple("Params", [
     "omega", "gk", "gprm", "hk", "hprm", "level", "gravity_gradient",
     "ncov", "arw2", "vrw2", "qgm", "taus", "qlev",
     "gates", "max_reject",
     "zupt", "zaru", "zupt_window", "zupt_vmax", "zupt_dvmax", "rot_gate", "zupt_dt", "zupt_std", "zaru_std",
     "arw_mean", "fej", "fej_angle", "fej_sigmas",
-    "store_nodes", "node_dt", "tol"])
+    "store_nodes", "node_dt", "tol",
+    "odo_use", "nhc", "odo_std", "nhc_std", "odo_scale_std", "odo_dt", "odo_lever", "odo_Rvb"])
 #: IMU samples: end times ``t`` (N,), intervals ``dt``, raw increments ``dth``, ``dvl``
-#: (N, 3) [rad, m/s], standstill flags ``static`` (N,).
-Samples = namedtuple("Samples", "t dt dth dvl static")
+#: (N, 3) [rad, m/s], standstill flags ``static`` (N,), odometer speed ``odo`` (N,) [m/s]
+#: (NaN: none).
+Samples = namedtuple("Samples", "t dt dth dvl static odo")
 #: Measurement epochs ``t`` (M,) sorted; antenna ECEF position ``pos_e`` (NaN row: none)
 #: with NED std, antenna NED velocity ``vel_n`` (NaN: none) with std, IMU ellipsoidal
 #: height ``hgt`` (NaN: none) with std.
@@ -128,6 +134,7 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
     st, cv, up = _work(n, x.P.shape[0], prm.ncov)
     k, ie, rem = _start(smp, ep.t, t_start, tol)
     t_cur, t_node, t_zupt, seg_t = t_start, t_start, -1e300, 0.0
+    t_odo = -1e300
     # typed, not literal, initial values: helpers called with them compile once
     has_prev, seg_frozen = np.bool_(False), np.bool_(False)
     ncs, nnodes = np.int64(0), np.int64(0)
@@ -160,16 +167,24 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
             ie_end += 1
         lat, lon, hh = _k.geodetic_from_ecef(x.p[0], x.p[1], x.p[2])
         still = False
-        for s in range(3 * (ie_end - ie) + 2):
+        for s in range(3 * (ie_end - ie) + 3):
             kind, e = _due(s, ie, ie_end)
+            if kind == K_ODO:
+                if not (prm.odo_use or prm.nhc) or t_cur - t_odo < prm.odo_dt - tol:
+                    continue
+                t_odo = t_cur
+                e = st.src[nb - 1]       # the sample the step ends in: its odometer reading
             if kind == K_ZARU:
                 # the standstill test sees the state the GNSS updates left
                 still = prm.zupt and _at_standstill(k - 1, t_cur, t_zupt, smp, st, x, prm, up.C)
                 if still:
                     t_zupt = t_cur
-            if kind >= K_ZUPT and not still:
+            if (kind == K_ZUPT or kind == K_ZARU) and not still:
                 continue
-            m = _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up)
+            if kind == K_ODO:
+                m = _odometer(x, st.w, smp.odo[e], prm, up)
+            else:
+                m = _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up)
             if m == 0:
                 continue
             d2 = kalman_update(x.P, up.H, up.z, up.R, m, _gate(kind, m, up.consec, prm), up.dx, up.work)
@@ -374,10 +389,13 @@ def _propagate(P, cv, hstep, prm):
 @njit(**_JIT)
 def _due(s, ie, ie_end):
     """The ``s``-th measurement due at a step's end: ``(kind, epoch)``: GNSS position,
-    velocity and height of epochs ``ie .. ie_end - 1``, then zero rate and zero velocity."""
+    velocity and height of epochs ``ie .. ie_end - 1``, then zero rate, zero velocity and
+    the odometer / NHC."""
     ng = 3 * (ie_end - ie)
     if s < ng:
         return s % 3, ie + s // 3     # K_POS, K_VEL, K_HGT
+    if s == ng + 2:
+        return K_ODO, -1
     return (K_ZARU if s == ng else K_ZUPT), -1
 
 
@@ -437,6 +455,21 @@ def _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up):
             up.w[r] = (st.raw[r] / hstep - x.xs[r]) / (1.0 + x.xs[6 + r])
         return _m.zero_rate(up.w, C, prm.omega, prm.zaru_std ** 2 + prm.arw_mean / hstep, up.z, up.H, up.R)
     return _m.zero_velocity(x.v, prm.zupt_std, up.z, up.H, up.R)
+
+
+@njit(**_JIT)
+def _odometer(x, w, speed, prm, up):
+    """``(z, H, R)`` of the odometer speed ``speed`` (NaN: none, NHC rows only) and the
+    non-holonomic constraints at the nominal ``x`` (``w``: the step's mean compensated
+    rate); the scale-factor uncertainty widens the forward noise by ``scale_std * speed``."""
+    use_odo = prm.odo_use and not math.isnan(speed)
+    if not (use_odo or prm.nhc):
+        return 0
+    s = speed if use_odo else 0.0
+    var = prm.odo_std ** 2 + (prm.odo_scale_std * s) ** 2
+    quat_to_dcm(x.q, up.C)
+    return _m.vehicle_velocity(x.v, up.C, w, prm.omega, prm.odo_Rvb, prm.odo_lever, s, use_odo, var, prm.nhc,
+                               prm.nhc_std, up.z, up.H, up.R)
 
 
 @njit(**_JIT)

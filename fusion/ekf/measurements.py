@@ -170,3 +170,65 @@ def zero_rate(w_ib_b, R_eb, omega, var, z, H, R):
         H[r, ISG + r] = -w_ib_b[r]
         R[r, r] = var
     return 3
+
+
+@njit(**_JIT)
+def vehicle_velocity(v_e, R_eb, w_ib_b, omega, R_vb, lever_b, speed, use_odo, odo_var, nhc, nhc_std, z, H, R):
+    """Odometer speed and non-holonomic constraints at the odometer point
+    (:mod:`fusion.odometer`, eq. 1): ``v_v = R_vb (R_eb^T v_e + w_eb_b x l)``.
+
+    Rows: with ``use_odo`` the forward one, ``z = v_v[0] - speed``, ``R = odo_var``; with
+    ``nhc`` the lateral and vertical ones, ``z = v_v[1], v_v[2]``, ``R = nhc_std^2``.
+    With ``A = R_vb R_eb^T`` and ``L = R_vb [l x]``: ``H`` is ``A`` on velocity,
+    ``-A [v_e x] - L R_eb^T [w_ie x]`` on attitude (``R_eb_hat^T = R_eb^T (I + [phi x])``),
+    ``L`` on the gyro bias and ``L diag(w_ib_b)`` on the gyro scale factor
+    (``dw = -dbg - diag(w) dsg``). Returns the row count (0 to 3).
+    """
+    web0 = w_ib_b[0] - R_eb[2, 0] * omega
+    web1 = w_ib_b[1] - R_eb[2, 1] * omega
+    web2 = w_ib_b[2] - R_eb[2, 2] * omega
+    vb = np.empty(3)
+    for c in range(3):
+        vb[c] = R_eb[0, c] * v_e[0] + R_eb[1, c] * v_e[1] + R_eb[2, c] * v_e[2]
+    vb[0] += web1 * lever_b[2] - web2 * lever_b[1]
+    vb[1] += web2 * lever_b[0] - web0 * lever_b[2]
+    vb[2] += web0 * lever_b[1] - web1 * lever_b[0]
+    # B_v = -R_eb^T [v_e x] (attitude, velocity term); B_w = R_eb^T [w_ie x] (Earth rate in w_eb)
+    Bv = np.zeros((3, 3))
+    Bw = np.zeros((3, 3))
+    Lx = np.zeros((3, 3))
+    for r in range(3):
+        Bv[r, 0] = -(R_eb[1, r] * v_e[2] - R_eb[2, r] * v_e[1])
+        Bv[r, 1] = -(R_eb[2, r] * v_e[0] - R_eb[0, r] * v_e[2])
+        Bv[r, 2] = -(R_eb[0, r] * v_e[1] - R_eb[1, r] * v_e[0])
+        Bw[r, 0] = R_eb[1, r] * omega
+        Bw[r, 1] = -R_eb[0, r] * omega
+    # [l x] in body axes
+    Lx[0, 1], Lx[0, 2] = -lever_b[2], lever_b[1]
+    Lx[1, 0], Lx[1, 2] = lever_b[2], -lever_b[0]
+    Lx[2, 0], Lx[2, 1] = -lever_b[1], lever_b[0]
+    H[:, :] = 0.0
+    R[:, :] = 0.0
+    m = 0
+    for ax in range(3):
+        if ax == 0 and not use_odo:
+            continue
+        if ax > 0 and not nhc:
+            continue
+        vv = R_vb[ax, 0] * vb[0] + R_vb[ax, 1] * vb[1] + R_vb[ax, 2] * vb[2]
+        z[m] = vv - speed if ax == 0 else vv
+        for c in range(3):
+            a = R_vb[ax, 0] * R_eb[c, 0] + R_vb[ax, 1] * R_eb[c, 1] + R_vb[ax, 2] * R_eb[c, 2]   # (R_vb R_eb^T)[ax, c]
+            lrow = R_vb[ax, 0] * Lx[0, c] + R_vb[ax, 1] * Lx[1, c] + R_vb[ax, 2] * Lx[2, c]     # (R_vb [l x])[ax, c]
+            H[m, IV + c] = a
+            H[m, IBG + c] = lrow
+            H[m, ISG + c] = lrow * w_ib_b[c]
+        for c in range(3):
+            s = 0.0
+            for j in range(3):
+                lj = R_vb[ax, 0] * Lx[0, j] + R_vb[ax, 1] * Lx[1, j] + R_vb[ax, 2] * Lx[2, j]
+                s += R_vb[ax, j] * Bv[j, c] - lj * Bw[j, c]
+            H[m, IA + c] = s
+        R[m, m] = odo_var if ax == 0 else nhc_std[ax - 1] ** 2
+        m += 1
+    return m

@@ -67,7 +67,8 @@ def estimate(flight, init, config, smooth: bool = False):
     if opts.zupt and flight.meta.get("input") == "log":
         static = flags_from_intervals(flight.imu.t, flight.zupt)
     res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
-                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static)
+                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static,
+                  odometer=getattr(config, "odometer", None))
     res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
     res.smoothed = rts_smooth(res) if smooth else None
     return res

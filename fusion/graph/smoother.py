@@ -266,6 +266,10 @@ class GraphProblem:
         #: extra factors per keyframe index (e.g. :func:`fusion.graph.factors.height_factor`),
         #: added with the keyframe's own factors
         self.extra_factors: dict = {}
+        odo = _cfg(config, "odometer", None)              # odometer / NHC (fusion.graph.odometry)
+        if odo is not None and odo.active:
+            from fusion.graph.odometry import add_vehicle_velocity_factors
+            add_vehicle_velocity_factors(self, odo)
         self._gnss_tables()
         self._standstill_tables(flight.zupt)
         self.zupt_candidate = self._unconfirmed_standstills() if opt.causal_zupt else np.zeros(self.K, bool)

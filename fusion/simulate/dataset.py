@@ -11,6 +11,7 @@ from fusion.config import Config
 from fusion.simulate.gnss import gnss_epochs, gnss_fixes, standstill
 from fusion.simulate.imu import exact_imu, truth_trajectory
 from fusion.simulate.kinematics import Kinematics, NedKinematics
+from fusion.simulate.odometer import OdometerSim, wheel_speed
 from fusion.simulate.segments import PROFILES, Profile
 from fusion.types import Flight, ImuData
 
@@ -41,7 +42,7 @@ def make_kinematics(profile="flight", duration=None) -> Kinematics:
 def simulate(profile="flight", grade: str = "tactical", seed: int = 1, duration: float | None = None,
              imu_rate: float = 200.0, gnss_rate: float = 1.0, gravity_model: str = "wgs84",
              antlever=None, gnss_pos_std=None, gnss_vel_std=None, outages=(), glitches=(),
-             error_model=None, week: int = WEEK, sow0: float = SOW0, nodes: int = 5) -> Flight:
+             error_model=None, week: int = WEEK, sow0: float = SOW0, nodes: int = 5, odometer=None) -> Flight:
     """Simulate a run with exact truth on the rotating WGS84 Earth.
 
     Parameters
@@ -57,6 +58,10 @@ def simulate(profile="flight", grade: str = "tactical", seed: int = 1, duration:
         :func:`~fusion.simulate.gnss.gnss_fixes`.
     error_model : an explicit :class:`fusion.sensors.ImuErrorModel` instead of ``grade``.
     week, sow0 : GPS week and seconds of week of the start. nodes : Gauss-Legendre nodes.
+    odometer : a wheel-speed sensor (:class:`fusion.simulate.odometer.OdometerSim`, a dict
+        of its fields, or True for the car's default): ``imu.odometer`` is its reading
+        (scale error and noise; exact with grade "perfect"), ``meta["odometer"]`` its
+        settings and ``meta["odometer_exact"]`` the true speed. None: no odometer.
 
     Returns
     -------
@@ -93,6 +98,15 @@ def simulate(profile="flight", grade: str = "tactical", seed: int = 1, duration:
     else:
         dth, dv, errors = sensors.corrupt(exact.dtheta, exact.dvel, 1.0 / imu_rate, model, rng_imu)
     imu = ImuData(exact.t.copy(), dth, dv, t0=exact.t0)
+    sensor = OdometerSim.of(odometer)
+    odo_meta = {}
+    if sensor is not None:
+        if perfect:
+            sensor = OdometerSim(lever=sensor.lever, scale=0.0, std=0.0)
+        rng_odo = np.random.default_rng([int(seed), 0x0D0])     # its own stream: IMU and GNSS unchanged
+        imu.odometer, odo_exact = wheel_speed(kin, exact.t - sow0, 1.0 / imu_rate, sensor, rng_odo)
+        odo_meta = dict(odometer=dict(lever=np.asarray(sensor.lever, float), scale=float(sensor.scale),
+                                      std=float(sensor.std)), odometer_exact=odo_exact)
     truth.gyro_bias, truth.accel_bias = np.asarray(errors["gyro_bias"]), np.asarray(errors["accel_bias"])
     truth.gyro_scale = np.tile(np.asarray(errors["gyro_scale"], float), (n, 1))
     truth.accel_scale = np.tile(np.asarray(errors["accel_scale"], float), (n, 1))
@@ -107,7 +121,7 @@ def simulate(profile="flight", grade: str = "tactical", seed: int = 1, duration:
                 seed=seed, gravity_model=gravity_model, antlever=antlever, imu_rate=float(imu_rate),
                 gnss_rate=float(gnss_rate), week=week, time_system="GPS seconds of week",
                 imu_errors=errors, error_model=model, imu_exact=exact, kinematics=kin, sow0=sow0,
-                outages=[(a + sow0, b + sow0) for a, b in outages], glitches=list(glitches))
+                outages=[(a + sow0, b + sow0) for a, b in outages], glitches=list(glitches), **odo_meta)
     return Flight(imu, gnss, truth, zupt, meta)
 
 

@@ -1,0 +1,96 @@
+"""Odometer speed and non-holonomic constraints as factors of the ECEF navigation graph.
+
+At a keyframe with pose ``X`` = ``(R_eb, p_e)`` and ECEF velocity ``V``, the odometer point
+moves in the vehicle frame at (:mod:`fusion.odometer`, eq. 1)
+
+    v_v = R_vb (R_eb^T v_e + w_eb_b x l_b),      w_eb_b = w_ib_b - R_eb^T w_ie,
+
+and the factor's residual is ``v_v[0] - speed`` (odometer) and / or ``v_v[1], v_v[2]``
+(NHC). ``w_ib_b`` is a known input: the gyro of the IMU sample ending at the keyframe minus
+the initial gyro-bias estimate (its error times the lever arm is below a few mm/s).
+
+GTSAM 4.3 has no built-in factor of this form, so it is a Python ``gtsam.CustomFactor``
+with analytic Jacobians; on GTSAM's right-perturbation tangents (``R Exp(theta)``,
+``p + R dt``, ``v + dv``):
+
+    d v_v / d theta = R_vb ([(R^T v) x] + [l x] [(R^T w_ie) x]),  d v_v / d t = 0,
+    d v_v / d v = R_vb R^T.
+
+Each callback costs a copy of the whole ``Values`` inside LM / iSAM2 (the known GTSAM
+limitation): one factor per keyframe (1 Hz by default) keeps that affordable; the cost is
+measured by ``scripts/odometer_outages.py``.
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import V, X
+
+from fusion import earth
+
+__all__ = ["vehicle_velocity_factor", "add_vehicle_velocity_factors", "odometer_at_keyframes"]
+
+
+def _skew(a):
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def vehicle_velocity_factor(key_x, key_v, speed, w_ib_b, lever_b, R_vb, use_odo: bool, nhc: bool,
+                            odo_std: float, nhc_std=(0.1, 0.1)):
+    """The odometer (``use_odo``: ``speed`` [m/s], NaN: none) and / or NHC rows at one
+    keyframe (see the module docstring); ``None`` when no row is left."""
+    rows = ([0] if use_odo and np.isfinite(speed) else []) + ([1, 2] if nhc else [])
+    if not rows:
+        return None
+    rows = np.array(rows)
+    sig = np.r_[odo_std, np.asarray(nhc_std, float)][rows]
+    w_ib = np.asarray(w_ib_b, float).copy()
+    lev = np.asarray(lever_b, float).copy()
+    Rvb = np.asarray(R_vb, float)[rows].copy()
+    Lx = _skew(lev)
+    w_ie = np.asarray(earth.W_IE_E, float).copy()
+    meas = np.r_[0.0 if not np.isfinite(speed) else float(speed), 0.0, 0.0][rows]
+
+    def error(this, values, H):
+        k = this.keys()
+        R = values.atPose3(k[0]).rotation().matrix()
+        v = values.atVector(k[1])
+        vb = R.T @ v
+        wie_b = R.T @ w_ie
+        r = Rvb @ (vb + np.cross(w_ib - wie_b, lev)) - meas
+        if H is not None:
+            H[0] = np.hstack([Rvb @ (_skew(vb) + Lx @ _skew(wie_b)), np.zeros((len(rows), 3))])
+            H[1] = Rvb @ R.T
+        return r
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sig), [key_x, key_v], error)
+
+
+def odometer_at_keyframes(imu, kf_t):
+    """The odometer reading of the IMU sample whose interval holds each keyframe time (the
+    one ending there), NaN without an odometer."""
+    if imu.odometer is None:
+        return np.full(len(kf_t), np.nan)
+    i = np.clip(np.searchsorted(np.asarray(imu.t, float), np.asarray(kf_t, float) - 1e-9), 0, len(imu.t) - 1)
+    return np.asarray(imu.odometer, float)[i]
+
+
+def add_vehicle_velocity_factors(problem, odo) -> int:
+    """One odometer / NHC factor per keyframe of a
+    :class:`~fusion.graph.smoother.GraphProblem` (into ``problem.extra_factors``), from the
+    :class:`fusion.odometer.OdometerOptions` ``odo``; the forward sigma is
+    ``sqrt(std^2 + (scale_std * speed)^2)``. Returns the number of factors."""
+    speed = odometer_at_keyframes(problem.flight.imu, problem.kf_t)
+    bg = np.asarray(problem.bias0, float)[3:]
+    R_vb = odo.R_vb
+    n = 0
+    for k in range(problem.K):
+        i = max(int(problem.kf_index[k]) - 1, 0)
+        s = speed[k]
+        sd = float(np.sqrt(odo.std ** 2 + (odo.scale_std * (s if np.isfinite(s) else 0.0)) ** 2))
+        f = vehicle_velocity_factor(X(k), V(k), s, problem.stream.gyr[i] - bg, odo.lever, R_vb, odo.use_odometer,
+                                    odo.nhc, sd, odo.nhc_std)
+        if f is not None:
+            problem.extra_factors.setdefault(k, []).append(f)
+            n += 1
+    return n
