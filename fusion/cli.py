@@ -141,7 +141,7 @@ def _setup_logging(args) -> None:
 def _cmd_simulate(args):
     from fusion.simulate import write_dataset
     write_dataset(args.out, profile=args.profile, grade=args.grade, seed=args.seed,
-                  duration=args.duration)
+                  duration=args.duration, **({"odometer": True} if getattr(args, "odometer", False) else {}))
 
 
 def _cmd_replay(args):
@@ -378,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--duration", type=_positive_seconds, default=None, help="seconds (default: the profile's own)")
     s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--odometer", action="store_true",
+                   help="add a wheel-speed column (8th IMU column: 0.1 %% scale error, 2 cm/s noise, lever arm "
+                        "(0, -0.8, 0.35) m; fusion.simulate.odometer)")
     s.set_defaults(func=_cmd_simulate)
     _add_replay(sub)
     _add_validate(sub)

@@ -197,7 +197,9 @@ def load(path, grade: str | None = None, overrides: dict | None = None, allow_un
 
 
 def _load_config(path, overrides, allow_unknown_keys):
-    cfg = load_config(path, unknown="warn" if allow_unknown_keys else "error")
+    from fusion.io import obgins_yaml
+    reader = obgins_yaml.load_config if obgins_yaml.looks_like_obgins(path) else load_config
+    cfg = reader(path, unknown="warn" if allow_unknown_keys else "error")
     fields, sections, _ = split_overrides(overrides, log=False)
     apply_overrides(cfg, fields)
     _options(cfg, sections, lines=cfg.extra.get("section_lines"))
@@ -205,6 +207,7 @@ def _load_config(path, overrides, allow_unknown_keys):
     imu = read_imu_file(cfg)
     _check_window(imu, cfg.start_time, cfg.end_time, (cfg.source, None))
     gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
+    obgins_yaml.complete_initial_state(cfg, imu, gnss, warn=lambda text: _warn(msgs, text))   # OB_GINS: no initpos
     n_out = 0
     if gnss is not None and cfg.use_outage:
         gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)

@@ -12,7 +12,8 @@
 * ``kitti_gtsam``: one of the ``Kitti*.txt`` files or a folder holding them ->
   :func:`fusion.io.kitti_gtsam.read_kitti_gtsam`
 * ``kfgins``: a ``.yaml``/``.yml`` KF-GINS config (or a folder with exactly one): the config
-  (:func:`fusion.io.kfgins_yaml.load_config`), its IMU and GNSS files (:mod:`fusion.io.i2nav`)
+  (:func:`fusion.io.kfgins_yaml.load_config`; an OB_GINS config, top-level ``imufile``:
+  :func:`fusion.io.obgins_yaml.load_config`), its IMU and GNSS files (:mod:`fusion.io.i2nav`)
 * ``dataflash_bin``: a file opening with a DataFlash FMT message (``A3 95 80``) ->
   :func:`fusion.io.dataflash_bin.read_dataflash_bin` (eco)
 * ``csv_imu``: a ``.csv`` whose header names time and six rate columns (IMU only, e.g. for
@@ -129,7 +130,8 @@ def _read_kfgins(path, **kw):
     p = Path(path)
     if p.is_dir():
         p = next(c for c in p.iterdir() if c.suffix.lower() in (".yaml", ".yml"))
-    cfg = load_config(p)
+    from fusion.io import obgins_yaml
+    cfg = (obgins_yaml.load_config if obgins_yaml.looks_like_obgins(p) else load_config)(p)
     imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
     gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
     missing = ["reference"] + ([] if gnss is not None else ["GNSS"])

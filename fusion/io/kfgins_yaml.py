@@ -217,7 +217,7 @@ def _path(sec, key, folder, required, must_exist):
 KNOWN_KEYS = ("imupath", "gnsspath", "outputpath", "imudatalen", "imudatarate", "starttime", "endtime", "initpos",
               "initvel", "initatt", "initposstd", "initvelstd", "initattstd", "imunoise", *_INIT_ERR, *_INIT_ERR_STD,
               "antlever", "isuseoutage", "outagetime", "outagelen", "outageperiod", "gravity", "earth_model",
-              "ekf", "graph")
+              "ekf", "graph", "odometer", "nhc", "odolever", "bodyangle")
 #: keys that belong to a section, not to the top level: the section they belong to
 _MISPLACED = {"earth_rotation": "graph", "keyframe_dt": "graph", "robust": "graph", "lag": "graph",
               "zupt": "ekf", "cov_dt": "ekf", "estimate_lever": "ekf"}
@@ -342,6 +342,10 @@ def load_config(path, unknown: str = "warn") -> Config:
             section_lines[sec] = {str(k.value): k.start_mark.line + 1 for k, _ in node.value
                                   if isinstance(k, yaml.ScalarNode)}
 
+    # odometer / NHC aiding (fusion.odometer; the OB_GINS-style sections, fusion.io.obgins_yaml)
+    from fusion.io.obgins_yaml import read_odometer_sections
+    odometer = read_odometer_sections(top, path)
+
     # --- eco: IMU in rates (fusion.io.csv_imu; fusion extensions, ignored by KF-GINS) ---
     imu_format, fmt_line = {}, None
     for key, name in (("imuformat", "format"), ("imuunits", "units"), ("imucolumns", "columns"),
@@ -374,7 +378,7 @@ def load_config(path, unknown: str = "warn") -> Config:
         use_outage=bool(use_outage), outage_time=outage["outagetime"], outage_len=outage["outagelen"],
         outage_period=outage["outageperiod"],
         gravity_model=gravity, earth_model=earth, source=Path(os.path.abspath(path)),
-        extra=extra, **init)
+        extra=extra, odometer=odometer, **init)
 
 
 #: optional per-estimator option sections (fusion extensions, not KF-GINS keys)
