@@ -6,7 +6,9 @@ them, in the EKF and the graph's causal fixed lag, and the cost of the graph's P
 2. With ``--adis DIR`` (the shared synthetic ADIS16465 drive, ../shared/tools/i2nav_synth, with
    its odometer column): an OB_GINS config read by fusion (fusion.io.obgins_yaml), outages of
    60 s every 150 s from 357900 s as in ../shared/benchmarks/PEERS.md (OB_GINS with odometer:
-   0.23 / 0.50 m mean / max; without: 5.4 / 10.2 m), scored against ``truth.nav``.
+   0.23 / 0.50 m mean / max; without: 5.4 / 10.2 m), scored against ``truth.nav``; the
+   batch smoother's figure is not causal (it sees the fixes after each outage), its run time
+   with and without the odometer factors is the cost of the Python ``CustomFactor``.
 
     python scripts/odometer_outages.py [--seeds 5] [--adis /work/synth/ADIS16465]
 """
@@ -119,12 +121,13 @@ def adis(folder: Path):
             flight, init, cfg = load(p)
             ends = np.arange(357900.0 + 59.0, 359090.0, 150.0)
             ends = ends[ends < flight.imu.t[-1]]
-            for name in ("ekf", "fixed_lag"):
+            for name in ("ekf", "fixed_lag", "isam2", "batch"):
                 t0 = time.perf_counter()
                 if name == "ekf":
                     tr = ekf_estimate(flight, init, cfg).trajectory()
                 else:
-                    tr = graph_estimate(flight, init, cfg, options=GraphOptions(output="causal"), estimator="fixed_lag")
+                    opts = GraphOptions(output="causal") if name != "batch" else GraphOptions()
+                    tr = graph_estimate(flight, init, cfg, options=opts, estimator=name)
                 dt = time.perf_counter() - t0
                 e = horizontal_errors(tr, truth, ends)
                 print(f"| {name} | {use} | {len(ends)} | {e.mean():.2f} | {e.max():.2f} | {dt:.1f} |")

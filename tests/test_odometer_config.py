@@ -114,8 +114,13 @@ def test_kfgins_config_odometer_sections(sim, tmp_path):
     """fusion's own KF-GINS config takes the same odometer: block and an nhc: block."""
     from fusion.io.kfgins_yaml import load_config
     folder, _ = sim
-    text = (folder / "config.yaml").read_text()
-    assert "imudatalen: 8" in text
+    full = (folder / "config.yaml").read_text()
+    assert "imudatalen: 8" in full
+    # the simulated dataset's config enables its wheel-speed sensor (written and read back)
+    o = load_config(folder / "config.yaml").odometer
+    assert o.use_odometer and o.nhc and np.allclose(o.lever, [0, -0.8, 0.35]) and o.scale_std == pytest.approx(1e-3)
+    text = full.split("# odometer (8th")[0]
+    assert load_config(_write(folder, "no_odo.yaml", text)).odometer is None
     p = _write(folder, "with_odo.yaml", text + "odometer:\n  std: 0.04\n  srw: 500\n  lever: [0, -0.8, 0.35]\n"
                                                "nhc:\n  std: [0.05, 0.06]\n")
     cfg = load_config(p)
@@ -125,7 +130,6 @@ def test_kfgins_config_odometer_sections(sim, tmp_path):
     p = _write(folder, "nhc_only.yaml", text + "nhc:\n  std: 0.1\n")
     o = load_config(p).odometer
     assert o.nhc and not o.use_odometer
-    assert load_config(folder / "config.yaml").odometer is None
     p = _write(folder, "bad_nhc.yaml", text + "nhc:\n  std: -0.1\n")
     with pytest.raises(InputError) as e:
         load_config(p)

@@ -463,5 +463,18 @@ def write_config(path, cfg: Config) -> None:
         f"earth_model: {cfg.earth_model}    # {' | '.join(EARTH_MODELS)}",
         "",
     ]
+    o = getattr(cfg, "odometer", None)
+    if o is not None:                       # fusion.odometer / fusion.io.obgins_yaml
+        lines += ["# odometer (8th IMU column) and non-holonomic constraints (fusion extensions)",
+                  "odometer:",
+                  f"  isuseodo: {'true' if o.use_odometer else 'false'}",
+                  f"  std: {_num(o.std)}    # forward speed noise [m/s]",
+                  f"  srw: {_num(o.scale_std / PPM)}    # scale-factor uncertainty [ppm]",
+                  f"  lever: {_vec(o.lever)}    # odometer point from the IMU, body frame [m]",
+                  f"  bodyangle: {_vec(o.bodyangle, DEG)}    # IMU in the vehicle frame, roll pitch yaw [deg]",
+                  f"  dt: {_num(o.dt)}    # EKF update interval [s]"]
+        if o.nhc:
+            lines += ["nhc:", f"  std: [{_num(o.nhc_std[0])}, {_num(o.nhc_std[1])}]    # lateral, vertical [m/s]"]
+        lines.append("")
     with atomic_write(path) as f:
         f.write("\n".join(lines).encode())

@@ -149,7 +149,19 @@ def flight_config(flight: Flight, folder=".", imu_name="imu.txt", gnss_name="gns
         init_gyro_scale_std=ini["gyro_scale"], init_accel_scale_std=ini["accel_scale"],
         noise=model.to_noise(), antlever=np.asarray(m["antlever"], float),
         gravity_model=m["gravity_model"], earth_model="rotating",
-        extra=dict(simulated=dict(profile=m["profile"], grade=m["grade"], seed=m["seed"])))
+        extra=dict(simulated=dict(profile=m["profile"], grade=m["grade"], seed=m["seed"])),
+        odometer=_odometer_options(m))
+
+
+def _odometer_options(meta):
+    """The aiding options of a simulated wheel-speed sensor (None without one): its lever
+    arm, 5 cm/s forward noise (the sensor's 2 cm/s with margin), its scale error as the
+    scale uncertainty, NHC on."""
+    sim = meta.get("odometer")
+    if sim is None:
+        return None
+    from fusion.odometer import OdometerOptions
+    return OdometerOptions(lever=sim["lever"], std=0.05, scale_std=max(abs(sim["scale"]), 1e-4))
 
 
 def write_dataset(out, profile="flight", grade: str = "tactical", seed: int = 1, duration: float | None = None,
