@@ -29,3 +29,17 @@ def test_vehicle_velocity_factor(use_odo, nhc, rows):
 
 def test_no_rows_no_factor():
     assert vehicle_velocity_factor(X(0), V(0), np.nan, W_IB, LEVER, R_VB, True, False, 0.05) is None
+
+
+def test_keyframe_speed_and_weights():
+    """A wheel speed rising 1 m/s per s (each reading the mean over its 5 ms interval): the
+    centred 0.1 s mean at a keyframe is the speed there exactly; a keyframe standing for
+    ``T`` s of 10 Hz EKF updates has its sigma divided by ``sqrt(T / 0.1)``."""
+    from fusion.graph.odometry import keyframe_weights, odometer_at_keyframes
+    from fusion.types import ImuData
+    t = np.arange(1, 1001) * 0.005
+    imu = ImuData(t, np.zeros((1000, 3)), np.zeros((1000, 3)), odometer=t - 0.0025)
+    np.testing.assert_allclose(odometer_at_keyframes(imu, [1.0, 2.5], 0.1), [1.0, 2.5], atol=1e-12)
+    np.testing.assert_allclose(keyframe_weights([0.0, 1.0, 2.0, 2.5], 0.1),
+                               np.sqrt(0.1 / np.array([0.5, 1.0, 0.75, 0.25])))
+    assert np.isnan(odometer_at_keyframes(ImuData(t, np.zeros((1000, 3)), np.zeros((1000, 3))), [1.0])[0])

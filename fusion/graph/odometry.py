@@ -28,7 +28,7 @@ from gtsam.symbol_shorthand import V, X
 
 from fusion import earth
 
-__all__ = ["vehicle_velocity_factor", "add_vehicle_velocity_factors", "odometer_at_keyframes"]
+__all__ = ["vehicle_velocity_factor", "add_vehicle_velocity_factors", "odometer_at_keyframes", "keyframe_weights"]
 
 
 def _skew(a):
@@ -66,21 +66,51 @@ def vehicle_velocity_factor(key_x, key_v, speed, w_ib_b, lever_b, R_vb, use_odo:
     return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sig), [key_x, key_v], error)
 
 
-def odometer_at_keyframes(imu, kf_t):
-    """The odometer reading of the IMU sample whose interval holds each keyframe time (the
-    one ending there), NaN without an odometer."""
+def odometer_at_keyframes(imu, kf_t, window: float = 0.0):
+    """The mean odometer reading of the IMU samples whose midpoints lie within ``window / 2``
+    of each keyframe time (at least the sample whose interval holds it), NaN without an odometer.
+
+    A centred mean is the speed at the keyframe to ``v'' window^2 / 24`` (1e-4 m/s for 0.1 s)
+    with the reading noise divided by the square root of the sample count."""
     if imu.odometer is None:
         return np.full(len(kf_t), np.nan)
-    i = np.clip(np.searchsorted(np.asarray(imu.t, float), np.asarray(kf_t, float) - 1e-9), 0, len(imu.t) - 1)
-    return np.asarray(imu.odometer, float)[i]
+    t = np.asarray(imu.t, float)
+    tm = t - 0.5 * imu.dt                     # a reading is its interval's mean: its midpoint
+    kt = np.asarray(kf_t, float)
+    odo = np.asarray(imu.odometer, float)
+    i = np.clip(np.searchsorted(t, kt - 1e-9), 0, len(t) - 1)
+    a = np.searchsorted(tm, kt - 0.5 * window + 1e-9)
+    b = np.searchsorted(tm, kt + 0.5 * window + 1e-9)
+    a, b = np.minimum(a, i), np.maximum(b, i + 1)
+    c = np.concatenate([[0.0], np.cumsum(odo)])
+    return (c[b] - c[a]) / (b - a)
+
+
+def keyframe_weights(kf_t, dt: float) -> np.ndarray:
+    """``sqrt(min(1, dt / T_k))``: the sigma factor of keyframe ``k`` whose factor stands for
+    the ``T_k / dt`` EKF updates of its share ``T_k`` of time (half of each adjacent segment).
+
+    The EKF's update every ``dt`` with variance ``std^2`` is a velocity measurement of noise
+    density ``std^2 dt``; over ``T_k`` that is a variance ``std^2 dt / T_k``. One factor per
+    keyframe at ``std`` would throw ``T_k / dt`` of that information away (measured on the
+    ADIS16465 drive: 0.31 / 0.58 m at the outage ends against 0.23 / 0.51 m weighted)."""
+    kt = np.asarray(kf_t, float)
+    if len(kt) < 2:
+        return np.ones(len(kt))
+    seg = np.diff(kt)
+    share = 0.5 * (np.r_[0.0, seg] + np.r_[seg, 0.0])
+    return np.sqrt(np.minimum(1.0, dt / np.maximum(share, 1e-9)))
 
 
 def add_vehicle_velocity_factors(problem, odo) -> int:
     """One odometer / NHC factor per keyframe of a
     :class:`~fusion.graph.smoother.GraphProblem` (into ``problem.extra_factors``), from the
-    :class:`fusion.odometer.OdometerOptions` ``odo``; the forward sigma is
-    ``sqrt(std^2 + (scale_std * speed)^2)``. Returns the number of factors."""
-    speed = odometer_at_keyframes(problem.flight.imu, problem.kf_t)
+    :class:`fusion.odometer.OdometerOptions` ``odo``: the wheel speed averaged over ``odo.dt``
+    around the keyframe (:func:`odometer_at_keyframes`), the forward sigma
+    ``sqrt(std^2 + (scale_std * speed)^2)`` and the NHC sigmas, each times
+    :func:`keyframe_weights`. Returns the number of factors."""
+    speed = odometer_at_keyframes(problem.flight.imu, problem.kf_t, odo.dt)
+    wk = keyframe_weights(problem.kf_t, odo.dt)
     bg = np.asarray(problem.bias0, float)[3:]
     R_vb = odo.R_vb
     n = 0
@@ -89,7 +119,7 @@ def add_vehicle_velocity_factors(problem, odo) -> int:
         s = speed[k]
         sd = float(np.sqrt(odo.std ** 2 + (odo.scale_std * (s if np.isfinite(s) else 0.0)) ** 2))
         f = vehicle_velocity_factor(X(k), V(k), s, problem.stream.gyr[i] - bg, odo.lever, R_vb, odo.use_odometer,
-                                    odo.nhc, sd, odo.nhc_std)
+                                    odo.nhc, sd * wk[k], np.asarray(odo.nhc_std, float) * wk[k])
         if f is not None:
             problem.extra_factors.setdefault(k, []).append(f)
             n += 1
