@@ -53,6 +53,9 @@ class OdometerOptions:
         counted as extra noise ``(scale_std * speed)^2`` on the forward row.
     dt : EKF update interval [s] (at most one update per covariance step). The graph uses
         one factor per keyframe.
+    calibrate : before the run, estimate the mounting pitch and yaw and the scale factor
+        from a GNSS-aided EKF pass without the odometer (:func:`calibrate`); they replace
+        ``bodyangle[1:]`` and correct the speed (``fusion.pipeline.estimate``).
     """
     use_odometer: bool = True
     std: float = 0.05
@@ -62,16 +65,21 @@ class OdometerOptions:
     bodyangle: np.ndarray = field(default_factory=lambda: np.zeros(3))
     scale_std: float = 0.0
     dt: float = 0.1
+    calibrate: bool = False
+    #: the calibrated scale error [-] (the speed is divided by ``1 + scale``); set by calibrate
+    scale: float = 0.0
 
     def __post_init__(self):
         self.validate()
 
     def validate(self) -> "OdometerOptions":
         """Check every value; an :class:`~fusion.errors.OptionError` naming the bad one."""
-        for name in ("use_odometer", "nhc"):
+        for name in ("use_odometer", "nhc", "calibrate"):
             v = getattr(self, name)
             if not isinstance(v, (bool, np.bool_)):
                 raise OptionError(f"odometer.{name}", f"must be true or false, got {v!r}")
+        if not (isinstance(self.scale, (int, float, np.floating)) and abs(self.scale) < 0.5):
+            raise OptionError("odometer.scale", f"must be a number within +-0.5, got {self.scale!r}")
         for name in ("std", "scale_std", "dt"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v):
@@ -109,3 +117,26 @@ def vehicle_velocity(R_eb, v_e, w_ib_b, lever_b, R_vb, omega_e: Optional[float] 
     w_eb = np.asarray(w_ib_b, float) - np.einsum("...ij,j->...i", R_be, w_ie)
     v_b = np.einsum("...ij,...j->...i", R_be, np.asarray(v_e, float)) + np.cross(w_eb, np.asarray(lever_b, float))
     return np.einsum("ij,...j->...i", np.asarray(R_vb, float), v_b)
+
+
+def calibrate(t, R_eb, v_e, w_ib_b, speed, lever_b, aided, min_speed: float = 3.0, max_rate: float = 0.05):
+    """Mounting pitch and yaw and scale error of an odometer from an aided navigation
+    solution: where the vehicle moves straight (speed above ``min_speed``, body rate below
+    ``max_rate``) and ``aided`` (near a GNSS fix), the odometer point's body velocity
+    ``u = R_eb^T v_e + w_eb x l`` (eq. 1 without ``R_vb``) points along the vehicle's x axis:
+    ``R_vb^T e_1 = (cos p cos y, -sin y, sin p cos y)`` for ``bodyangle = (0, p, y)``, so
+    ``y = -asin(u_y / |u|)``, ``p = atan2(u_z, u_x)`` (medians), and the scale error is the
+    median of ``speed / |u| - 1``. Roll about the direction of travel is not observable this
+    way (it is irrelevant to the velocity). Returns ``(pitch, yaw, scale, samples)``, or
+    None with fewer than 50 samples."""
+    vv = vehicle_velocity(R_eb, v_e, w_ib_b, lever_b, np.eye(3))
+    n = np.linalg.norm(vv, axis=-1)
+    ok = aided & (n > min_speed) & (np.linalg.norm(w_ib_b, axis=-1) < max_rate) & np.isfinite(speed) \
+        & (np.asarray(speed) > min_speed)
+    if np.count_nonzero(ok) < 50:
+        return None
+    u = vv[ok] / n[ok, None]
+    yaw = float(np.median(-np.arcsin(np.clip(u[:, 1], -1, 1))))
+    pitch = float(np.median(np.arctan2(u[:, 2], u[:, 0])))
+    scale = float(np.median(np.asarray(speed)[ok] / n[ok] - 1.0))
+    return pitch, yaw, scale, int(np.count_nonzero(ok))

@@ -8,7 +8,12 @@
   (:data:`FUSION_NAMES`);
 * estimator options ``ekf.<option>`` / ``graph.<option>`` (or whole ``ekf`` / ``graph``
   mappings), checked by :func:`fusion.config.build_options`;
-* for logs, the set-up knobs of :data:`SETUP_DEFAULTS`.
+* for logs, the set-up knobs of :data:`SETUP_DEFAULTS`;
+* odometer / NHC aiding ``odometer.<key>`` / ``nhc.<key>`` in the config's units
+  (:data:`ODOMETER_KEYS`: ``odometer.std=0.05`` [m/s], ``odometer.srw`` [ppm],
+  ``odometer.lever`` [m], ``odometer.bodyangle`` [deg], ``odometer.dt`` [s],
+  ``odometer.isuseodo``, ``nhc.std`` [m/s], ``nhc.enable``): a key of a block switches it on
+  (unless ``isuseodo`` / ``enable`` is false).
 
 An unknown key or a bad value is an :class:`~fusion.errors.OptionError` naming the key and
 the nearest known names (:func:`difflib.get_close_matches`).
@@ -63,9 +68,54 @@ FUSION_NAMES = (("start_time", "end_time", "use_outage", "outage_time", "outage_
                  "gravity_model", "earth_model") + _VEC3 + tuple(f"noise.{f}" for f in _NOISE_FIELDS))
 
 
+#: ``--set`` keys of the odometer / NHC blocks -> (OdometerOptions field, scale to SI; None: a switch)
+ODOMETER_KEYS = {"odometer.isuseodo": ("use_odometer", None), "odometer.std": ("std", 1.0),
+                 "odometer.srw": ("scale_std", 1e-6), "odometer.lever": ("lever", 1.0),
+                 "odometer.bodyangle": ("bodyangle", DEG), "odometer.dt": ("dt", 1.0),
+                 "odometer.calibrate": ("calibrate", None),
+                 "nhc.enable": ("nhc", None), "nhc.std": ("nhc_std", 1.0)}
+
+
 def override_names(log: bool = True) -> list:
     """Every ``--set`` key (without the ``ekf.`` / ``graph.`` options)."""
-    return sorted(set(FUSION_NAMES) | set(KFGINS_NAMES) | (set(SETUP_DEFAULTS) if log else set()))
+    return sorted(set(FUSION_NAMES) | set(KFGINS_NAMES) | set(ODOMETER_KEYS)
+                  | (set(SETUP_DEFAULTS) if log else set()))
+
+
+def apply_odometer(cfg: Config, items: dict) -> None:
+    """``cfg.odometer`` with the ``odometer.*`` / ``nhc.*`` overrides ``items`` applied
+    (:data:`ODOMETER_KEYS`; a key of a block switches it on unless its switch is false);
+    bad values are an :class:`~fusion.errors.OptionError` naming the key."""
+    import dataclasses
+    from fusion.odometer import OdometerOptions
+    if not items:
+        return
+    o = cfg.odometer if cfg.odometer is not None else OdometerOptions(use_odometer=False, nhc=False)
+    kw = {}
+    for block, switch in (("odometer.", "use_odometer"), ("nhc.", "nhc")):
+        if any(k.startswith(block) for k in items):
+            kw[switch] = True
+    for key, v in items.items():
+        field, scale = ODOMETER_KEYS[key]
+        if scale is None:
+            if not (isinstance(v, bool) or v in (0, 1)):
+                raise OptionError(key, f"must be true or false, got {v!r}")
+            kw[field] = bool(v)
+        elif field in ("lever", "bodyangle"):
+            kw[field] = _finite(key, v, 3) * scale
+        elif field == "nhc_std":
+            x = _finite(key, v, 2, scalar_ok=True)
+            kw[field] = (float(x[0]), float(x[1]))
+        else:
+            kw[field] = _finite(key, v) * scale
+    try:
+        cfg.odometer = dataclasses.replace(o, **kw)
+    except OptionError as e:
+        key = {"odometer.std": "odometer.std", "nhc.std": "nhc.std", "odometer.scale_std": "odometer.srw"}.get(
+            e.key, e.key)
+        raise OptionError(key, e.problem) from None
+    if not cfg.odometer.active:
+        cfg.odometer = None
 
 
 def _unknown(key: str, log: bool):
@@ -163,6 +213,8 @@ def split_overrides(overrides: dict | None, log: bool):
             fields[name] = (key, v, scale)
         elif key in FUSION_NAMES:
             fields[key] = (key, v, 1.0)
+        elif key in ODOMETER_KEYS:
+            fields.setdefault("odometer", {})[key] = v
         elif log and key in SETUP_DEFAULTS:
             knobs[key] = v
         else:
@@ -183,7 +235,11 @@ def split_overrides(overrides: dict | None, log: bool):
 
 def apply_overrides(cfg: Config, fields: dict) -> None:
     """Set the checked override ``fields`` (:func:`split_overrides`) on ``cfg`` (in place)."""
-    for name, (key, v, scale) in fields.items():
+    for name, item in fields.items():
+        if name == "odometer":
+            apply_odometer(cfg, item)
+            continue
+        key, v, scale = item
         _set_value(cfg, name, v, key, scale)
     if cfg.use_outage and not cfg.outage_period > 0:
         raise OptionError("outageperiod", f"must be positive with outages on, got {cfg.outage_period:g}")

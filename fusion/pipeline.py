@@ -379,6 +379,35 @@ def _week(flight) -> int:
     return int(flight.meta.get("gps_week", flight.meta.get("week", 0)) or 0)
 
 
+def calibrate_odometer(flight: Flight, init: InitialState, config: Config):
+    """``(config with the odometer calibrated, calibration dict)``: a GNSS-aided EKF pass
+    without the odometer, then :func:`fusion.odometer.calibrate` on its states within 1 s of
+    a GNSS fix the run sees (mounting pitch and yaw, scale error); the config unchanged
+    (``None``) when the data do not allow it (no odometer, fewer than 50 straight samples)."""
+    from fusion.attitude import quat_to_dcm
+    from fusion.odometer import calibrate
+    odo = config.odometer
+    imu, g = flight.imu, flight.gnss
+    if imu.odometer is None or g is None or not len(g):
+        return config, None
+    res = ekf_estimate(flight, init, dataclasses.replace(config, odometer=None))
+    k = np.clip(np.searchsorted(imu.t, res.t - 1e-9), 0, len(imu.t) - 1)
+    w = imu.dtheta[k] / imu.dt[k, None]
+    gt = np.asarray(g.t, float)
+    j = np.clip(np.searchsorted(gt, res.t), 1, max(len(gt) - 1, 1))
+    near = np.minimum(np.abs(gt[j] - res.t), np.abs(gt[j - 1] - res.t)) if len(gt) > 1 else np.abs(gt[0] - res.t)
+    cal = calibrate(res.t, quat_to_dcm(res.q_eb), res.v_e, w, imu.odometer[k], odo.lever, near < 1.0)
+    if cal is None:
+        log.warning("odometer calibration: too few straight, GNSS-aided samples; bodyangle and scale kept")
+        return config, None
+    pitch, yaw, scale, n = cal
+    new = dataclasses.replace(odo, bodyangle=np.array([odo.bodyangle[0], pitch, yaw]), scale=scale, calibrate=False)
+    info = dict(pitch_deg=float(np.degrees(pitch)), yaw_deg=float(np.degrees(yaw)), scale=scale, samples=n)
+    log.info("odometer calibration: mounting pitch %.3f deg, yaw %.3f deg, scale error %.4f (%d samples)",
+             info["pitch_deg"], info["yaw_deg"], scale, n)
+    return dataclasses.replace(config, odometer=new), info
+
+
 def estimate(name: str, flight: Flight, init: InitialState, config: Config, **opts) -> Trajectory:
     """Run one estimator on a prepared flight (:func:`load`).
 
@@ -397,6 +426,9 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
     """
     if name not in ESTIMATORS:
         raise OptionError("estimator", f"unknown estimator {name!r}{suggest(name, ESTIMATORS)}")
+    odo_cal = None
+    if name != "navigate" and getattr(config, "odometer", None) is not None and config.odometer.calibrate:
+        config, odo_cal = calibrate_odometer(flight, init, config)
     if name == "navigate":
         traj = _navigate(flight, init, config)
     elif name in ("filter", "filter_rts"):
@@ -426,6 +458,8 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
         st["standstills"] = flight.zupt if flight.zupt is not None else np.zeros((0, 2))
     traj.week = _week(flight)
     traj.meta.update(warnings=list(flight.meta.get("warnings", [])), setup=flight.meta.get("setup", {}))
+    if odo_cal is not None:
+        traj.meta["odometer_calibration"] = odo_cal
     return traj
 
 

@@ -394,6 +394,8 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     out = _L.Outputs(out_p, out_v, out_q, cov_t, cov_std, cov_x, np.zeros((2, _L.NK), np.int64))
     c = np.ascontiguousarray
     odo = np.full(n, np.nan) if imu_w.odometer is None else c(imu_w.odometer, float)
+    if odometer is not None and odometer.scale:
+        odo = odo / (1.0 + odometer.scale)           # a calibrated scale error (fusion.odometer.calibrate)
     smp = _L.Samples(t, dt, dth, dvl, static, odo)
     ep = _L.Epochs(c(meas.t, float), c(meas.pos_e, float), c(meas.pos_std, float), c(meas.vel_n, float),
                    c(meas.vel_std, float), c(meas.hgt, float), c(meas.hgt_std, float))

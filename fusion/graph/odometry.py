@@ -109,7 +109,7 @@ def add_vehicle_velocity_factors(problem, odo) -> int:
     around the keyframe (:func:`odometer_at_keyframes`), the forward sigma
     ``sqrt(std^2 + (scale_std * speed)^2)`` and the NHC sigmas, each times
     :func:`keyframe_weights`. Returns the number of factors."""
-    speed = odometer_at_keyframes(problem.flight.imu, problem.kf_t, odo.dt)
+    speed = odometer_at_keyframes(problem.flight.imu, problem.kf_t, odo.dt) / (1.0 + odo.scale)
     wk = keyframe_weights(problem.kf_t, odo.dt)
     bg = np.asarray(problem.bias0, float)[3:]
     R_vb = odo.R_vb

@@ -472,7 +472,8 @@ def write_config(path, cfg: Config) -> None:
                   f"  srw: {_num(o.scale_std / PPM)}    # scale-factor uncertainty [ppm]",
                   f"  lever: {_vec(o.lever)}    # odometer point from the IMU, body frame [m]",
                   f"  bodyangle: {_vec(o.bodyangle, DEG)}    # IMU in the vehicle frame, roll pitch yaw [deg]",
-                  f"  dt: {_num(o.dt)}    # EKF update interval [s]"]
+                  f"  dt: {_num(o.dt)}    # EKF update interval [s]",
+                  f"  calibrate: {'true' if o.calibrate else 'false'}    # mounting pitch / yaw and scale from the data"]
         if o.nhc:
             lines += ["nhc:", f"  std: [{_num(o.nhc_std[0])}, {_num(o.nhc_std[1])}]    # lateral, vertical [m/s]"]
         lines.append("")

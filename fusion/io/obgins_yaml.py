@@ -95,9 +95,10 @@ def _odometer(sec, odo_node, odo_line, nhc_node, nhc_line, lever, bodyangle, pat
         dt, line_of["dt"] = o.number("dt", required=False, default=None)
         if dt is not None:
             kw["dt"] = dt
+        kw["calibrate"], line_of["calibrate"] = _bool(o, "calibrate", False)
         if o.unknown():
             name, line = o.unknown()[0]
-            raise InputError(_unknown_message(name, ("isuseodo", "std", "srw", "lever", "bodyangle", "dt")), path,
+            raise InputError(_unknown_message(name, ("isuseodo", "std", "srw", "lever", "bodyangle", "dt", "calibrate")), path,
                              line)
         use_nhc = use_odo and obgins          # OB_GINS's 3-D vehicle velocity: odometer + NHC
     if nhc_node is not None:
