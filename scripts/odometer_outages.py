@@ -10,7 +10,11 @@ them, in the EKF and the graph's causal fixed lag, and the cost of the graph's P
    batch smoother's figure is not causal (it sees the fixes after each outage), its run time
    with and without the odometer factors is the cost of the Python ``CustomFactor``.
 
+3. With ``--comma DIR`` (the real comma2k19 car, CAN speed): ``fusion validate`` scores with
+   and without the odometer, and with the mounting / scale calibrated from the seen data.
+
     python scripts/odometer_outages.py [--seeds 5] [--adis /work/synth/ADIS16465]
+        [--comma ../shared/data/comma2k19_example1]
 """
 from __future__ import annotations
 
@@ -133,15 +137,39 @@ def adis(folder: Path):
                 print(f"| {name} | {use} | {len(ends)} | {e.mean():.2f} | {e.max():.2f} | {dt:.1f} |")
 
 
+def comma(folder: Path):
+    """The real comma2k19 car (phone IMU, CAN speed as the odometer, lever and mounting
+    unknown) under ``fusion validate``: GNSS withheld 15 s every 25 s, scored on the fixes
+    never seen, without the odometer, with it as given, and calibrated from the seen data."""
+    from fusion.validate import validate
+    runs = [("no odometer", {}), ("odometer + NHC", {"odometer.std": 0.1, "nhc.std": 0.2}),
+            ("odometer + NHC, calibrated", {"odometer.std": 0.1, "nhc.std": 0.2, "odometer.calibrate": True})]
+    print(f"\n## {folder}: fusion validate --outage 15 15 25 (2 outages); withheld-GNSS scores [m]\n")
+    print("| run | estimator | largest in outage mean / max | at outage end mean / max | seen RMS |")
+    print("|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, ov in runs:
+            out = Path(tmp) / label.replace(" ", "_").replace(",", "")
+            validate(folder, out, outage=(15.0, 15.0, 25.0), estimators=("ekf", "rts", "batch", "fixed_lag"),
+                     overrides=ov, quiet=True, figure=False)
+            for line in (out / "validate.md").read_text().splitlines():
+                cells = [c.strip() for c in line.strip("|").split("|")]
+                if len(cells) >= 6 and cells[1].isdigit():
+                    print(f"| {label} | {cells[0]} | {cells[2]} | {cells[3]} | {cells[5]} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--adis", type=Path, default=None, help="the synthetic ADIS16465 folder (with odometer)")
+    ap.add_argument("--comma", type=Path, default=None, help="the comma2k19 example segment (real car, CAN speed)")
     a = ap.parse_args(argv)
     if a.seeds > 0:
         car(a.seeds)
     if a.adis is not None:
         adis(a.adis)
+    if a.comma is not None:
+        comma(a.comma)
 
 
 if __name__ == "__main__":
