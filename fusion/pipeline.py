@@ -207,7 +207,7 @@ def _load_config(path, overrides, allow_unknown_keys):
     imu = read_imu_file(cfg)
     _check_window(imu, cfg.start_time, cfg.end_time, (cfg.source, None))
     gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
-    obgins_yaml.complete_initial_state(cfg, imu, gnss, warn=lambda text: _warn(msgs, text))   # OB_GINS: no initpos
+    complete_initial_state(cfg, imu, gnss, warn=lambda text: _warn(msgs, text))   # OB_GINS: no initpos
     n_out = 0
     if gnss is not None and cfg.use_outage:
         gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)
@@ -221,6 +221,43 @@ def _load_config(path, overrides, allow_unknown_keys):
         gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
     flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
     return flight, InitialState.from_config(cfg), cfg
+
+
+def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> None:
+    """Fill a config's missing initial state from the data, in place (``start_time`` too).
+
+    ``extra["init_from_data"] == "gnss"`` (no ``initpos``): OB_GINS's rule, the first GNSS
+    fix at or after ``starttime``, the IMU at the antenna minus ``R_nb(initatt) l``;
+    ``"align"`` (no ``initatt``): :func:`fusion.alignment.align_log` on the data (leveling
+    at the first standstill, heading by GNSS-velocity fit), with the config's noise.
+    """
+    from fusion import earth
+    from fusion.attitude import euler_to_dcm
+    how = (cfg.extra or {}).get("init_from_data")
+    if how is None:
+        return
+    if gnss is None or not len(gnss):
+        raise InputError("no GNSS fix to start from (initpos / initatt missing)", cfg.source)
+    if how == "gnss":
+        j = int(np.searchsorted(gnss.t, cfg.start_time - 1e-9))
+        if j >= len(gnss):
+            raise InputError(f"no GNSS fix after starttime {cfg.start_time:.3f} (initpos missing)", cfg.source)
+        p_ant = earth.geodetic_to_ecef(gnss.lat[j], gnss.lon[j], gnss.h[j])
+        R_en = earth.rot_ne(gnss.lat[j], gnss.lon[j]).T
+        p = p_ant - R_en @ euler_to_dcm(*cfg.init_att) @ np.asarray(cfg.antlever, float)
+        lat, lon, h = earth.ecef_to_geodetic(p)
+        cfg.init_pos = np.array([float(lat), float(lon), float(h)])
+        cfg.init_pos_std = np.maximum(np.asarray(gnss.pos_std[j], float), 1e-3)
+        cfg.start_time = float(gnss.t[j])
+        return
+    k = SETUP_DEFAULTS
+    zupt = standstill.imu_gnss_intervals(imu, gnss, k["static_acc_std"], k["static_gyro_std"], k["static_vmax"], 1.0)
+    istd = dict(gyro_bias=cfg.noise.gb_std, accel_bias=cfg.noise.ab_std, gyro_scale=np.zeros(3),
+                accel_scale=np.zeros(3))
+    init, _ = align_log(imu, gnss, zupt, cfg.start_time, cfg.end_time, "consumer", k, cfg.noise, istd,
+                        gnss_rate=1.0 / max(float(np.median(np.diff(gnss.t))), 1e-3) if len(gnss) > 1 else 1.0,
+                        warn=warn)
+    init.to_config(cfg)
 
 
 def _load_log(path, grade, overrides):

@@ -15,7 +15,7 @@ first is the odometer's, the other two the NHC's (OB_GINS always uses both).
 OB_GINS has no ``initpos``: it starts at the first GNSS fix at or after ``starttime``, the
 IMU at the antenna minus the lever arm. fusion does the same when ``initpos`` is missing
 (an optional key here), and when ``initatt`` is missing too it aligns from the data
-(:func:`fusion.alignment.align_log`): :func:`complete_initial_state`.
+(:func:`fusion.alignment.align_log`): :func:`fusion.pipeline.complete_initial_state`.
 
 A file is an OB_GINS config when its top level has ``imufile`` (KF-GINS says
 ``imupath``): :func:`looks_like_obgins`. Bad values raise
@@ -144,7 +144,8 @@ def load_config(path, unknown: str = "warn") -> Config:
 
     Returns a :class:`~fusion.config.Config` in SI units with ``odometer`` set from the
     ``odometer:`` block; ``extra["init_from_data"]`` is ``"gnss"`` without ``initpos``
-    and ``"align"`` without ``initatt`` (:func:`complete_initial_state` finishes it).
+    and ``"align"`` without ``initatt`` (:func:`fusion.pipeline.complete_initial_state`
+    finishes it).
     """
     import warnings
     root = _compose(path)
@@ -249,42 +250,3 @@ def load_config(path, unknown: str = "warn") -> Config:
                   outage_period=outage["outageperiod"], gravity_model=gravity, source=Path(os.path.abspath(path)),
                   extra=extra, odometer=odometer)
 
-
-def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> None:
-    """Fill a config's missing initial state from the data, in place (``start_time`` too).
-
-    ``extra["init_from_data"] == "gnss"`` (no ``initpos``): OB_GINS's rule, the first GNSS
-    fix at or after ``starttime``, the IMU at the antenna minus ``R_nb(initatt) l``;
-    ``"align"`` (no ``initatt``): :func:`fusion.alignment.align_log` on the data (leveling
-    at the first standstill, heading by GNSS-velocity fit), with the config's noise.
-    """
-    from fusion import earth
-    from fusion.attitude import euler_to_dcm
-    how = (cfg.extra or {}).get("init_from_data")
-    if how is None:
-        return
-    if gnss is None or not len(gnss):
-        raise InputError("no GNSS fix to start from (initpos / initatt missing)", cfg.source)
-    if how == "gnss":
-        j = int(np.searchsorted(gnss.t, cfg.start_time - 1e-9))
-        if j >= len(gnss):
-            raise InputError(f"no GNSS fix after starttime {cfg.start_time:.3f} (initpos missing)", cfg.source)
-        p_ant = earth.geodetic_to_ecef(gnss.lat[j], gnss.lon[j], gnss.h[j])
-        R_en = earth.rot_ne(gnss.lat[j], gnss.lon[j]).T
-        p = p_ant - R_en @ euler_to_dcm(*cfg.init_att) @ np.asarray(cfg.antlever, float)
-        lat, lon, h = earth.ecef_to_geodetic(p)
-        cfg.init_pos = np.array([float(lat), float(lon), float(h)])
-        cfg.init_pos_std = np.maximum(np.asarray(gnss.pos_std[j], float), 1e-3)
-        cfg.start_time = float(gnss.t[j])
-        return
-    from fusion import standstill
-    from fusion.alignment import align_log
-    from fusion.pipeline import SETUP_DEFAULTS
-    k = SETUP_DEFAULTS
-    zupt = standstill.imu_gnss_intervals(imu, gnss, k["static_acc_std"], k["static_gyro_std"], k["static_vmax"], 1.0)
-    istd = dict(gyro_bias=cfg.noise.gb_std, accel_bias=cfg.noise.ab_std, gyro_scale=np.zeros(3),
-                accel_scale=np.zeros(3))
-    init, _ = align_log(imu, gnss, zupt, cfg.start_time, cfg.end_time, "consumer", k, cfg.noise, istd,
-                        gnss_rate=1.0 / max(float(np.median(np.diff(gnss.t))), 1e-3) if len(gnss) > 1 else 1.0,
-                        warn=warn)
-    init.to_config(cfg)
