@@ -40,6 +40,9 @@ KNOWN_KEYS = ("imufile", "gnssfile", "outputpath", "windows", "starttime", "endt
               "outagelen", "outageperiod", "gnssthreshold", "nhc", "gravity", "ekf", "graph")
 _IMUMODEL = {"arw": ("arw", DEG_PER_SQRT_H), "vrw": ("vrw", M_S_PER_SQRT_H), "gbstd": ("gb_std", DEG_PER_H),
              "abstd": ("ab_std", MGAL)}
+#: OB_GINS has no scale-factor states: fusion keeps its own, held near zero by a 1 ppm initial
+#: sigma (an exact zero makes the RTS smoother's P- singular)
+SCALE_STD = 1e-6
 #: initial sigmas OB_GINS does not have (fusion's defaults for a config without them)
 DEFAULT_STD = dict(pos=np.array([0.1, 0.1, 0.2]), vel=np.full(3, 0.1), att=np.radians([0.5, 0.5, 2.0]))
 
@@ -244,8 +247,8 @@ def load_config(path, unknown: str = "warn") -> Config:
                   init_pos_std=DEFAULT_STD["pos"].copy(), init_vel_std=DEFAULT_STD["vel"].copy(),
                   init_att_std=DEFAULT_STD["att"].copy(), init_gyro_bias=ig, init_accel_bias=ia,
                   init_gyro_scale=z3.copy(), init_accel_scale=z3.copy(), init_gyro_bias_std=noise.gb_std.copy(),
-                  init_accel_bias_std=noise.ab_std.copy(), init_gyro_scale_std=z3.copy(),
-                  init_accel_scale_std=z3.copy(), noise=noise, antlever=antlever, use_outage=use_outage,
+                  init_accel_bias_std=noise.ab_std.copy(), init_gyro_scale_std=np.full(3, SCALE_STD),
+                  init_accel_scale_std=np.full(3, SCALE_STD), noise=noise, antlever=antlever, use_outage=use_outage,
                   outage_time=outage["outagetime"], outage_len=outage["outagelen"],
                   outage_period=outage["outageperiod"], gravity_model=gravity, source=Path(os.path.abspath(path)),
                   extra=extra, odometer=odometer)
