@@ -3,8 +3,10 @@
 Closed-loop (feedback) EKF with 21 error states in ECEF (see :mod:`fusion.ekf.model`), 24 with
 the optional GNSS lever-arm states (``EkfOptions.estimate_lever``),
 driven by the numba loop of :mod:`fusion.ekf.loop`. Measurements: GNSS antenna position
-and velocity (lever arm), height, and zero-velocity / zero-angular-rate updates on
-standstills found by :func:`fusion.standstill.detect_standstill`; all with chi-square innovation gating.
+and velocity (lever arm), height, zero-velocity / zero-angular-rate updates on
+standstills found by :func:`fusion.standstill.detect_standstill`, and the odometer speed /
+non-holonomic constraints of a car (``run_ekf(odometer=)``, :mod:`fusion.odometer`); all with
+chi-square innovation gating.
 """
 from __future__ import annotations
 

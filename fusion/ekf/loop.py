@@ -19,7 +19,8 @@ and docs/ekf_notes.md).
 
 Measurements due at a step's end, in this order: per epoch GNSS position, GNSS velocity,
 height; then, at a detected standstill, zero angular rate and (unless that was rejected:
-the vehicle rotates) zero velocity.
+the vehicle rotates) zero velocity; then, every ``odo_dt``, the odometer speed of the sample
+the step ends in and / or the non-holonomic constraints (:mod:`fusion.odometer`).
 
 Smoother nodes (for :mod:`fusion.ekf.rts`) are stored at the start, at every step that
 applied a correction, at least every ``node_dt`` seconds and at the end: the composite

@@ -25,6 +25,10 @@ height                 ellipsoidal height of ``p``             ``-R_ne[2]`` (min
 zero velocity          ``v = 0``                               ``I``
 zero angular rate      ``w_ib - R_eb^T w_ie = 0``               ``R_eb^T [w_ie x]``; ``-I``;
                                                                ``-diag(w_ib)``
+odometer / NHC         ``R_vb (R_eb^T v + w_eb x l)``           ``R_vb R_eb^T``; ``-R_vb R_eb^T [v x]``
+                       (forward = speed; lateral, vertical 0)  ``- R_vb [l x] R_eb^T [w_ie x]``;
+                                                               ``R_vb [l x]`` on ``dbg`` (x ``w`` on
+                                                               ``dsg``)
 =====================  =====================================  =====================================
 
 (``u = R_eb (w_eb x l)``; position, velocity and attitude columns in that order.) The

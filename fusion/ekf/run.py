@@ -14,6 +14,9 @@ Outputs
     smoother node (smoothed): NED std, sensor-error estimates and their std, and a last
     comment line with the accepted / rejected measurement counts.
 
+The config's ``odometer`` (:class:`fusion.odometer.OdometerOptions`, from its ``odometer:`` /
+``nhc:`` sections) goes to :func:`~fusion.ekf.filter.run_ekf`.
+
 Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions` field
 (e.g. ``zupt: false``, ``cov_every: 20``, ``gate_prob: 0``, ``estimate_lever: true`` with
 ``lever_std: 0.3``: the config's ``antlever`` is then the initial lever-arm estimate).
