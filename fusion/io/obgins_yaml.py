@@ -81,13 +81,11 @@ def _odometer(sec, odo_node, odo_line, nhc_node, nhc_line, lever, bodyangle, pat
         use_odo, line_of["use_odometer"] = _bool(o, "isuseodo", True)
         v, line = o.value("std", required=False)
         line_of["std"] = line_of["nhc_std"] = line
-        if v is not None:
-            std = o.vector("std", scalar_ok=True, nonneg=True) if isinstance(v, list) or not obgins else None
-            if std is None:
-                std = np.full(3, float(o.number("std")[0]))
-            kw["std"] = float(std[0])
-            if obgins:
-                kw["nhc_std"] = (float(std[1]), float(std[2]))
+        if v is not None and obgins:         # OB_GINS: the vehicle-velocity sigma per axis
+            std = o.vector("std", scalar_ok=True, nonneg=True)
+            kw["std"], kw["nhc_std"] = float(std[0]), (float(std[1]), float(std[2]))
+        elif v is not None:                  # fusion: the forward one (nhc: has its own)
+            kw["std"] = float(o.number("std")[0])
         srw, line_of["scale_std"] = o.number("srw", required=False, default=None)
         if srw is not None:
             kw["scale_std"] = srw * PPM

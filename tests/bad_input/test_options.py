@@ -73,6 +73,8 @@ def nothing_written(out):
     ("graph.keyfram_dt=1", ["graph.keyfram_dt", "keyframe_dt"]),
     ("earth_rotation=false", ["earth_rotation", "graph.earth_rotation"]),
     ("initpos=[95,0,0]", ["initpos", "latitude"]),
+    ("odometer.std=-1", ["odometer.std", "positive"]),                # odometer / NHC (fusion.odometer)
+    ("nhc.std=abc", ["nhc.std", "numbers"]),
 ])
 def test_bad_set_on_a_config(tmp_path, pair, words):
     out = tmp_path / "o.nav"
@@ -101,6 +103,9 @@ def test_bad_set_on_a_log(tmp_path, pair, words):
     ("earth_rotation: false\n", "earth_rotation", ["earth_rotation", "graph:"]),
     ("windows: 20\n", "windows", ["unknown key 'windows'"]),
     ("gravty: wgs84\n", "gravty", ["gravty", "gravity"]),
+    ("odometer:\n  std: -0.1\n", "  std: -0.1", ["odometer.std", "positive"]),
+    ("nhc:\n  sdt: 0.1\n", "sdt", ["nhc.sdt", "std"]),
+    ("odometer:\n  lever: [1, 2]\n", "lever: [1, 2]", ["odometer.lever", "3 numbers"]),
 ])
 def test_bad_config_keys_name_file_and_line(tmp_path, extra, key, words):
     cfg = config(tmp_path, extra=extra)
