@@ -99,7 +99,8 @@ def _odometer(sec, odo_node, odo_line, nhc_node, nhc_line, lever, bodyangle, pat
         kw["calibrate"], line_of["calibrate"] = _bool(o, "calibrate", False)
         if o.unknown():
             name, line = o.unknown()[0]
-            raise InputError(_unknown_message(name, ("isuseodo", "std", "srw", "lever", "bodyangle", "dt", "calibrate")), path,
+            known = ("isuseodo", "std", "srw", "lever", "bodyangle", "dt", "calibrate")
+            raise InputError(_unknown_message(name, known), path,
                              line)
         use_nhc = use_odo and obgins          # OB_GINS's 3-D vehicle velocity: odometer + NHC
     if nhc_node is not None:

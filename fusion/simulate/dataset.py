@@ -139,7 +139,8 @@ def flight_config(flight: Flight, folder=".", imu_name="imu.txt", gnss_name="gns
     pos_std = np.asarray(flight.gnss.pos_std[0] if len(flight.gnss) else (0.1, 0.1, 0.2), float)
     return Config(
         imu_path=folder / imu_name, gnss_path=folder / gnss_name, output_path=folder / output,
-        imu_columns=8 if flight.imu.odometer is not None else 7, imu_rate=m["imu_rate"], start_time=float(tr.t[0]), end_time=float(tr.t[-1]),
+        imu_columns=8 if flight.imu.odometer is not None else 7, imu_rate=m["imu_rate"],
+        start_time=float(tr.t[0]), end_time=float(tr.t[-1]),
         init_pos=np.array([tr.lat[0], tr.lon[0], tr.h[0]]), init_vel=np.array(tr.vel_n[0]),
         init_att=np.array(tr.euler[0]),
         init_pos_std=pos_std, init_vel_std=np.full(3, 0.05), init_att_std=np.deg2rad([0.1, 0.1, 0.5]),
