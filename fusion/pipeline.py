@@ -197,7 +197,9 @@ def load(path, grade: str | None = None, overrides: dict | None = None, allow_un
 
 
 def _load_config(path, overrides, allow_unknown_keys):
-    cfg = load_config(path, unknown="warn" if allow_unknown_keys else "error")
+    from fusion.io import obgins_yaml
+    reader = obgins_yaml.load_config if obgins_yaml.looks_like_obgins(path) else load_config
+    cfg = reader(path, unknown="warn" if allow_unknown_keys else "error")
     fields, sections, _ = split_overrides(overrides, log=False)
     apply_overrides(cfg, fields)
     _options(cfg, sections, lines=cfg.extra.get("section_lines"))
@@ -205,6 +207,7 @@ def _load_config(path, overrides, allow_unknown_keys):
     imu = read_imu_file(cfg)
     _check_window(imu, cfg.start_time, cfg.end_time, (cfg.source, None))
     gnss = read_gnss_file(cfg.gnss_path) if cfg.gnss_path is not None else None
+    complete_initial_state(cfg, imu, gnss, warn=lambda text: _warn(msgs, text))   # OB_GINS: no initpos
     n_out = 0
     if gnss is not None and cfg.use_outage:
         gnss, n_out = gnssprep.drop_outages(gnss, cfg.outage_time, cfg.outage_len, cfg.outage_period)
@@ -218,6 +221,43 @@ def _load_config(path, overrides, allow_unknown_keys):
         gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
     flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
     return flight, InitialState.from_config(cfg), cfg
+
+
+def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> None:
+    """Fill a config's missing initial state from the data, in place (``start_time`` too).
+
+    ``extra["init_from_data"] == "gnss"`` (no ``initpos``): OB_GINS's rule, the first GNSS
+    fix at or after ``starttime``, the IMU at the antenna minus ``R_nb(initatt) l``;
+    ``"align"`` (no ``initatt``): :func:`fusion.alignment.align_log` on the data (leveling
+    at the first standstill, heading by GNSS-velocity fit), with the config's noise.
+    """
+    from fusion import earth
+    from fusion.attitude import euler_to_dcm
+    how = (cfg.extra or {}).get("init_from_data")
+    if how is None:
+        return
+    if gnss is None or not len(gnss):
+        raise InputError("no GNSS fix to start from (initpos / initatt missing)", cfg.source)
+    if how == "gnss":
+        j = int(np.searchsorted(gnss.t, cfg.start_time - 1e-9))
+        if j >= len(gnss):
+            raise InputError(f"no GNSS fix after starttime {cfg.start_time:.3f} (initpos missing)", cfg.source)
+        p_ant = earth.geodetic_to_ecef(gnss.lat[j], gnss.lon[j], gnss.h[j])
+        R_en = earth.rot_ne(gnss.lat[j], gnss.lon[j]).T
+        p = p_ant - R_en @ euler_to_dcm(*cfg.init_att) @ np.asarray(cfg.antlever, float)
+        lat, lon, h = earth.ecef_to_geodetic(p)
+        cfg.init_pos = np.array([float(lat), float(lon), float(h)])
+        cfg.init_pos_std = np.maximum(np.asarray(gnss.pos_std[j], float), 1e-3)
+        cfg.start_time = float(gnss.t[j])
+        return
+    k = SETUP_DEFAULTS
+    zupt = standstill.imu_gnss_intervals(imu, gnss, k["static_acc_std"], k["static_gyro_std"], k["static_vmax"], 1.0)
+    istd = dict(gyro_bias=cfg.noise.gb_std, accel_bias=cfg.noise.ab_std, gyro_scale=np.zeros(3),
+                accel_scale=np.zeros(3))
+    init, _ = align_log(imu, gnss, zupt, cfg.start_time, cfg.end_time, "consumer", k, cfg.noise, istd,
+                        gnss_rate=1.0 / max(float(np.median(np.diff(gnss.t))), 1e-3) if len(gnss) > 1 else 1.0,
+                        warn=warn)
+    init.to_config(cfg)
 
 
 def _load_log(path, grade, overrides):
@@ -376,6 +416,35 @@ def _week(flight) -> int:
     return int(flight.meta.get("gps_week", flight.meta.get("week", 0)) or 0)
 
 
+def calibrate_odometer(flight: Flight, init: InitialState, config: Config):
+    """``(config with the odometer calibrated, calibration dict)``: a GNSS-aided EKF pass
+    without the odometer, then :func:`fusion.odometer.calibrate` on its states within 1 s of
+    a GNSS fix the run sees (mounting pitch and yaw, scale error); the config unchanged
+    (``None``) when the data do not allow it (no odometer, fewer than 50 straight samples)."""
+    from fusion.attitude import quat_to_dcm
+    from fusion.odometer import calibrate
+    odo = config.odometer
+    imu, g = flight.imu, flight.gnss
+    if imu.odometer is None or g is None or not len(g):
+        return config, None
+    res = ekf_estimate(flight, init, dataclasses.replace(config, odometer=None))
+    k = np.clip(np.searchsorted(imu.t, res.t - 1e-9), 0, len(imu.t) - 1)
+    w = imu.dtheta[k] / imu.dt[k, None]
+    gt = np.asarray(g.t, float)
+    j = np.clip(np.searchsorted(gt, res.t), 1, max(len(gt) - 1, 1))
+    near = np.minimum(np.abs(gt[j] - res.t), np.abs(gt[j - 1] - res.t)) if len(gt) > 1 else np.abs(gt[0] - res.t)
+    cal = calibrate(res.t, quat_to_dcm(res.q_eb), res.v_e, w, imu.odometer[k], odo.lever, near < 1.0)
+    if cal is None:
+        log.warning("odometer calibration: too few straight, GNSS-aided samples; bodyangle and scale kept")
+        return config, None
+    pitch, yaw, scale, n = cal
+    new = dataclasses.replace(odo, bodyangle=np.array([odo.bodyangle[0], pitch, yaw]), scale=scale, calibrate=False)
+    info = dict(pitch_deg=float(np.degrees(pitch)), yaw_deg=float(np.degrees(yaw)), scale=scale, samples=n)
+    log.info("odometer calibration: mounting pitch %.3f deg, yaw %.3f deg, scale error %.4f (%d samples)",
+             info["pitch_deg"], info["yaw_deg"], scale, n)
+    return dataclasses.replace(config, odometer=new), info
+
+
 def estimate(name: str, flight: Flight, init: InitialState, config: Config, **opts) -> Trajectory:
     """Run one estimator on a prepared flight (:func:`load`).
 
@@ -394,6 +463,9 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
     """
     if name not in ESTIMATORS:
         raise OptionError("estimator", f"unknown estimator {name!r}{suggest(name, ESTIMATORS)}")
+    odo_cal = None
+    if name != "navigate" and getattr(config, "odometer", None) is not None and config.odometer.calibrate:
+        config, odo_cal = calibrate_odometer(flight, init, config)
     if name == "navigate":
         traj = _navigate(flight, init, config)
     elif name in ("filter", "filter_rts"):
@@ -423,6 +495,8 @@ def estimate(name: str, flight: Flight, init: InitialState, config: Config, **op
         st["standstills"] = flight.zupt if flight.zupt is not None else np.zeros((0, 2))
     traj.week = _week(flight)
     traj.meta.update(warnings=list(flight.meta.get("warnings", [])), setup=flight.meta.get("setup", {}))
+    if odo_cal is not None:
+        traj.meta["odometer_calibration"] = odo_cal
     return traj
 
 

@@ -15,6 +15,9 @@ Outputs
     smoother node (smoothed): NED std, sensor-error estimates and their std, and a last
     comment line with the accepted / rejected measurement counts.
 
+The config's ``odometer`` (:class:`fusion.odometer.OdometerOptions`, from its ``odometer:`` /
+``nhc:`` sections) goes to :func:`~fusion.ekf.filter.run_ekf`.
+
 Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions` field
 (e.g. ``zupt: false``, ``cov_every: 20``, ``gate_prob: 0``, ``estimate_lever: true`` with
 ``lever_std: 0.3``: the config's ``antlever`` is then the initial lever-arm estimate).
@@ -59,7 +62,8 @@ def estimate(flight, init, config, smooth: bool = False):
     if opts.zupt and flight.meta.get("input") == "log":
         static = flags_from_intervals(flight.imu.t, flight.zupt)
     res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
-                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static)
+                  options=opts, t_end=config.end_time, store_nodes=smooth, static=static,
+                  odometer=getattr(config, "odometer", None))
     res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
     res.smoothed = rts_smooth(res) if smooth else None
     return res
