@@ -5,7 +5,7 @@ function body.
 Layers, bottom up (a module may import its own layer and those below):
 
 0. the data contract and the physics: ``types``, ``errors``, ``config``, ``earth``,
-   ``earth_kernels``, ``attitude``, ``sensors``, ``allan``
+   ``earth_kernels``, ``attitude``, ``sensors`` (and the ``odometer``'s model), ``allan``
 1. ``io`` (one module per format, the ``.nav`` + ``_std.txt`` pair)
 2. the set-up stages: ``standstill``, ``gnssprep``, ``gnss_screen``, ``alignment``, ``overrides``
 3. the mechanization: ``strapdown``
@@ -27,7 +27,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "fusion"
 
 LAYERS = {
-    0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "allan"),
+    0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "odometer", "allan"),
     1: ("io",),
     2: ("standstill", "gnssprep", "gnss_screen", "alignment", "overrides"),
     3: ("strapdown",),
