@@ -14,8 +14,8 @@ that falls inside an IMU interval ends the step there: that sample's increments 
 in proportion to time (as KF-GINS does), the state is propagated exactly to the epoch,
 updated, and the rest of the sample follows in the next step. Each step's covariance is
 propagated with the mean compensated rate and specific force of the step (at a
-standstill: the standstill mean, with the attitude of ``F`` held; see :func:`_linearization`
-and docs/ekf_notes.md).
+standstill: the standstill mean, with the attitude of ``F`` held; see
+:func:`_standstill_linearization` and docs/ekf_notes.md).
 
 Measurements due at a step's end, in this order: per epoch GNSS position, GNSS velocity,
 height; then, at a detected standstill, zero angular rate and (unless that was rejected:
@@ -123,48 +123,72 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
     place), ``prm`` :class:`Params`, ``out`` :class:`Outputs`, ``nodes`` :class:`Nodes`.
     Returns ``(number of covariance steps, number of nodes)``; a node count of -1 flags a
     node-array overflow (the smoother is then unavailable).
+
+    The arrays the per-step helpers use are taken out of the named tuples once, here: each
+    read of an array field of a named tuple is a pair of atomic reference-count updates, and
+    reading them in every step made the loop ~20 % slower (docs/ekf_notes.md).
     """
     n, M, tol = smp.t.shape[0], ep.t.shape[0], prm.tol
-    st, cv, up = _work(n, x.P.shape[0], prm.ncov)
-    k, ie, rem = _start(smp, ep.t, t_start, tol)
+    t, dt, dth, dvl, static = smp
+    te = ep.t
+    p, v, q, xs, lever, P = x
+    st, cv, up = _work(n, P.shape[0], prm.ncov)
+    s_dt, s_th, s_dv, s_idx, s_src, s_p, s_v, s_q, raw, w_step, f_step, dthp, dvlp, v0, cdv, cumdv, cumth = st
+    C, C2, C_seg, w_lin, f_lin, p0, seg_th, seg_dv, F, Qc, Phi, M1, M2, rows, cols, vals, Pacc = cv
+    Pm, dx_tot, Rne, std = up.Pm, up.dx_tot, up.Rne, up.std
+    gprm, hprm, gates, taus, arw2, vrw2, qgm = prm.gprm, prm.hprm, prm.gates, prm.taus, prm.arw2, prm.vrw2, prm.qgm
+    out_p, out_v, out_q, cov_t, cov_std, cov_x = out.p, out.v, out.q, out.cov_t, out.cov_std, out.cov_x
+    k, ie, rem = _start(smp, te, t_start, tol)
     t_cur, t_node, t_zupt, seg_t = t_start, t_start, -1e300, 0.0
     # typed, not literal, initial values: helpers called with them compile once
     has_prev, seg_frozen = np.bool_(False), np.bool_(False)
     ncs, nnodes = np.int64(0), np.int64(0)
     if prm.store_nodes:
-        up.Pm[:, :] = x.P
-        nnodes = _store_node(nnodes, t_start, x, up.Pm, cv.Pacc, up.dx_tot, nodes)
+        _copy2(P, Pm)
+        nnodes = _store_node(nnodes, t_start, x, Pm, Pacc, dx_tot, nodes)
     while k < n:
         # ---- gather the pieces of this covariance step, compensate, mechanize
-        while ie < M and ep.t[ie] < t_cur - tol:
+        while ie < M and te[ie] < t_cur - tol:
             ie += 1           # stale epoch (duplicate time): skipped
-        nb, k, t_cur, rem, end_epoch, last_full = _gather(smp, ep.t, ie, k, t_cur, rem, prm, st)
-        seg_t = _standstill_sums(smp.static, st, nb, cv.seg_th, cv.seg_dv, seg_t)
-        hstep = _compensate(st, nb, x.xs)
-        quat_to_dcm(x.q, cv.C)
-        cv.p0[:] = x.p
-        st.v0[:] = x.v
-        _k.mechanize(st.dt[:nb], st.th[:nb], st.dv[:nb], x.p, x.v, x.q, st.dthp, st.dvlp, has_prev,
-                     prm.omega, prm.gk, prm.gprm, prm.hk, prm.hprm, prm.level, st.p[:nb], st.v[:nb], st.q[:nb])
+        nb, k, t_cur, rem, end_epoch, last_full = _gather(t, dt, dth, dvl, te, ie, k, t_cur, rem, prm.ncov, tol,
+                                                          s_dt, s_th, s_dv, s_idx, s_src)
+        seg_t = _standstill_sums(static, s_src, s_dt, s_th, s_dv, nb, seg_th, seg_dv, seg_t)
+        hstep = _compensate(s_dt, s_th, s_dv, nb, xs, raw, w_step, f_step)
+        quat_to_dcm(q, C)
+        _copy1(p, p0)
+        _copy1(v, v0)
+        _k.mechanize(s_dt[:nb], s_th[:nb], s_dv[:nb], p, v, q, dthp, dvlp, has_prev,
+                     prm.omega, prm.gk, gprm, prm.hk, hprm, prm.level, s_p[:nb], s_v[:nb], s_q[:nb])
         has_prev = True
-        _store_samples(st, nb, x.v, smp.dth, out)
+        _store_samples(nb, s_idx, s_p, s_v, s_q, v, v0, dth, cdv, cumdv, cumth, out_p, out_v, out_q)
         # ---- covariance propagation (mid-step attitude, start position)
-        seg_frozen = _linearization(x, st, cv, seg_t, seg_frozen, hstep, prm)
-        _propagate(x.P, cv, hstep, prm)
+        if seg_t > hstep + tol and prm.fej:
+            seg_frozen = _standstill_linearization(q, xs, P, p0, seg_th, seg_dv, seg_t, seg_frozen, prm.fej_angle,
+                                                   prm.fej_sigmas, C, C2, C_seg, w_lin, f_lin)
+        else:
+            seg_frozen = _step_linearization(q, w_step, f_step, C, C2, w_lin, f_lin)
+        gx, gy, gz = _k.gravity_vector(p0[0], p0[1], p0[2], prm.gk, gprm)
+        gmag = math.sqrt(gx * gx + gy * gy + gz * gz) if prm.gravity_gradient else 0.0
+        build_F(F, C, f_lin, w_lin, p0, gmag, prm.omega, taus[0], taus[1], taus[2], taus[3])
+        build_Qc(Qc, C, arw2, vrw2, qgm, prm.qlev)
+        nnz = transition(F, hstep, Phi, rows, cols, vals)
+        propagate_cov(P, Qc, hstep, rows, cols, vals, nnz, M1, M2)
+        if prm.store_nodes:
+            accumulate_phi(Pacc, rows, cols, vals, nnz, M1)
         # ---- the measurements due at the end of the step, through one Kalman update
-        up.Pm[:, :] = x.P
-        up.dx_tot[:] = 0.0
+        _copy2(P, Pm)
+        _zero1(dx_tot)
         corrected = False
         ie_end = ie
-        while end_epoch and ie_end < M and abs(ep.t[ie_end] - t_cur) <= tol:
+        while end_epoch and ie_end < M and abs(te[ie_end] - t_cur) <= tol:
             ie_end += 1
-        lat, lon, hh = _k.geodetic_from_ecef(x.p[0], x.p[1], x.p[2])
+        lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
         still = False
         for s in range(3 * (ie_end - ie) + 2):
             kind, e = _due(s, ie, ie_end)
             if kind == K_ZARU:
                 # the standstill test sees the state the GNSS updates left
-                still = prm.zupt and _at_standstill(k - 1, t_cur, t_zupt, smp, st, x, prm, up.C)
+                still = prm.zupt and static[k - 1] and _at_standstill(k - 1, t_cur, t_zupt, smp, st, x, prm, up.C)
                 if still:
                     t_zupt = t_cur
             if kind >= K_ZUPT and not still:
@@ -172,22 +196,23 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
             m = _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up)
             if m == 0:
                 continue
-            d2 = kalman_update(x.P, up.H, up.z, up.R, m, _gate(kind, m, up.consec, prm), up.dx, up.work)
-            if _book(d2, kind, out.counts, up.consec, up.dx, up.dx_tot, x):
+            d2 = kalman_update(P, up.H, up.z, up.R, m, _gate(kind, m, up.consec, gates, prm.max_reject),
+                               up.dx, up.work)
+            if _book(d2, kind, out.counts, up.consec, up.dx, dx_tot, x):
                 corrected = True
-                lat, lon, hh = _k.geodetic_from_ecef(x.p[0], x.p[1], x.p[2])
+                lat, lon, hh = _k.geodetic_from_ecef(p[0], p[1], p[2])
             elif kind == K_ZARU:
                 still = False  # a rejected zero rate: the vehicle rotates, no zero velocity
         ie = ie_end
         # ---- outputs
         if corrected and last_full:
             _store_sample(k - 1, x, out)   # the sample ending here reports the corrected state
-        if ncs < out.cov_t.shape[0]:
-            _store_step(ncs, t_cur, x, out, up)
+        if ncs < cov_t.shape[0]:
+            _store_step(ncs, t_cur, p, P, xs, lever, Rne, std, cov_t, cov_std, cov_x)
             ncs += 1
         if (prm.store_nodes and nnodes >= 0
                 and (corrected or t_cur - t_node >= prm.node_dt - tol or k >= n)):
-            nnodes = _store_node(nnodes, t_cur, x, up.Pm, cv.Pacc, up.dx_tot, nodes)
+            nnodes = _store_node(nnodes, t_cur, x, Pm, Pacc, dx_tot, nodes)
             t_node = t_cur
     return ncs, nnodes
 
@@ -210,40 +235,40 @@ def _start(smp, te, t_start, tol):
 
 
 @njit(**_JIT)
-def _gather(smp, te, ie, k, t_cur, rem, prm, st):
-    """The pieces of the next covariance step into ``st``: up to ``ncov`` samples from
-    sample ``k`` (of which ``rem`` is left), ending early at epoch ``ie`` (a sample it falls
-    inside is split in proportion to time). Returns ``(pieces, k, t_cur, rem, the step ends
-    at an epoch, its last piece ends a sample)``; ``st.idx`` is the sample a piece ends
-    (-1: none), ``st.src`` the sample it comes from."""
-    n, M, tol = smp.t.shape[0], te.shape[0], prm.tol
+def _gather(t, dt, dth, dvl, te, ie, k, t_cur, rem, ncov, tol, s_dt, s_th, s_dv, s_idx, s_src):
+    """The pieces of the next covariance step: up to ``ncov`` samples from sample ``k`` (of
+    which ``rem`` is left), ending early at epoch ``ie`` (a sample it falls inside is split
+    in proportion to time): lengths ``s_dt``, raw increments ``s_th``, ``s_dv``, the sample
+    a piece ends ``s_idx`` (-1: none) and the one it comes from ``s_src``. Returns
+    ``(pieces, k, t_cur, rem, the step ends at an epoch, its last piece ends a sample)``."""
+    n, M = t.shape[0], te.shape[0]
     nb = 0
     end_epoch = False
     last_full = False
-    while nb < prm.ncov and k < n:
-        tk = smp.t[k]
+    while nb < ncov and k < n:
+        tk = t[k]
         if ie < M and te[ie] > t_cur + tol and te[ie] < tk - tol:
             # epoch inside the rest of sample k: integrate up to it
-            share = (te[ie] - t_cur) / smp.dt[k]
-            st.dt[nb] = te[ie] - t_cur
-            st.idx[nb] = -1
+            share = (te[ie] - t_cur) / dt[k]
+            s_dt[nb] = te[ie] - t_cur
+            s_idx[nb] = -1
             rem -= share
             t_cur = te[ie]
             end_epoch = True
             last_full = False
         else:
             share = rem
-            st.dt[nb] = tk - t_cur
-            st.idx[nb] = k
+            s_dt[nb] = tk - t_cur
+            s_idx[nb] = k
             rem = 1.0
             t_cur = tk
             k += 1
             last_full = True
         kk = k - 1 if last_full else k
-        st.src[nb] = kk
+        s_src[nb] = kk
         for a in range(3):
-            st.th[nb, a] = smp.dth[kk, a] * share
-            st.dv[nb, a] = smp.dvl[kk, a] * share
+            s_th[nb, a] = dth[kk, a] * share
+            s_dv[nb, a] = dvl[kk, a] * share
         nb += 1
         if end_epoch:
             break
@@ -254,15 +279,15 @@ def _gather(smp, te, ie, k, t_cur, rem, prm, st):
 
 
 @njit(**_JIT)
-def _standstill_sums(static, st, nb, seg_th, seg_dv, seg_t):
+def _standstill_sums(static, s_src, s_dt, s_th, s_dv, nb, seg_th, seg_dv, seg_t):
     """Raw increments and time summed over the current standstill (reset by a moving
     sample); returns the standstill's duration so far."""
     for i in range(nb):
-        if static[st.src[i]]:
+        if static[s_src[i]]:
             for a in range(3):
-                seg_th[a] += st.th[i, a]
-                seg_dv[a] += st.dv[i, a]
-            seg_t += st.dt[i]
+                seg_th[a] += s_th[i, a]
+                seg_dv[a] += s_dv[i, a]
+            seg_t += s_dt[i]
         else:
             for a in range(3):
                 seg_th[a] = 0.0
@@ -272,103 +297,100 @@ def _standstill_sums(static, st, nb, seg_th, seg_dv, seg_t):
 
 
 @njit(**_JIT)
-def _compensate(st, nb, xs):
-    """Remove the bias and scale estimates from the step's increments (memo appendix B:
-    ``(y - b dt) / (1 + s)``); ``st.raw`` the raw angle summed, ``st.w``, ``st.f`` the mean
-    compensated rate and specific force. Returns the step length [s]."""
+def _compensate(s_dt, s_th, s_dv, nb, xs, raw, w, f):
+    """Remove the bias and scale estimates ``xs`` from the step's increments (in place; memo
+    appendix B: ``(y - b dt) / (1 + s)``); ``raw`` the raw angle summed, ``w``, ``f`` the
+    mean compensated rate and specific force. Returns the step length [s]."""
     hstep = 0.0
     for a in range(3):
-        st.raw[a] = 0.0
-        st.w[a] = 0.0
-        st.f[a] = 0.0
+        raw[a] = 0.0
+        w[a] = 0.0
+        f[a] = 0.0
     for i in range(nb):
-        h = st.dt[i]
+        h = s_dt[i]
         hstep += h
         for a in range(3):
-            st.raw[a] += st.th[i, a]
-            st.th[i, a] = (st.th[i, a] - xs[a] * h) / (1.0 + xs[6 + a])
-            st.dv[i, a] = (st.dv[i, a] - xs[3 + a] * h) / (1.0 + xs[9 + a])
-            st.w[a] += st.th[i, a]
-            st.f[a] += st.dv[i, a]
+            raw[a] += s_th[i, a]
+            s_th[i, a] = (s_th[i, a] - xs[a] * h) / (1.0 + xs[6 + a])
+            s_dv[i, a] = (s_dv[i, a] - xs[3 + a] * h) / (1.0 + xs[9 + a])
+            w[a] += s_th[i, a]
+            f[a] += s_dv[i, a]
     for a in range(3):
-        st.w[a] /= hstep
-        st.f[a] /= hstep
+        w[a] /= hstep
+        f[a] /= hstep
     return hstep
 
 
 @njit(**_JIT)
-def _store_samples(st, nb, v, dth, out):
-    """IMU-rate outputs of the pieces that end a sample, and the running sums of the
-    mechanization's own velocity change (``st.cumdv``, corrections excluded) and of the raw
-    angle (``st.cumth``) per sample, for the standstill tests."""
+def _store_samples(nb, s_idx, s_p, s_v, s_q, v, v0, dth, cdv, cumdv, cumth, out_p, out_v, out_q):
+    """IMU-rate outputs of the pieces that end a sample (``s_p, s_v, s_q``: the
+    mechanization's output per piece), and the running sums of the mechanization's own
+    velocity change (``cumdv``, corrections excluded; ``v0`` the step's start velocity) and
+    of the raw angle (``cumth``) per sample, for the standstill tests."""
     for a in range(3):
-        st.cdv[a] += v[a] - st.v0[a]
+        cdv[a] += v[a] - v0[a]
     for i in range(nb):
-        j = st.idx[i]
+        j = s_idx[i]
         if j >= 0:
             for a in range(3):
-                st.cumdv[j, a] = st.cdv[a]
-                st.cumth[j, a] = st.cumth[j - 1, a] + dth[j, a] if j > 0 else dth[j, a]
-                out.p[j, a] = st.p[i, a]
-                out.v[j, a] = st.v[i, a]
+                cumdv[j, a] = cdv[a]
+                cumth[j, a] = cumth[j - 1, a] + dth[j, a] if j > 0 else dth[j, a]
+                out_p[j, a] = s_p[i, a]
+                out_v[j, a] = s_v[i, a]
             for a in range(4):
-                out.q[j, a] = st.q[i, a]
+                out_q[j, a] = s_q[i, a]
 
 
 @njit(**_JIT)
-def _linearization(x, st, cv, seg_t, seg_frozen, hstep, prm):
-    """Attitude ``cv.C`` and rate / specific force ``cv.w``, ``cv.f`` at which ``F`` is
-    built: the mid-step attitude and the step means; at a standstill (``seg_t`` longer than
-    the step, with ``prm.fej``) the standstill means, and the attitude held (first-estimates
-    Jacobian, in ``cv.C_seg``) until the nominal has moved more than
-    ``max(fej_angle, fej_sigmas x the heading sigma)`` from it (docs/ekf_notes.md). Expects
-    ``cv.C`` to hold the step's start attitude; returns whether the attitude is held."""
-    C, P, xs = cv.C, x.P, x.xs
-    quat_to_dcm(x.q, cv.C2)
+def _step_linearization(q, w_step, f_step, C, C2, w, f):
+    """Attitude ``C`` and rate / specific force ``w``, ``f`` at which ``F`` is built while
+    moving: the mid-step attitude (``C`` holds the step's start attitude, ``q`` is the end)
+    and the step's mean compensated rate and specific force. Returns False (no attitude
+    held; see :func:`_standstill_linearization`)."""
+    _mid_attitude(q, C, C2)
+    _copy1(w_step, w)
+    _copy1(f_step, f)
+    return False
+
+
+@njit(**_JIT)
+def _standstill_linearization(q, xs, P, p0, seg_th, seg_dv, seg_t, seg_frozen, fej_angle, fej_sigmas,
+                              C, C2, C_seg, w, f):
+    """Attitude ``C`` and rate / specific force ``w``, ``f`` at which ``F`` is built at a
+    standstill (longer than the step, with ``fej``): the standstill means (``seg_th``,
+    ``seg_dv`` over ``seg_t``, compensated with ``xs``), and the attitude held
+    (first-estimates Jacobian, in ``C_seg``) until the mid-step nominal has moved more than
+    ``max(fej_angle, fej_sigmas x the heading sigma)`` from it (docs/ekf_notes.md).
+    Returns True (the attitude is held)."""
+    _mid_attitude(q, C, C2)
+    for a in range(3):
+        w[a] = (seg_th[a] / seg_t - xs[a]) / (1.0 + xs[6 + a])
+        f[a] = (seg_dv[a] / seg_t - xs[3 + a]) / (1.0 + xs[9 + a])
+    tr = 0.0
     for a in range(3):
         for b in range(3):
-            C[a, b] = 0.5 * (C[a, b] + cv.C2[a, b])
-    if seg_t > hstep + prm.tol and prm.fej:
-        for a in range(3):
-            cv.w[a] = (cv.seg_th[a] / seg_t - xs[a]) / (1.0 + xs[6 + a])
-            cv.f[a] = (cv.seg_dv[a] / seg_t - xs[3 + a]) / (1.0 + xs[9 + a])
-        tr = 0.0
-        for a in range(3):
-            for b in range(3):
-                tr += cv.C_seg[a, b] * C[a, b]
-        # heading variance about the geocentric down (enough for a threshold)
-        p0x, p0y, p0z = cv.p0[0], cv.p0[1], cv.p0[2]
-        rn = math.sqrt(p0x * p0x + p0y * p0y + p0z * p0z)
-        ux, uy, uz = p0x / rn, p0y / rn, p0z / rn
-        vpsi = (ux * (ux * P[IA, IA] + uy * P[IA, IA + 1] + uz * P[IA, IA + 2])
-                + uy * (ux * P[IA + 1, IA] + uy * P[IA + 1, IA + 1] + uz * P[IA + 1, IA + 2])
-                + uz * (ux * P[IA + 2, IA] + uy * P[IA + 2, IA + 1] + uz * P[IA + 2, IA + 2]))
-        thr = max(prm.fej_angle, prm.fej_sigmas * math.sqrt(max(vpsi, 0.0)))
-        if not seg_frozen or tr < 1.0 + 2.0 * math.cos(min(thr, math.pi)):
-            cv.C_seg[:, :] = C
-            seg_frozen = True
-        C[:, :] = cv.C_seg
-    else:
-        seg_frozen = False
-        for a in range(3):
-            cv.w[a] = st.w[a]
-            cv.f[a] = st.f[a]
-    return seg_frozen
+            tr += C_seg[a, b] * C[a, b]
+    # heading variance about the geocentric down (enough for a threshold)
+    p0x, p0y, p0z = p0[0], p0[1], p0[2]
+    rn = math.sqrt(p0x * p0x + p0y * p0y + p0z * p0z)
+    ux, uy, uz = p0x / rn, p0y / rn, p0z / rn
+    vpsi = (ux * (ux * P[IA, IA] + uy * P[IA, IA + 1] + uz * P[IA, IA + 2])
+            + uy * (ux * P[IA + 1, IA] + uy * P[IA + 1, IA + 1] + uz * P[IA + 1, IA + 2])
+            + uz * (ux * P[IA + 2, IA] + uy * P[IA + 2, IA + 1] + uz * P[IA + 2, IA + 2]))
+    thr = max(fej_angle, fej_sigmas * math.sqrt(max(vpsi, 0.0)))
+    if not seg_frozen or tr < 1.0 + 2.0 * math.cos(min(thr, math.pi)):
+        _copy2(C, C_seg)
+    _copy2(C_seg, C)
+    return True
 
 
 @njit(**_JIT)
-def _propagate(P, cv, hstep, prm):
-    """``P`` over one step (model.build_F at ``cv``'s linearization, trapezoidal noise) and,
-    with smoother nodes, the composite transition ``cv.Pacc``."""
-    gx, gy, gz = _k.gravity_vector(cv.p0[0], cv.p0[1], cv.p0[2], prm.gk, prm.gprm)
-    gmag = math.sqrt(gx * gx + gy * gy + gz * gz) if prm.gravity_gradient else 0.0
-    taus = prm.taus
-    build_F(cv.F, cv.C, cv.f, cv.w, cv.p0, gmag, prm.omega, taus[0], taus[1], taus[2], taus[3])
-    build_Qc(cv.Qc, cv.C, prm.arw2, prm.vrw2, prm.qgm, prm.qlev)
-    nnz = transition(cv.F, hstep, cv.Phi, cv.rows, cv.cols, cv.vals)
-    propagate_cov(P, cv.Qc, hstep, cv.rows, cv.cols, cv.vals, nnz, cv.M1, cv.M2)
-    if prm.store_nodes:
-        accumulate_phi(cv.Pacc, cv.rows, cv.cols, cv.vals, nnz, cv.M1)
+def _mid_attitude(q, C, C2):
+    """``C <- (C + R(q)) / 2``: the mean of the step's start attitude and its end ``q``."""
+    quat_to_dcm(q, C2)
+    for a in range(3):
+        for b in range(3):
+            C[a, b] = 0.5 * (C[a, b] + C2[a, b])
 
 
 @njit(**_JIT)
@@ -440,12 +462,12 @@ def _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up):
 
 
 @njit(**_JIT)
-def _gate(kind, m, consec, prm):
-    """Chi-square gate of an ``m``-row update (0: accept); a GNSS kind rejected
-    ``max_reject`` times in a row is accepted once."""
-    if kind < K_ZUPT and prm.max_reject > 0 and consec[kind] >= prm.max_reject:
+def _gate(kind, m, consec, gates, max_reject):
+    """Chi-square gate of an ``m``-row update (``gates``: for 1, 2, 3 rows; 0: accept); a
+    GNSS kind rejected ``max_reject`` times in a row is accepted once."""
+    if kind < K_ZUPT and max_reject > 0 and consec[kind] >= max_reject:
         return 0.0
-    return prm.gates[min(m, 3) - 1]
+    return gates[min(m, 3) - 1]
 
 
 @njit(**_JIT)
@@ -475,21 +497,22 @@ def _store_sample(j, x, out):
 
 
 @njit(**_JIT)
-def _store_step(i, t_cur, x, out, up):
-    lat, lon, _ = _k.geodetic_from_ecef(x.p[0], x.p[1], x.p[2])
-    rot_ne(lat, lon, up.Rne)
-    ned_std(x.P, up.Rne, up.std)
-    out.cov_t[i] = t_cur
-    out.cov_std[i] = up.std
-    _sensor_errors(x, out.cov_x[i])
+def _store_step(i, t_cur, p, P, xs, lever, Rne, std, cov_t, cov_std, cov_x):
+    """Covariance-step output ``i``: time, NED std, the sensor errors (and lever arm)."""
+    lat, lon, _ = _k.geodetic_from_ecef(p[0], p[1], p[2])
+    rot_ne(lat, lon, Rne)
+    ned_std(P, Rne, std)
+    cov_t[i] = t_cur
+    _copy1(std, cov_std[i])
+    _sensor_errors(xs, lever, P.shape[0], cov_x[i])
 
 
 @njit(**_JIT)
-def _sensor_errors(x, row):
+def _sensor_errors(xs, lever, nx, row):
     for a in range(12):
-        row[a] = x.xs[a]
-    for a in range(x.P.shape[0] - NX):
-        row[12 + a] = x.lever[a]
+        row[a] = xs[a]
+    for a in range(nx - NX):
+        row[12 + a] = lever[a]
 
 
 @njit(**_JIT)
@@ -499,12 +522,34 @@ def _store_node(i, t_cur, x, Pm, Pacc, dx_tot, nodes):
     if i >= nodes.t.shape[0]:
         return -1
     nodes.t[i] = t_cur
-    nodes.phi[i] = Pacc
-    nodes.pm[i] = Pm
-    nodes.pp[i] = x.P
-    nodes.dx[i] = dx_tot
-    _sensor_errors(x, nodes.x[i])
-    Pacc[:, :] = 0.0
+    _copy2(Pacc, nodes.phi[i])
+    _copy2(Pm, nodes.pm[i])
+    _copy2(x.P, nodes.pp[i])
+    _copy1(dx_tot, nodes.dx[i])
+    _sensor_errors(x.xs, x.lever, x.P.shape[0], nodes.x[i])
     for a in range(Pacc.shape[0]):
-        Pacc[a, a] = 1.0
+        for b in range(Pacc.shape[1]):
+            Pacc[a, b] = 1.0 if a == b else 0.0
     return i + 1
+
+
+@njit(**_JIT)
+def _copy1(src, dst):
+    """``dst[:] = src`` as a plain loop (a slice assignment compiles numba's shape-mismatch
+    error formatting into every caller; docs/first_run.md)."""
+    for a in range(src.shape[0]):
+        dst[a] = src[a]
+
+
+@njit(**_JIT)
+def _copy2(src, dst):
+    """``dst[:, :] = src`` as a plain loop (see :func:`_copy1`)."""
+    for a in range(src.shape[0]):
+        for b in range(src.shape[1]):
+            dst[a, b] = src[a, b]
+
+
+@njit(**_JIT)
+def _zero1(a):
+    for i in range(a.shape[0]):
+        a[i] = 0.0

@@ -185,7 +185,9 @@ def accumulate_phi(Pacc, rows, cols, vals, nnz, M):
         i, k, a = rows[e], cols[e], vals[e]
         for j in range(n):
             M[i, j] += a * Pacc[k, j]
-    Pacc[:, :] = M
+    for i in range(n):
+        for j in range(n):
+            Pacc[i, j] = M[i, j]
 
 
 @njit(**_JIT)
