@@ -46,7 +46,10 @@ from fusion.ekf.model import (IA, IBG, NX, accumulate_phi, apply_correction, bui
                               ned_std, propagate_cov, quat_to_dcm, rot_ne, transition)
 from fusion.strapdown import _kernels as _k
 
-_JIT = dict(cache=True, nogil=True)
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+# the per-step helpers: inlined into filter_loop by numba (no call with ~100 flattened
+# arguments per helper and step; docs/ekf_notes.md)
+_INLINE = dict(_JIT, inline="always")
 
 # measurement kinds (rows of the counters; fusion.ekf.filter.KINDS)
 K_POS, K_VEL, K_HGT, K_ZUPT, K_ZARU = range(5)
@@ -234,7 +237,7 @@ def _start(smp, te, t_start, tol):
     return k, ie, rem
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _gather(t, dt, dth, dvl, te, ie, k, t_cur, rem, ncov, tol, s_dt, s_th, s_dv, s_idx, s_src):
     """The pieces of the next covariance step: up to ``ncov`` samples from sample ``k`` (of
     which ``rem`` is left), ending early at epoch ``ie`` (a sample it falls inside is split
@@ -278,7 +281,7 @@ def _gather(t, dt, dth, dvl, te, ie, k, t_cur, rem, ncov, tol, s_dt, s_th, s_dv,
     return nb, k, t_cur, rem, end_epoch, last_full
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _standstill_sums(static, s_src, s_dt, s_th, s_dv, nb, seg_th, seg_dv, seg_t):
     """Raw increments and time summed over the current standstill (reset by a moving
     sample); returns the standstill's duration so far."""
@@ -296,7 +299,7 @@ def _standstill_sums(static, s_src, s_dt, s_th, s_dv, nb, seg_th, seg_dv, seg_t)
     return seg_t
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _compensate(s_dt, s_th, s_dv, nb, xs, raw, w, f):
     """Remove the bias and scale estimates ``xs`` from the step's increments (in place; memo
     appendix B: ``(y - b dt) / (1 + s)``); ``raw`` the raw angle summed, ``w``, ``f`` the
@@ -321,7 +324,7 @@ def _compensate(s_dt, s_th, s_dv, nb, xs, raw, w, f):
     return hstep
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _store_samples(nb, s_idx, s_p, s_v, s_q, v, v0, dth, cdv, cumdv, cumth, out_p, out_v, out_q):
     """IMU-rate outputs of the pieces that end a sample (``s_p, s_v, s_q``: the
     mechanization's output per piece), and the running sums of the mechanization's own
@@ -341,7 +344,7 @@ def _store_samples(nb, s_idx, s_p, s_v, s_q, v, v0, dth, cdv, cumdv, cumth, out_
                 out_q[j, a] = s_q[i, a]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _step_linearization(q, w_step, f_step, C, C2, w, f):
     """Attitude ``C`` and rate / specific force ``w``, ``f`` at which ``F`` is built while
     moving: the mid-step attitude (``C`` holds the step's start attitude, ``q`` is the end)
@@ -384,7 +387,7 @@ def _standstill_linearization(q, xs, P, p0, seg_th, seg_dv, seg_t, seg_frozen, f
     return True
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _mid_attitude(q, C, C2):
     """``C <- (C + R(q)) / 2``: the mean of the step's start attitude and its end ``q``."""
     quat_to_dcm(q, C2)
@@ -393,7 +396,7 @@ def _mid_attitude(q, C, C2):
             C[a, b] = 0.5 * (C[a, b] + C2[a, b])
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _due(s, ie, ie_end):
     """The ``s``-th measurement due at a step's end: ``(kind, epoch)``: GNSS position,
     velocity and height of epochs ``ie .. ie_end - 1``, then zero rate and zero velocity."""
@@ -496,7 +499,7 @@ def _store_sample(j, x, out):
         out.q[j, a] = x.q[a]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _store_step(i, t_cur, p, P, xs, lever, Rne, std, cov_t, cov_std, cov_x):
     """Covariance-step output ``i``: time, NED std, the sensor errors (and lever arm)."""
     lat, lon, _ = _k.geodetic_from_ecef(p[0], p[1], p[2])
@@ -507,7 +510,7 @@ def _store_step(i, t_cur, p, P, xs, lever, Rne, std, cov_t, cov_std, cov_x):
     _sensor_errors(xs, lever, P.shape[0], cov_x[i])
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _sensor_errors(xs, lever, nx, row):
     for a in range(12):
         row[a] = xs[a]
@@ -533,7 +536,7 @@ def _store_node(i, t_cur, x, Pm, Pacc, dx_tot, nodes):
     return i + 1
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _copy1(src, dst):
     """``dst[:] = src`` as a plain loop (a slice assignment compiles numba's shape-mismatch
     error formatting into every caller; docs/first_run.md)."""
@@ -541,7 +544,7 @@ def _copy1(src, dst):
         dst[a] = src[a]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _copy2(src, dst):
     """``dst[:, :] = src`` as a plain loop (see :func:`_copy1`)."""
     for a in range(src.shape[0]):
@@ -549,7 +552,7 @@ def _copy2(src, dst):
             dst[a, b] = src[a, b]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _zero1(a):
     for i in range(a.shape[0]):
         a[i] = 0.0

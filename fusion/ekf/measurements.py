@@ -38,7 +38,7 @@ from numba import njit
 
 from fusion.ekf.model import IA, IBG, IL, IP, ISG, IV, NX
 
-_JIT = dict(cache=True, nogil=True)
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)

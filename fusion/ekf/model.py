@@ -49,7 +49,7 @@ NX = 21                      # the base state; P.shape[0] is NX or NX + NL
 IP, IV, IA, IBG, IBA, ISG, ISA = 0, 3, 6, 9, 12, 15, 18
 IL, NL = 21, 3               # optional lever-arm block (present when P.shape[0] == NX + NL)
 
-_JIT = dict(cache=True, nogil=True)
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)
