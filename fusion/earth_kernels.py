@@ -16,15 +16,15 @@ fig. 7), 4 a constant vector (flat Earth, memo fig. 5).
 Angles in radians, lengths in metres; ECEF position ``p_e``, NED frame ``n``; quaternions
 Hamilton, scalar first; ``R_ab`` maps frame-b coordinates to frame a (ARCHITECTURE.md).
 
-Numba's on-disk cache of a caller (``cache=True``) is keyed on the caller's own source file:
-after changing a kernel here, clear the ``__pycache__`` folders (or ``NUMBA_CACHE_DIR``) so
-that the strapdown, filter and graph kernels compiled with the old one are rebuilt.
+Numba alone keys a caller's on-disk cache (``cache=True``) on the caller's own source file;
+:mod:`fusion.jitcache` adds every numba module of fusion to the key, so the strapdown,
+filter and graph kernels compiled with an old version of a kernel here are rebuilt.
 """
 from __future__ import annotations
 
 import math
 
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion import earth as _earth
 

@@ -40,7 +40,7 @@ import copy
 from dataclasses import dataclass, field, fields
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.config import ImuNoise
 

@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion import earth
 from fusion.alignment import gnss_velocity

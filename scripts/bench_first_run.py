@@ -15,7 +15,10 @@ time is the steadier figure; on an idle one the two agree.
 from Python (callees included in their first caller), measured with numba's compile events
 inside each command's process.
 
-Usage: python scripts/bench_first_run.py [--repeat N] [--kernels] [--keep DIR]
+``--precompile`` runs the install step ``python -m fusion.precompile`` in the fresh cache
+first (its time printed apart): the "first run" is then the first after such an install.
+
+Usage: python scripts/bench_first_run.py [--repeat N] [--kernels] [--precompile] [--keep DIR]
 """
 from __future__ import annotations
 
@@ -84,6 +87,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=1, help="fresh-cache repetitions (each: first + second run)")
     ap.add_argument("--kernels", action="store_true", help="per-kernel compile CPU time of the first run")
+    ap.add_argument("--precompile", action="store_true", help="run python -m fusion.precompile first (install step)")
     ap.add_argument("--keep", type=Path, default=None, help="folder for the cache and outputs (default: temporary)")
     a = ap.parse_args()
     base = Path(tempfile.mkdtemp(prefix="fusion-first-run-")) if a.keep is None else a.keep
@@ -94,6 +98,13 @@ def main() -> None:
             shutil.rmtree(cache, ignore_errors=True)
             cache.mkdir(parents=True)
             env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+            if a.precompile:
+                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "fusion.precompile", "--quiet"], cwd=ROOT, env=env, check=True)
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                print(f"run {rep} install step (python -m fusion.precompile): wall {time.perf_counter() - t0:6.2f} s, "
+                      f"cpu {(r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime):6.2f} s", flush=True)
             for which in ("first", "second"):
                 for name, args in commands(base / f"out_{rep}"):
                     wall, cpu, kern = run(args, env, probe=a.kernels and which == "first")

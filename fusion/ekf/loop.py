@@ -39,7 +39,7 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.ekf import measurements as _m
 from fusion.ekf.model import (IA, IBG, NX, accumulate_phi, apply_correction, build_F, build_Qc, kalman_update,

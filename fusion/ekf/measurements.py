@@ -34,7 +34,7 @@ rate terms hold for compensated rates ``w_hat = (w_meas - b_g_hat) / (1 + s_g_ha
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.ekf.model import IA, IBG, IL, IP, ISG, IV, NX
 

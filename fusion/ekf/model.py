@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.earth_kernels import quat_to_dcm, rot_ne, set_skew  # noqa: F401 (shared helpers, re-exported)
 

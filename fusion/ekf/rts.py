@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.earth_kernels import geodetic_from_ecef, rot_ne
 from fusion.ekf.model import IA, IL, IP, IV, NL, NX, correct_attitude, ned_std

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.earth_kernels import (GRAVITY_CODES, geodetic_sc, gravitation_array, gravitation_vector, lon_sc, rot_ne_sc,
                                   set_skew)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import struct
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 SIGNED = 0x01                       #: v2 incompat flag: a 13-byte signature follows the checksum

@@ -55,7 +55,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.errors import InputError
 

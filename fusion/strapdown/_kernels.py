@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from fusion.jitcache import njit
 
 # the Earth model the filter loop also reaches through this module (fusion.ekf.loop)
 from fusion.earth_kernels import (G_CENTRAL, G_CONSTANT, G_GRS80, G_WGS84, G_ZONAL,  # noqa: F401
