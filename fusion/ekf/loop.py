@@ -31,7 +31,9 @@ The parameters and arrays travel as named tuples (:class:`Params`, :class:`Sampl
 namedtuple by its field types, compiles field access to a struct load, and caches
 functions taking them (``cache=True``), unlike jitclasses; one field type each (floats,
 ints, bools and C-contiguous float arrays, fixed by :func:`fusion.ekf.filter.run_ekf`)
-keeps one compiled specialization.
+keeps one compiled specialization. Reading an array field of a named tuple inside a kernel
+is a pair of atomic reference-count updates, so :func:`filter_loop` takes the tuples apart
+once and its per-step helpers take arrays (docs/ekf_notes.md).
 """
 from __future__ import annotations
 
@@ -132,9 +134,8 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
     reading them in every step made the loop ~20 % slower (docs/ekf_notes.md).
     """
     n, M, tol = smp.t.shape[0], ep.t.shape[0], prm.tol
-    t, dt, dth, dvl, static = smp
-    te = ep.t
-    p, v, q, xs, lever, P = x
+    t, dt, dth, dvl, static, te = smp.t, smp.dt, smp.dth, smp.dvl, smp.static, ep.t
+    p, v, q, xs, lever, P = x.p, x.v, x.q, x.xs, x.lever, x.P
     st, cv, up = _work(n, P.shape[0], prm.ncov)
     s_dt, s_th, s_dv, s_idx, s_src, s_p, s_v, s_q, raw, w_step, f_step, dthp, dvlp, v0, cdv, cumdv, cumth = st
     C, C2, C_seg, w_lin, f_lin, p0, seg_th, seg_dv, F, Qc, Phi, M1, M2, rows, cols, vals, Pacc = cv
