@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fusion.jitcache import njit
 
 from fusion.earth_kernels import quat_to_dcm, rot_ne, set_skew  # noqa: F401 (shared helpers, re-exported)
 
@@ -49,7 +49,7 @@ NX = 21                      # the base state; P.shape[0] is NX or NX + NL
 IP, IV, IA, IBG, IBA, ISG, ISA = 0, 3, 6, 9, 12, 15, 18
 IL, NL = 21, 3               # optional lever-arm block (present when P.shape[0] == NX + NL)
 
-_JIT = dict(cache=True, nogil=True)
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)
@@ -185,7 +185,9 @@ def accumulate_phi(Pacc, rows, cols, vals, nnz, M):
         i, k, a = rows[e], cols[e], vals[e]
         for j in range(n):
             M[i, j] += a * Pacc[k, j]
-    Pacc[:, :] = M
+    for i in range(n):
+        for j in range(n):
+            Pacc[i, j] = M[i, j]
 
 
 @njit(**_JIT)
