@@ -5,14 +5,15 @@ function body.
 Layers, bottom up (a module may import its own layer and those below):
 
 0. the data contract and the physics: ``types``, ``errors``, ``config``, ``earth``,
-   ``earth_kernels``, ``attitude``, ``sensors`` (and the ``odometer``'s model), ``allan``
+   ``earth_kernels``, ``attitude``, ``sensors`` (and the ``odometer``'s model), ``allan``,
+   ``jitcache`` (numba's cache keyed on every kernel module)
 1. ``io`` (one module per format, the ``.nav`` + ``_std.txt`` pair)
 2. the set-up stages: ``standstill``, ``gnssprep``, ``gnss_screen``, ``alignment``, ``overrides``
 3. the mechanization: ``strapdown``
 4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
 5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
 6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``
-7. ``cli``
+7. ``cli`` (and ``precompile``, the install step that runs its commands once)
 
 ``strapdown`` sits below the estimators because the EKF propagates its nominal state with
 the strapdown mechanization (memo figs 5, 7, 9); ARCHITECTURE.md draws them side by side.
@@ -27,14 +28,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "fusion"
 
 LAYERS = {
-    0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "odometer", "allan"),
+    0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "odometer", "allan", "jitcache"),
     1: ("io",),
     2: ("standstill", "gnssprep", "gnss_screen", "alignment", "overrides"),
     3: ("strapdown",),
     4: ("ekf", "graph"),
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
     6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary"),
-    7: ("cli",),
+    7: ("cli", "precompile"),
 }
 LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
 
