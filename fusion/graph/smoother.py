@@ -138,6 +138,11 @@ class GraphOptions:
     #: one scale variable per block of this length [s] (piecewise constant, the random walk
     #: between blocks: the scales move over hours). <= 0: one per keyframe
     scale_block: float = 60.0
+    #: barometric heights of the set-up (``flight.heights``) as height factors, one per
+    #: keyframe, and the GNSS vertical sigma widened as the EKF's
+    #: (:meth:`GraphProblem._height_tables`)
+    use_heights: bool = True
+    height_max_gap: float = 1.0           #: [s] longest baro gap interpolated across
     #: online estimators: zero-velocity factors on standstills that no GNSS can confirm (in
     #: outages), as the EKF's ZUPT: IMU moving-variance detector (the EKF's thresholds), and,
     #: since a vibration-free vehicle cruising straight is as quiet, only while the keyframe's
@@ -267,6 +272,7 @@ class GraphProblem:
         #: added with the keyframe's own factors
         self.extra_factors: dict = {}
         self._gnss_tables()
+        self._height_tables()
         self._standstill_tables(flight.zupt)
         self.zupt_candidate = self._unconfirmed_standstills() if opt.causal_zupt else np.zeros(self.K, bool)
         if self.scale_states:
@@ -395,6 +401,48 @@ class GraphProblem:
             self.v_ant = np.einsum("nji,nj->ni", R_ne, g.vel_n)
             self.vel_std = np.maximum(np.asarray(g.vel_std, float), opt.gnss_vel_std_min)
 
+    def _height_tables(self):
+        """Barometric heights (``flight.heights``: ``(t, h, std)``, the set-up's baro with its
+        offset to GNSS removed) as one height per keyframe, linearly interpolated at the
+        keyframe time between two baro samples at most ``height_max_gap`` apart: ``h_at``
+        (K,) and ``h_std`` (K,), NaN where none. With heights the GNSS vertical sigma is
+        floored at ``flight.meta["gnss_down_std_with_heights"]`` (the EKF's measurement
+        model, :func:`fusion.ekf.run.ekf_measurements`): the receivers' heights wander by
+        tens of metres, and one 3-D GNSS factor with a vertical residual of several sigmas
+        is down-weighted whole by the robust loss, horizontal part included."""
+        K, opt = self.K, self.options
+        self.h_at = np.full(K, np.nan)
+        self.h_std = np.full(K, np.nan)
+        hs = getattr(self.flight, "heights", None)
+        if hs is None or not opt.use_heights:
+            return
+        tb, hb, sb = (np.asarray(x, float) for x in hs)
+        if len(tb) < 2:
+            return
+        j = np.clip(np.searchsorted(tb, self.kf_t), 1, len(tb) - 1)
+        t0, t1 = tb[j - 1], tb[j]
+        ok = (self.kf_t >= t0) & (self.kf_t <= t1) & (t1 - t0 <= opt.height_max_gap)
+        w = np.where(t1 > t0, (self.kf_t - t0) / np.maximum(t1 - t0, 1e-12), 0.0)
+        self.h_at[ok] = ((1 - w) * hb[j - 1] + w * hb[j])[ok]
+        self.h_std[ok] = np.maximum(sb[j - 1], sb[j])[ok]
+        # the factor's horizontal point: the fix nearest in time (curvature error d^2 / 2R:
+        # 12 mm for d = 400 m, 20 s at 20 m/s), else the initial position
+        self.h_lat = np.full(K, self.lat0)
+        self.h_lon = np.full(K, self.lon0)
+        if self.gnss is not None:
+            gt = np.asarray(self.gnss.t, float)
+            i = np.clip(np.searchsorted(gt, self.kf_t), 1, max(len(gt) - 1, 1)) if len(gt) > 1 else np.zeros(K, int)
+            if len(gt) > 1:
+                i = np.where(np.abs(gt[i - 1] - self.kf_t) < np.abs(gt[i] - self.kf_t), i - 1, i)
+            self.h_lat, self.h_lon = np.asarray(self.gnss.lat, float)[i], np.asarray(self.gnss.lon, float)[i]
+        down = self.flight.meta.get("gnss_down_std_with_heights")
+        if down and self.gnss is not None and ok.any():
+            g = self.gnss
+            ps = np.maximum(np.asarray(g.pos_std, float), opt.gnss_pos_std_min)
+            ps[:, 2] = np.maximum(ps[:, 2], float(down))
+            R_ne = earth.rot_ne(g.lat, g.lon)
+            self.cov_ant = np.einsum("nji,nj,njk->nik", R_ne, ps ** 2, R_ne)
+
     def _standstill_tables(self, zupt):
         K = self.K
         self.static = np.zeros(K, bool)
@@ -509,6 +557,8 @@ class GraphProblem:
                                                  opt.robust, opt.robust_k)
                 out.extend(fs)
                 extra.update({c: 0.0 for c in ck})
+        if np.isfinite(self.h_at[k]):
+            out.append(F.height_factor(X(k), self.h_lat[k], self.h_lon[k], self.h_at[k], self.h_std[k]))
         out.extend(self.extra_factors.get(k, ()))
         return out, extra
 
