@@ -58,3 +58,32 @@ def test_height_follows_baro_not_wandering_gnss(car_with_baro):
     w = (1 / DOWN_STD ** 2) / (1 / DOWN_STD ** 2 + n_baro / BARO_STD ** 2)
     assert abs(res[True] - OFFSET * w) < 0.01, (res[True], OFFSET * w)
     assert abs(res[False] - OFFSET) < 1.0, res[False]
+
+
+def test_baro_burst_is_bounded_by_the_robust_loss(car_with_baro):
+    # 5 s of baro heights 50 m high (a pressure transient). The simulated car stands still
+    # (the profiles' first minute), so the standstill factors make the height one common
+    # offset d of all keyframes. Gaussian factors: d is the information-weighted mean,
+    # (n_b 50 + N_g 15 / 20^2) / (N + N_g / 20^2) with n_b burst keyframes of N, N_g fixes.
+    # Huber (k = 1.345): each outlier's pull is capped at k / sigma, so
+    # m d / sigma^2 = n_b k / sigma + N_g 15 / 20^2 with the m = N - n_b inliers.
+    f, cfg = car_with_baro
+    tb, hb, sb = f.heights
+    g = copy.copy(f)
+    burst = (tb > tb[0] + 30.0) & (tb < tb[0] + 35.0)
+    g.heights = (tb, hb + 50.0 * burst, sb)
+    res = {}
+    for rob in ("huber", None):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            tr = solve_graph(g, cfg, GraphOptions(robust=rob), "batch")
+        d, _, _ = _errors(tr, f)
+        res[rob] = float(np.mean(-d[:, 2]))
+    kt = tr.meta["keyframes"].t
+    n_b = int(np.sum((np.interp(kt, tb, burst.astype(float)) > 0.5)))
+    N, N_g, k = len(kt), len(f.gnss.t), 1.345
+    wg = 1 / DOWN_STD ** 2
+    gauss = (n_b * 50.0 + N_g * OFFSET * wg) / (N + N_g * wg)
+    huber = (n_b * k * BARO_STD + N_g * OFFSET * wg) / (N - n_b + N_g * wg)
+    assert abs(res[None] - gauss) < 0.1 * gauss, (res, gauss)
+    assert abs(res["huber"] - huber) < 0.2 * huber, (res, huber)

@@ -158,7 +158,8 @@ def zero_rate_attitude_factor(key_x, key_b, mean_gyro, sigma: float):
     return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, float(sigma)), [key_x, key_b], error)
 
 
-def height_factor(key_x, lat, lon, h, sigma: float, lever_b=None, horizontal_sigma: float = 1e4):
+def height_factor(key_x, lat, lon, h, sigma: float, lever_b=None, horizontal_sigma: float = 1e4,
+                  robust_kind=None, k: float = 1.345):
     """Ellipsoidal height ``h`` [m] of the point ``p_e + R_eb l_b`` (IMU when no lever arm).
 
     A position factor at ``(lat, lon, h)`` whose covariance is ``sigma^2`` along the local
@@ -168,7 +169,7 @@ def height_factor(key_x, lat, lon, h, sigma: float, lever_b=None, horizontal_sig
     p = earth.geodetic_to_ecef(lat, lon, h)
     cov = ned_cov_to_ecef(lat, lon, (horizontal_sigma, horizontal_sigma, sigma))
     lever = np.zeros(3) if lever_b is None else np.asarray(lever_b, float)
-    return gtsam.GPSFactorArm(key_x, p, lever, gtsam.noiseModel.Gaussian.Covariance(cov))
+    return gtsam.GPSFactorArm(key_x, p, lever, robust(gtsam.noiseModel.Gaussian.Covariance(cov), robust_kind, k))
 
 
 def pose_prior(key, pose: gtsam.Pose3, lat, lon, att_std_ned, pos_std_ned):

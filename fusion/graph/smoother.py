@@ -409,7 +409,10 @@ class GraphProblem:
         floored at ``flight.meta["gnss_down_std_with_heights"]`` (the EKF's measurement
         model, :func:`fusion.ekf.run.ekf_measurements`): the receivers' heights wander by
         tens of metres, and one 3-D GNSS factor with a vertical residual of several sigmas
-        is down-weighted whole by the robust loss, horizontal part included."""
+        is down-weighted whole by the robust loss, horizontal part included. The height
+        factors carry the GNSS factors' M-estimator (``options.robust``): the EKF gates its
+        height updates (chi-square), and a baro's slow errors (TestLog2's ArduPlane: up to
+        25 m against the fixes) must not pull the attitude as a Gaussian would."""
         K, opt = self.K, self.options
         self.h_at = np.full(K, np.nan)
         self.h_std = np.full(K, np.nan)
@@ -558,7 +561,8 @@ class GraphProblem:
                 out.extend(fs)
                 extra.update({c: 0.0 for c in ck})
         if np.isfinite(self.h_at[k]):
-            out.append(F.height_factor(X(k), self.h_lat[k], self.h_lon[k], self.h_at[k], self.h_std[k]))
+            out.append(F.height_factor(X(k), self.h_lat[k], self.h_lon[k], self.h_at[k], self.h_std[k],
+                                       robust_kind=opt.robust, k=opt.robust_k))
         out.extend(self.extra_factors.get(k, ()))
         return out, extra
 
