@@ -41,6 +41,7 @@ SETUP_DEFAULTS = dict(
     baro_std=1.0,            # its sigma [m]
     baro_rate=5.0,           # at most this many baro heights per second
     gnss_down_std_with_baro=20.0,  # GNSS vertical sigma [m] when the baro gives the height
+    operating_noise=False,   # floor the preset's ARW / VRW at the log's own (fusion.operating_noise)
 )
 
 _VEC3 = ("init_pos", "init_vel", "init_att", "init_pos_std", "init_vel_std", "init_att_std", "init_gyro_bias",
@@ -170,7 +171,7 @@ def split_overrides(overrides: dict | None, log: bool):
     for k, v in knobs.items():
         if k == "gnss_latency" and v == "auto":
             continue
-        if k == "baro":
+        if k in ("baro", "operating_noise"):
             if not (isinstance(v, bool) or v in (0, 1)):
                 raise OptionError(k, f"must be true or false, got {v!r}")
             continue

@@ -72,6 +72,7 @@ from fusion.io import navfile
 from fusion.io.detect import read_log
 from fusion.io.inputs import read_gnss_file, read_imu_file
 from fusion.io.kfgins_yaml import load_config
+from fusion.operating_noise import floored, operating_noise
 from fusion.overrides import SETUP_DEFAULTS, _finite, apply_overrides, override_names, split_overrides  # noqa: F401
 from fusion.sensors import GRADE_DATASHEETS, preset
 from fusion.standstill import StandstillOptions
@@ -251,7 +252,12 @@ def _load_log(path, grade, overrides):
                             gnss_rate=float(flight.meta.get("gnss_rate_median", 5.0)),
                             warn=lambda text: _warn(msgs, text))
     info.update(ainfo)
-    cfg = _log_config(path, flight, init, t_end, rate, noise, grade)
+    # the IMU's white noise in operation (vibration), measured; a floor under the preset's
+    # with the operating_noise knob (docs/online_real.md: what it does to each estimator)
+    op = operating_noise(imu, t_start, t_end)
+    info["operating_noise"] = dict(arw=op["arw"].copy(), vrw=op["vrw"].copy(), applied=bool(knobs["operating_noise"]))
+    cfg = _log_config(path, flight, init, t_end, rate, floored(noise, op) if knobs["operating_noise"] else noise,
+                      grade)
     apply_overrides(cfg, fields)
     _options(cfg, sections, base_ekf=EKF_LOG_DEFAULTS, base_graph=GRAPH_DEFAULTS)
     # the raw mappings the typed options came from (for older callers reading them)
@@ -259,7 +265,9 @@ def _load_log(path, grade, overrides):
     if knobs["baro"]:
         _log_baro(flight, cfg, knobs, info)
     info["t_init"] = cfg.start_time
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
+    # at-rest detector: the bench noise, not the operating floor (vibration is not rest)
+    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, noise if knobs["operating_noise"]
+                                                                    else cfg.noise)
     init = InitialState.from_config(cfg)
     if flight.gnss is not None and cfg.use_outage:
         flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,

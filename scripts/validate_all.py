@@ -13,10 +13,11 @@ returns, or its largest in-outage error is more than 3 x the EKF forward's).
 Usage::
 
     python scripts/validate_all.py [--logs px4 f450 quad106 testlog2 comma] [--lengths 20 30]
-        [--out out/validate_all] [--table-only]
+        [--out out/validate_all] [--table-only] [--set KEY=VALUE ...]
 
 Each run writes ``OUT/<log>_<L>s/validate.{md,json,png}``; ``--table-only`` prints the
-table from those files without running anything. Outages (T0 from the start of the data):
+table from those files without running anything; ``--set`` adds overrides (``fusion validate --set`` names,
+values as JSON or text) to every run. Outages (T0 from the start of the data):
 PX4 fixed wing, quad106: from 30 s; F450 (before its GNSS glitch: ``end_time`` 117 s): the
 issue's 15 s every 35 s from 30 s, and the 20 s / 30 s outages from 75 s (its heading fit
 needs motion, which begins at 65 s: earlier outages would be skipped and a 20 s outage from
@@ -128,17 +129,25 @@ def main():
     ap.add_argument("--lengths", nargs="+", type=float, default=[20.0, 30.0])
     ap.add_argument("--out", default=str(ROOT / "out" / "validate_all"))
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     a = ap.parse_args()
     out = Path(a.out)
     if not a.table_only:
         from fusion.validate import validate
+        extra = {}
+        for kv in a.set:
+            k, _, v = kv.partition("=")
+            try:
+                extra[k] = json.loads(v)
+            except ValueError:
+                extra[k] = v
         for key in a.logs:
             d = LOGS[key]
             for T0, L, P in settings(key, a.lengths):
                 t = time.perf_counter()
                 print(f"=== {d['label']}: {L:g} s every {P:g} s from {T0:g} s", flush=True)
                 validate(d["path"], run_dir(out, key, L), outage=(T0, L, P), estimators=ESTIMATORS,
-                         overrides=dict(d.get("set", {})))
+                         overrides={**d.get("set", {}), **extra})
                 print(f"    [{time.perf_counter() - t:.0f} s]", flush=True)
     tab, fails = table(out, a.logs, a.lengths)
     print()
