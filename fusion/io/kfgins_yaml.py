@@ -217,7 +217,7 @@ def _path(sec, key, folder, required, must_exist):
 KNOWN_KEYS = ("imupath", "gnsspath", "outputpath", "imudatalen", "imudatarate", "starttime", "endtime", "initpos",
               "initvel", "initatt", "initposstd", "initvelstd", "initattstd", "imunoise", *_INIT_ERR, *_INIT_ERR_STD,
               "antlever", "isuseoutage", "outagetime", "outagelen", "outageperiod", "gravity", "earth_model",
-              "ekf", "graph")
+              "ekf", "graph", "odometer", "nhc", "odolever", "bodyangle")
 #: keys that belong to a section, not to the top level: the section they belong to
 _MISPLACED = {"earth_rotation": "graph", "keyframe_dt": "graph", "robust": "graph", "lag": "graph",
               "zupt": "ekf", "cov_dt": "ekf", "estimate_lever": "ekf"}
@@ -342,6 +342,10 @@ def load_config(path, unknown: str = "warn") -> Config:
             section_lines[sec] = {str(k.value): k.start_mark.line + 1 for k, _ in node.value
                                   if isinstance(k, yaml.ScalarNode)}
 
+    # odometer / NHC aiding (fusion.odometer; the OB_GINS-style sections, fusion.io.obgins_yaml)
+    from fusion.io.obgins_yaml import read_odometer_sections
+    odometer = read_odometer_sections(top, path)
+
     # --- eco: IMU in rates (fusion.io.csv_imu; fusion extensions, ignored by KF-GINS) ---
     imu_format, fmt_line = {}, None
     for key, name in (("imuformat", "format"), ("imuunits", "units"), ("imucolumns", "columns"),
@@ -374,7 +378,7 @@ def load_config(path, unknown: str = "warn") -> Config:
         use_outage=bool(use_outage), outage_time=outage["outagetime"], outage_len=outage["outagelen"],
         outage_period=outage["outageperiod"],
         gravity_model=gravity, earth_model=earth, source=Path(os.path.abspath(path)),
-        extra=extra, **init)
+        extra=extra, odometer=odometer, **init)
 
 
 #: optional per-estimator option sections (fusion extensions, not KF-GINS keys)
@@ -459,5 +463,19 @@ def write_config(path, cfg: Config) -> None:
         f"earth_model: {cfg.earth_model}    # {' | '.join(EARTH_MODELS)}",
         "",
     ]
+    o = getattr(cfg, "odometer", None)
+    if o is not None:                       # fusion.odometer / fusion.io.obgins_yaml
+        lines += ["# odometer (8th IMU column) and non-holonomic constraints (fusion extensions)",
+                  "odometer:",
+                  f"  isuseodo: {'true' if o.use_odometer else 'false'}",
+                  f"  std: {_num(o.std)}    # forward speed noise [m/s]",
+                  f"  srw: {_num(o.scale_std / PPM)}    # scale-factor uncertainty [ppm]",
+                  f"  lever: {_vec(o.lever)}    # odometer point from the IMU, body frame [m]",
+                  f"  bodyangle: {_vec(o.bodyangle, DEG)}    # IMU in the vehicle frame, roll pitch yaw [deg]",
+                  f"  dt: {_num(o.dt)}    # EKF update interval [s]",
+                  f"  calibrate: {'true' if o.calibrate else 'false'}    # mounting pitch / yaw and scale from the data"]
+        if o.nhc:
+            lines += ["nhc:", f"  std: [{_num(o.nhc_std[0])}, {_num(o.nhc_std[1])}]    # lateral, vertical [m/s]"]
+        lines.append("")
     with atomic_write(path) as f:
         f.write("\n".join(lines).encode())
