@@ -7,7 +7,8 @@ Layers, bottom up (a module may import its own layer and those below):
 0. the data contract and the physics: ``types``, ``errors``, ``config``, ``earth``,
    ``earth_kernels``, ``attitude``, ``sensors`` (and the ``odometer``'s model), ``allan``
 1. ``io`` (one module per format, the ``.nav`` + ``_std.txt`` pair)
-2. the set-up stages: ``standstill``, ``gnssprep``, ``gnss_screen``, ``alignment``, ``overrides``
+2. the set-up stages: ``standstill``, ``gnssprep``, ``gnss_screen``, ``alignment``, ``overrides``,
+   ``operating_noise``
 3. the mechanization: ``strapdown``
 4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
 5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
@@ -29,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1] / "fusion"
 LAYERS = {
     0: ("types", "errors", "config", "earth", "earth_kernels", "attitude", "sensors", "odometer", "allan"),
     1: ("io",),
-    2: ("standstill", "gnssprep", "gnss_screen", "alignment", "overrides"),
+    2: ("standstill", "gnssprep", "gnss_screen", "alignment", "overrides", "operating_noise"),
     3: ("strapdown",),
     4: ("ekf", "graph"),
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
