@@ -28,7 +28,9 @@ Inputs: :mod:`fusion.fleet_inputs`. Engine (:func:`run_fleet`): a
 one thread and one BLAS thread each, no dashboard unless asked, the scheduler's ``allowed-failures`` at 1 (a task whose worker dies is run once
 more on another worker, a second death marks it failed); or a running cluster
 (``scheduler="tcp://HOST:8786"``), whose workers must see the same paths. Flights are
-submitted largest input first. Summaries: :mod:`fusion.fleet_summary`.
+submitted longest expected first (:func:`schedule`, :mod:`fusion.fleet_cost`), and a local
+scheduler hands each free worker the next one (:data:`SCHEDULER_CONFIG`; a running cluster's
+scheduler keeps its own settings: start it with ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``). Summaries: :mod:`fusion.fleet_summary`.
 """
 from __future__ import annotations
 
@@ -54,6 +56,12 @@ ESTIMATORS = ("smooth", "filter", "online", "validate")
 STATE_FILE = ".fleet_state.json"
 TMP_DIR = ".tmp"
 STATE_EVERY = 0.5          #: least time between two state-file writes while results come in [s]
+#: the LocalCluster's scheduler: a task whose worker dies is run once more; a worker holds no
+#: queued task (worker-saturation 1.0: a free worker takes the highest-priority flight left,
+#: greedy list scheduling in the submitted order; 1.1, Dask's default, gives a one-thread worker
+#: a second flight that waits behind its first while another worker idles), nothing is stolen
+SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0,
+                    "distributed.scheduler.work-stealing": False}
 #: one BLAS / OpenMP / numba thread per worker process (idle OpenBLAS threads stall GTSAM)
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMBA_NUM_THREADS": "1"}
@@ -158,7 +166,8 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
     failing report is noted in ``report``, the flight stays ``ok``).
 
     Returns a dict of plain values: ``status`` (``ok``, ``error`` for bad input, ``failed``
-    for a crash), ``error`` (kind, file, line, message), ``runtime`` [s], ``files``
+    for a crash), ``error`` (kind, file, line, message), ``runtime`` [s] (wall), ``cpu`` [s]
+    (the worker process's CPU time: the flight's cost whatever the machine's load), ``files``
     (names in ``out_dir``), ``worker_pid`` and the figures of :func:`flight_figures`.
     """
     out_dir = Path(out_dir)
@@ -166,10 +175,11 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
     tmp = out_dir.parent / TMP_DIR / f"{name}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir(parents=True)
     argv = flight_argv(path, estimator, tmp, name, grade, overrides)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rc, text, err = _run_cli(argv)
     res = dict(name=name, path=str(path), estimator=estimator, grade=grade, overrides=list(overrides or ()),
-               runtime=time.perf_counter() - t0, worker_pid=os.getpid(), files=[], error=None)
+               runtime=time.perf_counter() - t0, cpu=time.process_time() - c0, worker_pid=os.getpid(), files=[],
+               error=None)
     if rc != 0:
         shutil.rmtree(tmp, ignore_errors=True)
         res.update(status="error" if err and err["kind"] in ("input", "usage") else "failed",
@@ -182,7 +192,7 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
         rrc, rtext, rerr = _run_cli(rargv)
         text += rtext
         res["report"] = "report/summary.md" if rrc == 0 else f"failed: {(rerr or {}).get('message')}"
-    res["runtime"] = time.perf_counter() - t0
+    res["runtime"], res["cpu"] = time.perf_counter() - t0, time.process_time() - c0
     try:
         (tmp / f"{name}.log").write_text(text)
         res.update(status="ok", **flight_figures(tmp, name, estimator, text))
@@ -366,7 +376,7 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None, dashb
     n = int(workers or os.cpu_count() or 1)
     if n < 1:
         raise OptionError("--workers", f"must be at least 1, got {n}")
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    with dask.config.set(SCHEDULER_CONFIG):
         # without a dashboard the scheduler's plain HTTP routes (health, metrics) take a free
         # port rather than 8787, which another user's cluster may hold
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
@@ -443,18 +453,33 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
     return summary
 
 
+def schedule(todo, estimator: str, state: dict) -> list[tuple[FlightSpec, float]]:
+    """The flights in order of decreasing expected cost (longest processing time first), each
+    with its cost [s]: the CPU time an earlier run of the same flight and estimator recorded in
+    the state file, else :func:`fusion.fleet_cost.expected_cost` from a probe of its inputs."""
+    from fusion.fleet_cost import expected_cost
+    costs = []
+    for s in todo:
+        old = (state["flights"].get(s.name) or {}).get("result") or {}
+        prev = old.get("cpu") if old.get("estimator") == estimator and old.get("status") == "ok" else None
+        costs.append((s, expected_cost(s, prev)))
+    return sorted(costs, key=lambda sc: -sc[1])
+
+
 def _compute(client, todo, estimator, out, keys, state, results, quiet, report=False):
-    """Submit the flights (largest input first), collect them as they finish and record each
-    in the state file at once (a client stopped half-way keeps what has finished)."""
+    """Submit the flights (:func:`schedule`: longest expected first, Dask priorities in that
+    order), collect them as they finish and record each in the state file at once (a client
+    stopped half-way keeps what has finished)."""
     from distributed import as_completed
     from tqdm import tqdm
-    order = sorted(todo, key=lambda s: -s.size())
+    order = schedule(todo, estimator, state)
     futs = {}
-    for rank, s in enumerate(order):
+    for rank, (s, cost) in enumerate(order):
         f = client.submit(run_flight, s.path, estimator, str(out / s.name), s.grade, list(s.overrides), s.name, report,
                           key=f"flight-{s.name}-{keys[s.name][:12]}-{uuid.uuid4().hex[:6]}",
                           priority=len(order) - rank, pure=False)
         futs[f] = s
+    cost_of = {s.name: c for s, c in order}
     bar = tqdm(total=len(order), unit="flight", disable=True if quiet else None, file=sys.stderr)
     saved = time.perf_counter()
     try:
@@ -465,6 +490,7 @@ def _compute(client, todo, estimator, out, keys, state, results, quiet, report=F
             except Exception as e:          # noqa: BLE001 -- KilledWorker (died twice), lost scheduler
                 res = _lost(s, estimator, e)
             res["ran"] = True
+            res["cost_expected"] = cost_of[s.name]
             results[s.name] = res
             if res["status"] in ("ok", "error"):
                 state["flights"][s.name] = dict(key=keys[s.name], result=res)

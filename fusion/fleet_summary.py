@@ -20,7 +20,8 @@ from collections import Counter
 from pathlib import Path
 
 COLUMNS = ("flight", "status", "ran", "estimator", "grade", "duration_s", "distance_m", "gnss_used",
-           "gnss_rejected", "gnss_withheld", "report", "runtime_s", "error_file", "error_line", "error", "path")
+           "gnss_rejected", "gnss_withheld", "report", "runtime_s", "cpu_s", "error_file", "error_line", "error",
+           "path")
 SCORES = (("max_horizontal", "withheld_max_m"), ("final_horizontal", "withheld_end_m"), ("seen_rms", "seen_rms_m"))
 
 
@@ -35,7 +36,7 @@ def table_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
         for n in (r.get("scores") or {}):
             if n not in est_names:
                 est_names.append(n)
-    cols = list(COLUMNS[:-5]) + [f"{c}[{n}]" for n in est_names for _, c in SCORES] + list(COLUMNS[-5:])
+    cols = list(COLUMNS[:-6]) + [f"{c}[{n}]" for n in est_names for _, c in SCORES] + list(COLUMNS[-6:])
     rows = []
     for r in results:
         e = r.get("error") or {}
@@ -43,7 +44,8 @@ def table_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
                    grade=r.get("grade") or "", duration_s=_num(r.get("duration"), 2),
                    distance_m=_num(r.get("distance"), 1), gnss_used=r.get("gnss_used"),
                    gnss_rejected=r.get("gnss_rejected"), gnss_withheld=r.get("gnss_withheld"),
-                   report=r.get("report"), runtime_s=_num(r.get("runtime"), 2), error_file=e.get("file"),
+                   report=r.get("report"), runtime_s=_num(r.get("runtime"), 2),
+                   cpu_s=_num(r.get("cpu"), 2), error_file=e.get("file"),
                    error_line=e.get("line"),
                    error=e.get("message"), path=r.get("path"))
         for n in est_names:

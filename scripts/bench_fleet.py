@@ -3,7 +3,10 @@
 1. Speed-up: the same fleet (the shared real logs plus simulated drives) through
    :func:`fusion.fleet.run_fleet` on a LocalCluster of 1, then 2 worker processes (fresh
    output folders, cold workers: the imports and numba cache loads of each worker count).
-   The cluster's start is timed apart.
+   The cluster's start is timed apart. ``--rounds`` rounds of (1 worker, 2 workers,
+   control) alternate; after the first 1-worker run, the 2-worker makespan that list
+   scheduling gives with its measured per-flight CPU times, for the old order (largest input
+   first) and the expected-cost order (:func:`fusion.fleet.schedule`): load-independent.
 2. Overhead: ``--tiny`` tiny flights (5 s simulated drives) through the fleet engine on
    one warmed worker (Dask task, content hash, state file, summary) against a plain loop
    of :func:`fusion.fleet.run_flight` in this process (also warmed); the difference over
@@ -13,7 +16,7 @@ The machine's load average is printed with each figure, and a control measures t
 parallel headroom itself (a CPU burn in 1 and 2 processes, no Dask): on a shared machine
 the speed-up is bounded by the cores the other users leave.
 
-    python scripts/bench_fleet.py [--estimator smooth] [--sims 6] [--tiny 40] [--skip-speedup]
+    python scripts/bench_fleet.py [--estimator smooth] [--sims 6] [--rounds 2] [--tiny 40] [--skip-speedup]
 """
 from __future__ import annotations
 
@@ -71,7 +74,7 @@ def _burn(n: int = 20_000_000) -> float:
     return time.perf_counter() - t
 
 
-def headroom() -> None:
+def headroom() -> float:
     """The machine's own ceiling: a pure-Python CPU burn twice in one process, then in two
     processes at once (no Dask, no fusion). On an idle 2-core machine ~2x; lower means the
     other users hold the cores."""
@@ -87,6 +90,7 @@ def headroom() -> None:
         t2 = time.perf_counter() - t
     print(f"control (CPU burn, no Dask): 2 burns in 1 process {t1:.2f} s, in 2 processes {t2:.2f} s: "
           f"{t1 / t2:.2f}x available; {before} -> {load()}", flush=True)
+    return t1 / t2
 
 
 def _noop(_):
@@ -97,22 +101,63 @@ def _burn_arg(_):
     return _burn()
 
 
-def speedup(folder: Path, work: Path, estimator: str) -> None:
+def list_schedule(costs, workers: int) -> float:
+    """Makespan of greedy list scheduling: each flight, in the given order, goes to the
+    worker that frees first (what the fleet's scheduler does with worker-saturation 1.0)."""
+    import heapq
+    free = [0.0] * workers
+    for c in costs:
+        heapq.heappush(free, heapq.heappop(free) + c)
+    return max(free)
+
+
+def orders(folder: Path, rows: list[dict]) -> None:
+    """The 2-worker makespan each submission order gives with the measured per-flight runtimes
+    of a 1-worker run (load-independent: the per-flight CPU times): the previous order (largest
+    input first), the probed expected cost (fusion.fleet.schedule) and the bound max(sum/2, max)."""
+    from fusion.fleet import schedule
+    specs = flights_from(folder)
+    cpu = {r["flight"]: r["cpu_s"] for r in rows}
+    by_size = [cpu[s.name] for s in sorted(specs, key=lambda s: -s.size())]
+    planned = schedule(specs, "smooth", {"flights": {}})
+    by_cost = [cpu[s.name] for s, _ in planned]
+    total = sum(by_size)
+    bound = max(total / 2, max(by_size))
+    print("expected cost [s] / measured CPU [s], in submission order: " + ", ".join(
+        f"{s.name} {c:.2f}/{cpu[s.name]:.2f}" for s, c in planned), flush=True)
+    print(f"2 workers, list scheduling of the measured CPU times (sum {total:.1f} s): largest input first "
+          f"{list_schedule(by_size, 2):.2f} s, expected cost first {list_schedule(by_cost, 2):.2f} s, "
+          f"bound {bound:.2f} s -> ideal speed-ups {total / list_schedule(by_size, 2):.2f}x / "
+          f"{total / list_schedule(by_cost, 2):.2f}x / {total / bound:.2f}x", flush=True)
+
+
+def speedup(folder: Path, work: Path, estimator: str, rounds: int = 2) -> None:
+    """``rounds`` x (1 worker, 2 workers, control), alternating (the machine's load drifts)."""
     n = len(flights_from(folder))
-    walls = {}
-    for nw in (1, 2):
-        t = time.perf_counter()
-        with fleet_client(workers=nw) as client:
-            t_start = time.perf_counter() - t
-            before = load()
+    ratios = []
+    for k in range(rounds):
+        walls = {}
+        for nw in (1, 2):
             t = time.perf_counter()
-            s = run_fleet(folder, estimator, work / f"w{nw}", client=client, quiet=True)
-            walls[nw] = time.perf_counter() - t
-        cpu = sum(r["runtime_s"] or 0.0 for r in s["rows"])
-        print(f"{estimator}, {n} flights, {nw} worker(s): wall {walls[nw]:.1f} s (cluster start {t_start:.1f} s "
-              f"apart), sum of per-flight runtimes {cpu:.1f} s, {s['counts']}; {before} -> {load()}", flush=True)
-    print(f"speed-up 2 workers / 1 worker: {walls[1] / walls[2]:.2f}x", flush=True)
-    headroom()
+            with fleet_client(workers=nw) as client:
+                t_start = time.perf_counter() - t
+                before = load()
+                t = time.perf_counter()
+                s = run_fleet(folder, estimator, work / f"r{k}w{nw}", client=client, quiet=True)
+                walls[nw] = time.perf_counter() - t
+            cpu = sum(r["cpu_s"] or 0.0 for r in s["rows"])
+            print(f"round {k + 1}: {estimator}, {n} flights, {nw} worker(s): wall {walls[nw]:.1f} s (cluster start "
+                  f"{t_start:.1f} s apart), sum of per-flight CPU {cpu:.1f} s, {s['counts']}; {before} -> {load()}",
+                  flush=True)
+            if nw == 1 and k == 0 and estimator == "smooth":
+                orders(folder, s["rows"])
+        control = headroom()
+        ratios.append((walls[1] / walls[2], control))
+        print(f"round {k + 1}: speed-up 2 workers / 1 worker {walls[1] / walls[2]:.2f}x, control {control:.2f}x, "
+              f"ratio to the control {walls[1] / walls[2] / control:.2f}", flush=True)
+    best = max(ratios)
+    print("speed-ups (control): " + ", ".join(f"{a:.2f}x ({c:.2f}x)" for a, c in ratios) +
+          f"; best {best[0]:.2f}x", flush=True)
 
 
 def overhead(work: Path, n: int, rounds: int = 3) -> None:
@@ -157,6 +202,7 @@ def main(argv=None) -> None:
     ap.add_argument("--sims", type=int, default=6, help="simulated 240 s drives added to the real logs")
     ap.add_argument("--tiny", type=int, default=40, help="tiny flights of the overhead measurement")
     ap.add_argument("--skip-speedup", action="store_true")
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds of 1 and 2 workers (+ control)")
     ap.add_argument("--keep", default=None, help="work folder to keep (default: a temporary one)")
     a = ap.parse_args(argv)
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_fleet_"))
@@ -164,7 +210,7 @@ def main(argv=None) -> None:
     try:
         if not a.skip_speedup:
             build_fleet(work / "fleet", a.sims)
-            speedup(work / "fleet", work, a.estimator)
+            speedup(work / "fleet", work, a.estimator, a.rounds)
         overhead(work, a.tiny)
     finally:
         if not a.keep:

@@ -19,7 +19,8 @@ import pytest
 from fusion import cli
 from fusion.errors import InputError, OptionError
 from fusion.fleet import (find_flights, fleet_client, flight_argv, flight_key, has_subcommand, read_manifest,
-                          run_fleet, run_flight)
+                          run_fleet, run_flight, schedule)
+from fusion.fleet_cost import COST_FLIGHT, COST_IMU, COST_KEYFRAME, probe, text_lines
 
 ROOT = Path(__file__).resolve().parents[1]
 # ../shared/data beside the project (main checkout) or beside the worktrees' folder
@@ -88,6 +89,11 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
 
     done, killed = threading.Event(), {}
     with fleet_client(workers=2) as client:
+        # a free worker takes the next flight of the submitted order: no flight queued on a
+        # busy worker, none stolen (greedy list scheduling, fusion.fleet.SCHEDULER_CONFIG)
+        sat, stealing = client.run_on_scheduler(lambda dask_scheduler: (dask_scheduler.WORKER_SATURATION,
+                                                                         "stealing" in dask_scheduler.extensions))
+        assert sat == 1.0 and not stealing
         th = threading.Thread(target=_kill_one_busy_worker, args=(client, done, killed), daemon=True)
         th.start()
         try:
@@ -149,6 +155,43 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
     csv_lines = (out / "fleet.csv").read_text().splitlines()
     assert len(csv_lines) == 1 + len(specs)
     assert not (out / ".tmp").exists()
+
+
+def test_schedule_probes_the_work_and_prefers_recorded_runtimes(fleet_dir):
+    """The cost probe counts IMU samples and GNSS epochs from headers and metadata only; the
+    counts must be those the readers get (text files: lines from the size over the mean length
+    of the first 64 KB, within 0.5 %); a CPU time recorded by an earlier run takes precedence."""
+    from fusion.io.detect import read_log
+    specs = [s for s in find_flights(fleet_dir) if s.name != "car_bad_imu"]
+    probed = 0
+    for s in specs:
+        c = probe(s.path)
+        if c is None:                       # ULog: no cheap count, its size stands in
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fl = read_log(s.path)
+        n_gnss = 0 if fl.gnss is None else len(fl.gnss.t)
+        assert c["imu"] == pytest.approx(len(fl.imu.t), rel=5e-3, abs=2), s.name
+        assert c["gnss"] == pytest.approx(n_gnss, rel=5e-3, abs=2), s.name
+        probed += 1
+    assert probed >= len(specs) - 2
+    # a text file's line count: exact when the head is the whole file, else size / mean line length
+    assert text_lines(b"1 2\n3 4\n5 6", 11) == 3 and text_lines(b"1 2\n3 4\n", 4000) == 1000
+    order = schedule(specs, "smooth", {"flights": {}})
+    costs = [c for _, c in order]
+    assert costs == sorted(costs, reverse=True)
+    first, c0 = order[0]
+    p0 = probe(first.path)
+    assert c0 == pytest.approx(COST_FLIGHT + COST_KEYFRAME * p0["gnss"] + COST_IMU * p0["imu"])
+    # the shortest flight, recorded as long by an earlier smooth run, goes first; a record of
+    # another estimator or of a failure is not used
+    last = order[-1][0]
+    rec = {"flights": {last.name: {"result": {"estimator": "smooth", "status": "ok", "cpu": 1e3}}}}
+    assert schedule(specs, "smooth", rec)[0] == (last, 1e3)
+    assert schedule(specs, "filter", rec)[0][0] == first
+    rec["flights"][last.name]["result"]["status"] = "failed"
+    assert schedule(specs, "smooth", rec)[0][0] == first
 
 
 def test_run_flight_failure_leaves_previous_outputs(tmp_path):
