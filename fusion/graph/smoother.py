@@ -113,7 +113,9 @@ class GraphOptions:
     partial_relinearization_check: bool | None = None
     lag: float = 10.0                     #: fixed-lag window [s]
     output: str = "final"                 #: online estimators: "final" or "causal" trajectory
-    marginals: bool = False               #: keyframe standard deviations (slow for big graphs)
+    #: keyframe standard deviations (fusion.graph.marginals); None: on for the batch (one pass
+    #: over the keyframe chain, a failure there only logged), off for the online estimators
+    marginals: bool | None = None
     preint_method: str = "auto"           #: "loop", "numba" (no Earth rotation only) or "auto"
     #: IMU samples merged into one GTSAM integration step (exact rotation and velocity
     #: composition; :func:`~fusion.graph._kernels.combine_pieces`): the per-call pybind cost
@@ -713,20 +715,9 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
     stats["error_final"] = graph.error(result)
     stats["t_solve"] = time.perf_counter() - t
     problem.pre.release_steps()
-    if problem.options.marginals:
-        t = time.perf_counter()
-        try:               # Cholesky (GTSAM eliminates lazily: the first covariance can throw too)
-            _std_from_marginals(problem, est, gtsam.Marginals(graph, result).marginalCovariance)
-        except RuntimeError as err:
-            if not _is_indeterminant(err):
-                raise
-            # tight standstill sigmas or a weakly observed heading defeat Cholesky: QR through
-            # a one-shot iSAM2
-            isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
-            isam.update(graph, result)
-            _std_from_marginals(problem, est, isam.marginalCovariance)
-            stats["marginals_qr"] = True
-        stats["t_marginals"] = time.perf_counter() - t
+    if problem.options.marginals is not False:     # None (default) or True: the keyframe sigmas
+        from fusion.graph.marginals import batch_std
+        batch_std(problem, graph, result, est, stats, required=problem.options.marginals is True)
     return est
 
 
