@@ -176,6 +176,56 @@ def run_one(seed: int, grade: str = "tactical", kind: str = "constant", duration
     return out
 
 
+def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
+                  outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0, scale_states: bool | None = None,
+                  **_) -> dict:
+    """The same drive, IMU and initial error as :func:`run_one`, through the batch factor
+    graph (:func:`fusion.graph.smoother.solve_batch`, default options, no standstill factors
+    as the filter has no ZUPT; scale-factor states when the IMU has scale errors, ``kind``
+    ``constant`` / ``preset``, as the filter's). NEES at the keyframes on the ``stride`` grid
+    against the keyframe marginals (:func:`fusion.graph.marginals.keyframe_blocks`) in GTSAM's
+    tangent coordinates: ``R = R_hat Exp(dtheta)``, ``p = p_hat + R_hat dt`` (body frame),
+    velocity in ECEF. Returns the dict of :func:`run_one` (``nees``, ``t``, ``seed``, ...)."""
+    from fusion.graph import smoother as GS
+    from fusion.graph.marginals import keyframe_blocks
+    from fusion.simulate.dataset import flight_config
+    import gtsam
+    model = modelled_errors(grade, kind, tau)
+    fl = simulate("car", error_model=model, seed=seed, duration=duration, outages=outages)
+    fl.zupt = None
+    rng = np.random.default_rng([seed, 20240517])
+    init = perturbed_initial_state(fl, rng)
+    opts = GS.GraphOptions(marginals=False, scale_states=(kind != "gm") if scale_states is None else scale_states)
+    problem = GS.GraphProblem(fl, flight_config(fl), opts, estimator="batch", init=init)
+    est = GS.solve_batch(problem, {})
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k in range(problem.K):                  # the graph as solve_batch built it, at the solution
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
+        for f in fs:
+            graph.add(f)
+        problem.values_at(k, est, extra, into=values)
+    Px, Pv = keyframe_blocks(problem, graph, values)
+    sow0 = fl.meta["sow0"]
+    grid = sow0 + stride * np.arange(1, int(np.floor(duration / stride + 1e-9)) + 1)
+    kt_all = np.asarray(problem.kf_t)
+    j = np.clip(np.searchsorted(kt_all, grid), 1, len(kt_all) - 1)
+    j = np.where(np.abs(kt_all[j - 1] - grid) < np.abs(kt_all[j] - grid), j - 1, j)
+    ok = np.abs(kt_all[j] - grid) < 1e-4
+    grid, j = grid[ok], j[ok]
+    kt = np.searchsorted(fl.truth.t, grid - 1e-6)
+    if np.max(np.abs(fl.truth.t[kt] - grid)) > 1e-6:
+        raise RuntimeError("keyframes are not truth sample times")
+    tm = fl.truth.meta
+    R_hat = est.R_eb[j]
+    R_hatT = np.swapaxes(R_hat, -1, -2)
+    dth = dcm_to_rotvec(R_hatT @ tm["R_eb"][kt])                           # R = R_hat Exp(dth)
+    dt = np.einsum("nij,nj->ni", R_hatT, tm["p_e"][kt] - est.p_e[j])          # p = p_hat + R_hat dt
+    dv = tm["v_e"][kt] - est.v_e[j]
+    blocks = ((dt, Px[j][:, 3:, 3:]), (dv, Pv[j]), (dth, Px[j][:, :3, :3]))
+    nees = np.array([np.einsum("ni,ni->n", e, np.linalg.solve(P, e[..., None])[..., 0]) for e, P in blocks])
+    return dict(t=grid - sow0, nees=nees, seed=seed, n_keyframes=problem.K)
+
+
 def _ned_nees(res, fl, grid, P):
     """The same NEES from fusion.metrics.nav_errors (NED errors, ``rot_n``) and P rotated to NED."""
     from fusion.metrics import nav_errors
@@ -206,15 +256,16 @@ def summarize(eps: np.ndarray, confidence: float = 0.95) -> dict:
 
 
 def study(n_runs: int = 20, seed0: int = 1, confidence: float = 0.95, decor: float = 30.0, verbose: bool = False,
-          **kw) -> dict:
+          runner=None, **kw) -> dict:
     """``n_runs`` drives (seeds ``seed0 ..``, keywords of :func:`run_one`; default options
     :func:`no_zupt`): time-averaged NEES per block at every epoch (``"all"``) and at epochs
     ``decor`` seconds apart (``"decor"``), each with its chi-square band."""
     kw.setdefault("options", no_zupt())
+    runner = runner or run_one
     runs = []
     for i in range(n_runs):
         t0 = time.perf_counter()
-        r = run_one(seed0 + i, **kw)
+        r = runner(seed0 + i, **kw)
         runs.append(r)
         if verbose:
             m = r["nees"].mean(1)
@@ -259,7 +310,7 @@ def format_table(s: dict) -> str:
     return "\n".join(lines)
 
 
-def plot(s: dict, path: Path, outages=()):
+def plot(s: dict, path: Path, outages=(), name: str = "Reference EKF"):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -276,7 +327,7 @@ def plot(s: dict, path: Path, outages=()):
         ax.set_ylabel(f"NEES {BLOCKS[b]}")
         ax.legend(loc="upper right", fontsize=7)
     axs[-1].set_xlabel("time [s] (grey: GNSS outages)")
-    fig.suptitle("Reference EKF consistency: NEES over a Monte-Carlo of simulated car drives")
+    fig.suptitle(f"{name} consistency: NEES over a Monte-Carlo of simulated car drives")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -295,23 +346,28 @@ def main(argv=None):
     ap.add_argument("--zupt", action="store_true", help="ZUPT / ZARU at the standstills (filter defaults)")
     ap.add_argument("--check-ned", action="store_true", help="also compute the NEES from fusion.metrics.nav_errors")
     ap.add_argument("--out", type=Path, default=None, help="folder for nees_vs_time.png")
+    ap.add_argument("--estimator", choices=("ekf", "batch"), default="ekf",
+                    help="the reference EKF (forward filter) or the batch factor graph (run_graph_one)")
     a = ap.parse_args(argv)
     outages = tuple(tuple(float(x) for x in w.split(":")) for w in a.outages.split(",") if w.strip())
     opts = EkfOptions() if a.zupt else no_zupt()
     t0 = time.perf_counter()
-    print(f"fusion EKF NEES Monte Carlo: car {a.duration:g} s, {a.grade} ({a.model}), GNSS 1 Hz, "
+    name = "EKF" if a.estimator == "ekf" else "batch factor graph"
+    print(f"fusion {name} NEES Monte Carlo: car {a.duration:g} s, {a.grade} ({a.model}), GNSS 1 Hz, "
           f"outages {outages}, ZUPT/ZARU {'on' if a.zupt else 'off'}")
     s = study(a.runs, a.seed0, decor=a.decor, verbose=True, grade=a.grade, kind=a.model, duration=a.duration,
-              outages=outages, tau=a.tau, options=opts, check_ned=a.check_ned)
+              outages=outages, tau=a.tau, options=opts, check_ned=a.check_ned and a.estimator == "ekf",
+              runner=run_one if a.estimator == "ekf" else run_graph_one)
     print(format_table(s))
-    if a.check_ned:
+    if a.check_ned and a.estimator == "ekf":
         ned = np.stack([r["nees_ned"] for r in s["runs"]], 1).mean((1, 2))
         print("NEES from fusion.metrics.nav_errors (NED, rot_n): " + "  ".join(
             f"{n} {v:.4f}" for n, v in zip(BLOCKS, ned)))
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
-        plot(s, a.out / "nees_vs_time.png", outages)
-        print(f"plot -> {a.out / 'nees_vs_time.png'}")
+        png = a.out / ("nees_vs_time.png" if a.estimator == "ekf" else f"nees_vs_time_{a.estimator}.png")
+        plot(s, png, outages, "Reference EKF" if a.estimator == "ekf" else "Batch factor graph")
+        print(f"plot -> {png}")
     print(f"total {time.perf_counter() - t0:.1f} s")
     return s
 

@@ -24,6 +24,7 @@ block fall back to :class:`gtsam.Marginals`, then to QR through a one-shot iSAM2
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 
@@ -179,10 +180,9 @@ def ned_std(est, Px, Pv):
     return est
 
 
-def chain_std(problem, graph, values, est):
-    """:func:`chain_covariances` to NED sigmas on ``est`` (``pos_std``, ``vel_std``, ``att_std``)."""
+def chain_blocks(graph, values, K: int):
+    """The pose (K,6,6) and velocity (K,3,3) marginal covariances of :func:`chain_covariances`."""
     from fusion.graph.factors import V, X
-    K = problem.K
     covs, where = chain_covariances(graph, values, K)
     Px = np.empty((K, 6, 6))
     Pv = np.empty((K, 3, 3))
@@ -191,7 +191,32 @@ def chain_std(problem, graph, values, est):
         _, ov, _ = where[V(k)]
         Px[k] = covs[k][ox:ox + 6, ox:ox + 6]
         Pv[k] = covs[k][ov:ov + 3, ov:ov + 3]
-    return ned_std(est, Px, Pv)
+    return Px, Pv
+
+
+def keyframe_blocks(problem, graph, values):
+    """Pose and velocity marginal covariances of every keyframe: :func:`chain_blocks`, or
+    GTSAM's (Cholesky, else QR through a one-shot iSAM2) when the graph is not a chain."""
+    from fusion.graph.factors import V, X
+    from fusion.graph.smoother import _is_indeterminant, _isam2_params
+    if not problem.scale_states:
+        with contextlib.suppress(NotAChain):
+            return chain_blocks(graph, values, problem.K)
+    def blocks(cov):
+        return np.array([cov(X(k)) for k in range(problem.K)]), np.array([cov(V(k)) for k in range(problem.K)])
+    try:                            # GTSAM eliminates lazily: any covariance can throw
+        return blocks(gtsam.Marginals(graph, values).marginalCovariance)
+    except RuntimeError as err:
+        if not _is_indeterminant(err):
+            raise
+    isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
+    isam.update(graph, values)
+    return blocks(isam.marginalCovariance)
+
+
+def chain_std(problem, graph, values, est):
+    """:func:`chain_blocks` to NED sigmas on ``est`` (``pos_std``, ``vel_std``, ``att_std``)."""
+    return ned_std(est, *chain_blocks(graph, values, problem.K))
 
 
 def gtsam_std(problem, graph, values, est, stats):
