@@ -28,9 +28,9 @@ Inputs: :mod:`fusion.fleet_inputs`. Engine (:func:`run_fleet`): a
 one thread and one BLAS thread each, no dashboard unless asked, the scheduler's ``allowed-failures`` at 1 (a task whose worker dies is run once
 more on another worker, a second death marks it failed); or a running cluster
 (``scheduler="tcp://HOST:8786"``), whose workers must see the same paths. Flights are
-submitted longest expected first (:func:`schedule`, :mod:`fusion.fleet_cost`), and a local
-scheduler hands each free worker the next one (:data:`SCHEDULER_CONFIG`; a running cluster's
-scheduler keeps its own settings: start it with ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``). Summaries: :mod:`fusion.fleet_summary`.
+run longest expected first (:func:`schedule`, :mod:`fusion.fleet_cost`): the client submits
+one flight per worker thread and the next as one finishes, so a free worker always takes the
+longest one left, on a local or a running cluster alike. Summaries: :mod:`fusion.fleet_summary`.
 """
 from __future__ import annotations
 
@@ -56,12 +56,8 @@ ESTIMATORS = ("smooth", "filter", "online", "validate")
 STATE_FILE = ".fleet_state.json"
 TMP_DIR = ".tmp"
 STATE_EVERY = 0.5          #: least time between two state-file writes while results come in [s]
-#: the LocalCluster's scheduler: a task whose worker dies is run once more; a worker holds no
-#: queued task (worker-saturation 1.0: a free worker takes the highest-priority flight left,
-#: greedy list scheduling in the submitted order; 1.1, Dask's default, gives a one-thread worker
-#: a second flight that waits behind its first while another worker idles), nothing is stolen
-SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0,
-                    "distributed.scheduler.work-stealing": False}
+#: the LocalCluster's scheduler: a task whose worker dies is run once more on another worker
+SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1}
 #: one BLAS / OpenMP / numba thread per worker process (idle OpenBLAS threads stall GTSAM)
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMBA_NUM_THREADS": "1"}
@@ -167,7 +163,8 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
 
     Returns a dict of plain values: ``status`` (``ok``, ``error`` for bad input, ``failed``
     for a crash), ``error`` (kind, file, line, message), ``runtime`` [s] (wall), ``cpu`` [s]
-    (the worker process's CPU time: the flight's cost whatever the machine's load), ``files``
+    (the worker process's CPU time: the flight's cost whatever the machine's load),
+    ``started`` (UNIX time), ``files``
     (names in ``out_dir``), ``worker_pid`` and the figures of :func:`flight_figures`.
     """
     out_dir = Path(out_dir)
@@ -175,11 +172,11 @@ def run_flight(path, estimator: str, out_dir, grade=None, overrides=(), name: st
     tmp = out_dir.parent / TMP_DIR / f"{name}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir(parents=True)
     argv = flight_argv(path, estimator, tmp, name, grade, overrides)
-    t0, c0 = time.perf_counter(), time.process_time()
+    started, t0, c0 = time.time(), time.perf_counter(), time.process_time()
     rc, text, err = _run_cli(argv)
     res = dict(name=name, path=str(path), estimator=estimator, grade=grade, overrides=list(overrides or ()),
-               runtime=time.perf_counter() - t0, cpu=time.process_time() - c0, worker_pid=os.getpid(), files=[],
-               error=None)
+               started=started, runtime=time.perf_counter() - t0, cpu=time.process_time() - c0,
+               worker_pid=os.getpid(), files=[], error=None)
     if rc != 0:
         shutil.rmtree(tmp, ignore_errors=True)
         res.update(status="error" if err and err["kind"] in ("input", "usage") else "failed",
@@ -466,25 +463,52 @@ def schedule(todo, estimator: str, state: dict) -> list[tuple[FlightSpec, float]
     return sorted(costs, key=lambda sc: -sc[1])
 
 
+def _slots(client) -> int:
+    """Flights the cluster runs at once: its worker threads (at least 1)."""
+    return max(1, sum(client.nthreads().values()))
+
+
 def _compute(client, todo, estimator, out, keys, state, results, quiet, report=False):
-    """Submit the flights (:func:`schedule`: longest expected first, Dask priorities in that
-    order), collect them as they finish and record each in the state file at once (a client
-    stopped half-way keeps what has finished)."""
+    """Run the flights in :func:`schedule` order (longest expected first), collect them as
+    they finish and record each in the state file at once (a client stopped half-way keeps
+    what has finished).
+
+    The client keeps the queue: it submits as many flights as the cluster has worker threads
+    and the next one each time a flight finishes, so a free worker always takes the longest
+    flight left (greedy list scheduling). Submitted all at once, Dask would hand the first
+    flights to the workers as they arrive, before its queue (which only holds "root-ish"
+    task groups, larger than twice the thread count) and the priorities take effect: the
+    third flight then waits behind the first on a busy worker while another worker idles
+    (measured: docs/fleet.md).
+    """
     from distributed import as_completed
     from tqdm import tqdm
     order = schedule(todo, estimator, state)
+    cost_of = {s.name: c for s, c in order}
     futs = {}
-    for rank, (s, cost) in enumerate(order):
+    pending = iter(enumerate(order))
+
+    def submit_next(ac) -> bool:
+        nxt = next(pending, None)
+        if nxt is None:
+            return False
+        rank, (s, _) = nxt
         f = client.submit(run_flight, s.path, estimator, str(out / s.name), s.grade, list(s.overrides), s.name, report,
                           key=f"flight-{s.name}-{keys[s.name][:12]}-{uuid.uuid4().hex[:6]}",
                           priority=len(order) - rank, pure=False)
         futs[f] = s
-    cost_of = {s.name: c for s, c in order}
+        ac.add(f)
+        return True
+
+    ac = as_completed()
+    for _ in range(_slots(client)):
+        if not submit_next(ac):
+            break
     bar = tqdm(total=len(order), unit="flight", disable=True if quiet else None, file=sys.stderr)
     saved = time.perf_counter()
     try:
-        for f in as_completed(futs):
-            s = futs[f]
+        for f in ac:
+            s = futs.pop(f)
             try:
                 res = f.result()
             except Exception as e:          # noqa: BLE001 -- KilledWorker (died twice), lost scheduler
@@ -501,6 +525,9 @@ def _compute(client, todo, estimator, out, keys, state, results, quiet, report=F
                 saved = time.perf_counter()
             bar.set_postfix_str(f"{s.name}: {res['status']}", refresh=False)
             bar.update()
+            slots = _slots(client)
+            while ac.count() < slots and submit_next(ac):
+                pass
     finally:
         save_state(out, state)
         bar.close()

@@ -89,11 +89,6 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
 
     done, killed = threading.Event(), {}
     with fleet_client(workers=2) as client:
-        # a free worker takes the next flight of the submitted order: no flight queued on a
-        # busy worker, none stolen (greedy list scheduling, fusion.fleet.SCHEDULER_CONFIG)
-        sat, stealing = client.run_on_scheduler(lambda dask_scheduler: (dask_scheduler.WORKER_SATURATION,
-                                                                         "stealing" in dask_scheduler.extensions))
-        assert sat == 1.0 and not stealing
         th = threading.Thread(target=_kill_one_busy_worker, args=(client, done, killed), daemon=True)
         th.start()
         try:
@@ -117,6 +112,12 @@ def test_fleet_alone_identical_killed_worker_rerun(fleet_dir, tmp_path):
         state = json.loads((out / ".fleet_state.json").read_text())
         assert state["flights"][victim]["result"]["status"] == ("error" if victim == "car_bad_imu" else "ok")
         assert state["flights"][victim]["result"]["worker_pid"] != killed["pid"]
+
+        # longest expected first, one flight per worker thread at a time: a flight never
+        # starts before one two places ahead of it in the schedule (the killed one aside)
+        planned = [s.name for s, _ in schedule(specs, "filter", {"flights": {}}) if s.name != victim]
+        started = [state["flights"][n]["result"]["started"] for n in planned]
+        assert all(started[i + 2] >= started[i] for i in range(len(started) - 2)), list(zip(planned, started))
 
         # byte-identical to each flight alone, through the command's own entry point
         for s in specs:

@@ -30,7 +30,7 @@ import time
 
 import gtsam
 import numpy as np
-from scipy.linalg.lapack import dgeqrf, dtrtri
+from scipy.linalg.lapack import dgeqrf
 
 from fusion import earth
 
@@ -83,7 +83,8 @@ def _chain_layout(graph_keys, dims, rows, cols):
 def chain_covariances(graph, values, K: int):
     """Marginal covariance of every keyframe's variables (module docstring).
 
-    Returns ``(covs, where)``: ``covs[k]`` the joint covariance of keyframe ``k``'s group, and
+    Returns ``(covs, where)``: ``covs[k]`` the joint covariance of keyframe ``k``'s group
+    (``covs`` (K, n, n), padded to the largest group), and
     ``where[key] = (k, offset, dim)`` locating each variable in it (GTSAM's tangent
     coordinates: a Pose3 rotation then translation). Raises :class:`NotAChain`.
     """
@@ -124,9 +125,11 @@ def chain_covariances(graph, values, K: int):
     D = np.zeros((len(order), width))
     D[pos[rows], newcol - g0[rg]] = vals
     # forward: QR per keyframe (square-root information smoother); LAPACK's dgeqrf directly,
-    # the per-call cost of numpy's wrapper is most of the time for these small blocks
-    upper = {}                                      # triangle masks by size (np.triu is slow)
-    Rkk, Rkn = [], []
+    # the per-call cost of numpy's wrapper is most of the time for these small blocks. The
+    # blocks are stored padded to the largest group (an identity on the padding)
+    n = int(size.max())
+    Rkk, Rkn = np.zeros((K, n, n)), np.zeros((K, n, n))
+    masks = {}                                      # upper-trapezoid masks by shape (np.triu is slow)
     carry = np.zeros((0, size[0]))
     for k in range(K):
         nk, nn = size[k], (size[k + 1] if k + 1 < K else 0)
@@ -140,29 +143,31 @@ def chain_covariances(graph, values, K: int):
         if info != 0:
             raise NotAChain(f"keyframe {k}: QR failed (LAPACK info {info})")
         m = min(qr.shape)
-        for q in (nk, m - nk):
-            if q > 0 and q not in upper:
-                upper[q] = np.triu(np.ones((q, q)))
-        diag = np.abs(np.diagonal(qr)[:nk])
-        if diag.min() <= RANK_TOL * max(diag.max(), 1e-300):
-            raise NotAChain(f"keyframe {k}: rank-deficient block")
-        Rkk.append(qr[:nk, :nk] * upper[nk])
-        Rkn.append(qr[:nk, nk:])
-        carry = qr[nk:m, nk:nk + m - nk] * upper[m - nk] if m > nk else np.zeros((0, nn))
-        if m > nk and nn > m - nk:
-            carry = np.hstack([carry, qr[nk:m, nk + m - nk:]])
-    # backward: Sigma_kk = R^-1 R^-T + G Sigma_k+1 G^T
-    covs = [None] * K
-    nxt = None
-    for k in range(K - 1, -1, -1):
-        Ri, info = dtrtri(Rkk[k], lower=0)
-        if info != 0:
-            raise NotAChain(f"keyframe {k}: singular block")
-        P = Ri @ Ri.T
-        if nxt is not None:
-            G = Ri @ Rkn[k]
-            P += G @ nxt @ G.T
-        covs[k] = nxt = P
+        Rkk[k, :nk, :nk] = qr[:nk, :nk]
+        Rkn[k, :nk, :nn] = qr[:nk, nk:]
+        if m > nk:                                  # the rows left on keyframe k + 1
+            shape = (m - nk, nn)
+            if shape not in masks:
+                masks[shape] = (np.arange(nn)[None, :] >= np.arange(m - nk)[:, None]).astype(float)
+            carry = qr[nk:m, nk:] * masks[shape]
+        else:
+            carry = np.zeros((0, nn))
+    upper = np.triu(np.ones((n, n)))
+    Rkk *= upper                                    # dgeqrf leaves its reflectors below the diagonal
+    pad = np.arange(n)[None, :] >= size[:, None]
+    ar = np.arange(n)
+    Rkk[:, ar, ar] += pad
+    diag = np.abs(Rkk[:, ar, ar])
+    dmax = np.where(pad, 0.0, diag).max(1)
+    bad = np.flatnonzero(np.where(pad, np.inf, diag).min(1) <= RANK_TOL * np.maximum(dmax, 1e-300))
+    if len(bad):
+        raise NotAChain(f"keyframe {bad[0]}: rank-deficient block")
+    # backward: Sigma_kk = R^-1 R^-T + G Sigma_k+1 G^T (the inverses and products batched)
+    Ri = np.linalg.inv(Rkk) * upper
+    G = Ri @ Rkn
+    covs = Ri @ np.swapaxes(Ri, 1, 2)
+    for k in range(K - 2, -1, -1):
+        covs[k] += G[k] @ covs[k + 1] @ G[k].T
     where = {keys[i]: (int(grp[i]), int(newoff[i] - g0[grp[i]]), int(d[i])) for i in kidx}
     return covs, where
 
