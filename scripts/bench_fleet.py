@@ -131,6 +131,20 @@ def orders(folder: Path, rows: list[dict]) -> None:
           f"{total / list_schedule(by_cost, 2):.2f}x / {total / bound:.2f}x", flush=True)
 
 
+def imbalance(out: Path) -> str:
+    """When each worker finished its last flight (from the start times and runtimes the
+    state file recorded): the load balance of the run."""
+    import json
+    res = [e["result"] for e in json.loads((out / ".fleet_state.json").read_text())["flights"].values()]
+    t0 = min(r["started"] for r in res)
+    ends = {}
+    for r in res:
+        ends[r["worker_pid"]] = max(ends.get(r["worker_pid"], 0.0), r["started"] - t0 + r["runtime"])
+    e = sorted(ends.values())
+    return (f"workers' last flight ended at {', '.join(f'{x:.1f}' for x in e)} s after the first start "
+            f"(idle at the end: {e[-1] - e[0]:.1f} s)")
+
+
 def speedup(folder: Path, work: Path, estimator: str, rounds: int = 2) -> None:
     """``rounds`` x (1 worker, 2 workers, control), alternating (the machine's load drifts)."""
     n = len(flights_from(folder))
@@ -151,6 +165,8 @@ def speedup(folder: Path, work: Path, estimator: str, rounds: int = 2) -> None:
                   flush=True)
             if nw == 1 and k == 0 and estimator == "smooth":
                 orders(folder, s["rows"])
+            if nw > 1:
+                print(f"round {k + 1}: {imbalance(work / f'r{k}w{nw}')}", flush=True)
         control = headroom()
         ratios.append((walls[1] / walls[2], control))
         print(f"round {k + 1}: speed-up 2 workers / 1 worker {walls[1] / walls[2]:.2f}x, control {control:.2f}x, "
