@@ -3,8 +3,8 @@
 1. Speed-up: the same fleet (the shared real logs plus simulated drives) through
    :func:`fusion.fleet.run_fleet` on a LocalCluster of 1, then 2 worker processes (fresh
    output folders, cold workers: the imports and numba cache loads of each worker count).
-   The cluster's start is timed apart. ``--rounds`` rounds of (1 worker, 2 workers,
-   control) alternate; after the first 1-worker run, the 2-worker makespan that list
+   The cluster's start is timed apart. ``--rounds`` rounds of (control, 1 worker,
+   2 workers, control) alternate; after the first 1-worker run, the 2-worker makespan that list
    scheduling gives with its measured per-flight CPU times, for the old order (largest input
    first) and the expected-cost order (:func:`fusion.fleet.schedule`): load-independent.
 2. Overhead: ``--tiny`` tiny flights (5 s simulated drives) through the fleet engine on
@@ -151,25 +151,27 @@ def speedup(folder: Path, work: Path, estimator: str, rounds: int = 2) -> None:
     ratios = []
     for k in range(rounds):
         walls = {}
+        before = headroom()
         for nw in (1, 2):
             t = time.perf_counter()
             with fleet_client(workers=nw) as client:
                 t_start = time.perf_counter() - t
-                before = load()
+                la = load()
                 t = time.perf_counter()
                 s = run_fleet(folder, estimator, work / f"r{k}w{nw}", client=client, quiet=True)
                 walls[nw] = time.perf_counter() - t
             cpu = sum(r["cpu_s"] or 0.0 for r in s["rows"])
             print(f"round {k + 1}: {estimator}, {n} flights, {nw} worker(s): wall {walls[nw]:.1f} s (cluster start "
-                  f"{t_start:.1f} s apart), sum of per-flight CPU {cpu:.1f} s, {s['counts']}; {before} -> {load()}",
+                  f"{t_start:.1f} s apart), sum of per-flight CPU {cpu:.1f} s, {s['counts']}; {la} -> {load()}",
                   flush=True)
             if nw == 1 and k == 0 and estimator == "smooth":
                 orders(folder, s["rows"])
             if nw > 1:
                 print(f"round {k + 1}: {imbalance(work / f'r{k}w{nw}')}", flush=True)
-        control = headroom()
+        control = (before + headroom()) / 2        # the headroom before and after the round
         ratios.append((walls[1] / walls[2], control))
-        print(f"round {k + 1}: speed-up 2 workers / 1 worker {walls[1] / walls[2]:.2f}x, control {control:.2f}x, "
+        print(f"round {k + 1}: speed-up 2 workers / 1 worker {walls[1] / walls[2]:.2f}x, control (mean of before "
+              f"and after) {control:.2f}x, "
               f"ratio to the control {walls[1] / walls[2] / control:.2f}", flush=True)
     best = max(ratios)
     print("speed-ups (control): " + ", ".join(f"{a:.2f}x ({c:.2f}x)" for a, c in ratios) +
