@@ -35,7 +35,7 @@ LAYERS = {
     3: ("strapdown",),
     4: ("ekf", "graph"),
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
-    6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary"),
+    6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary", "fleet_cost"),
     7: ("cli", "precompile"),
 }
 LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
@@ -99,8 +99,8 @@ def test_no_import_from_a_layer_above():
         me = _top(module)
         for line, name in _imports(path, module):
             other = _top(name)
-            if other is None or other == me or other not in LAYER_OF:
-                continue
+            if other is None or other == me or other not in LAYER_OF or me not in LAYER_OF:
+                continue                # a module without a layer: test_every_module_has_a_layer
             if LAYER_OF[other] > LAYER_OF[me] and (me, other) not in ALLOWED:
                 bad.append(f"{path.relative_to(ROOT.parent)}:{line}: {me} (layer {LAYER_OF[me]}) "
                            f"imports {name} (layer {LAYER_OF[other]})")
