@@ -1,0 +1,415 @@
+"""The online estimators (iSAM2 and the incremental fixed-lag smoother) as a stepping object.
+
+:class:`OnlineEstimator` holds one run's smoother, its divergence monitor
+(:class:`ConsistencyMonitor`, re-anchoring) and the fixed lag's marginalization hold
+(:class:`MarginalizationHold`): :meth:`~OnlineEstimator.step` solves the next keyframe of
+its :class:`~fusion.graph.smoother.GraphProblem` (prediction, the keyframe's factors, one
+smoother update, the causal read-back), :meth:`~OnlineEstimator.finish` closes the run
+(iSAM2's final smoothed estimate, the statistics). A recorded flight is a loop of steps
+(:meth:`~OnlineEstimator.run`, what ``fusion online FILE`` does); a live stream
+(:mod:`fusion.live`) extends the problem as records arrive
+(:meth:`GraphProblem.extend <fusion.graph.smoother.GraphProblem.extend>`), grows the
+estimator (:meth:`~OnlineEstimator.grow`) and steps every keyframe whose data is complete.
+
+Each keyframe ``k`` is stepped once, in order; the estimate it has right after its own
+update is its causal estimate (``causal``), the one written as ``fusion online``'s output.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import gtsam
+import numpy as np
+
+from fusion import earth
+from fusion.graph import factors as F
+from fusion.graph.factors import B, V, X
+from fusion.graph.preintegration import bias_of
+from fusion.graph.smoother import (GraphProblem, KeyframeStates, _is_indeterminant, _isam2_params, _offending_key,
+                                   _read_states, _std_from_marginals)
+from fusion.types import Trajectory
+
+log = logging.getLogger("fusion.graph.smoother")
+
+
+class OnlineEstimator:
+    """iSAM2 (``fixed_lag=False``) or the fixed-lag smoother over a :class:`GraphProblem`,
+    one keyframe per :meth:`step`.
+
+    Parameters
+    ----------
+    problem : the graph builder (keyframes, preintegration, factors); it may grow between
+        steps (:meth:`grow` after :meth:`GraphProblem.extend`).
+    fixed_lag : the incremental fixed-lag smoother (window ``options.lag``) instead of iSAM2.
+    stats : dict the run's statistics go to (timings, resets, recoveries, update times).
+
+    Attributes
+    ----------
+    k : the next keyframe to step; est : the current keyframe estimates
+        (:class:`~fusion.graph.smoother.KeyframeStates`); causal : each keyframe's estimate
+        right after its own update; t_update : per-update wall times [s].
+    """
+
+    def __init__(self, problem: GraphProblem, fixed_lag: bool, stats: dict | None = None):
+        self.problem, self.fixed_lag = problem, bool(fixed_lag)
+        self.stats = {} if stats is None else stats
+        opt = problem.options
+        sc = problem.scale_states
+        est = KeyframeStates.empty(problem.kf_t, scale=sc)
+        est.R_eb[0], est.p_e[0], est.v_e[0], est.bias[0] = problem.R0, problem.p0, problem.v0, problem.bias0
+        if sc:
+            est.scale[0] = problem.scale0
+            est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
+        self.est = est
+        self.causal = KeyframeStates.empty(problem.kf_t, scale=sc)
+        self.params = _isam2_params(opt, self.fixed_lag, problem.relinearize_threshold())
+        self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag)
+        self.monitor = ConsistencyMonitor(problem)
+        self.window: list = []     # keyframes possibly still in the fixed-lag window
+        self.t_update: list = []
+        self.t_pre = 0.0
+        self.n_zupt = 0
+        self.k = 0
+
+    @property
+    def done(self) -> bool:
+        """Every keyframe of the problem stepped."""
+        return self.k >= self.problem.K
+
+    def grow(self):
+        """Make room for the keyframes the problem gained (after ``problem.extend``)."""
+        K = self.problem.K
+        for st in (self.est, self.causal):
+            n = len(st.t)
+            if K > n:
+                more = KeyframeStates.empty(self.problem.kf_t[n:K], scale=st.scale is not None)
+                st.t = np.r_[st.t, more.t]
+                for name in ("R_eb", "p_e", "v_e", "bias", "scale"):
+                    a = getattr(st, name)
+                    if a is not None:
+                        setattr(st, name, np.concatenate([a, getattr(more, name)]))
+
+    def step(self) -> int:
+        """Solve keyframe ``self.k``: predict it from ``k-1``, add its factors (IMU factor of
+        segment ``k-1``, GNSS, priors, gated zero velocity), update the smoother, read the
+        causal estimate back (and, for the fixed lag, the keyframes leaving the window).
+        Returns the keyframe index stepped."""
+        problem, opt, k = self.problem, self.problem.options, self.k
+        K, sc, est, causal, monitor = problem.K, problem.scale_states, self.est, self.causal, self.monitor
+        if k >= K:
+            raise IndexError(f"keyframe {k}: the problem has {K}")
+        if k > 0:
+            t = time.perf_counter()
+            predict_next(problem, est, k)
+            self.t_pre += time.perf_counter() - t
+        # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
+        if monitor.diverged(self.smoother, k, est):
+            self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag, k)
+            fs = monitor.reanchor(k, est, fs)
+        if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
+                and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
+            fs.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
+            self.n_zupt += 1
+        graph = gtsam.NonlinearFactorGraph()
+        for f in fs:
+            graph.add(f)
+        values = problem.values_at(k, est, extra)
+        if monitor.first == k and k > 0 and sc and not problem.scale_first[k]:
+            values.insert(problem.scale_key(k), np.asarray(est.scale[k], float))    # re-anchored mid-block
+        t = time.perf_counter()
+        if self.fixed_lag:
+            stamps = self.hold.stamps(k, values, problem)
+            update_fixed_lag(self.smoother, graph, values, stamps, problem, self.stats)
+        else:
+            update_isam2(self.smoother, graph, values, problem, self.stats)
+        self.t_update.append(time.perf_counter() - t)
+        # read back the newest keyframe (causal) and, for fixed lag, the keyframes that
+        # leave the window at the next update (their fixed-lag smoothed estimate)
+        read = [k]
+        if self.fixed_lag:
+            self.window.append(k)
+            t_next = problem.kf_t[k + 1] - opt.lag + 1e-6 if k + 1 < K else np.inf
+            read = [j for j in self.window if problem.kf_t[j] <= t_next or j == k]
+            self.window = [j for j in self.window if problem.kf_t[j] > t_next]
+        sm = self.smoother
+        for j in read:
+            if j < monitor.first:       # before a reset: its last estimate stays
+                continue
+            est.set_from(j, sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
+                         sm.calculateEstimateConstantBias(B(j)),
+                         sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
+        causal.copy_from(est, k)
+        if self.fixed_lag:
+            self.hold.observe(sm, k, est)
+        self.k = k + 1
+        return k
+
+    def covariance(self, k: int):
+        """Marginal covariances of keyframe ``k`` in the smoother now: ``(P_pose, P_vel)``,
+        (6, 6) in GTSAM's ``Pose3`` tangent (body-frame rotation, then position in body
+        axes) and (3, 3) ECEF velocity; None when GTSAM cannot give them."""
+        try:
+            return self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k))
+        except RuntimeError:
+            return None
+
+    def run(self) -> KeyframeStates:
+        """Step every keyframe, then :meth:`finish`."""
+        while self.k < self.problem.K:
+            self.step()
+        return self.finish()
+
+    def finish(self) -> KeyframeStates:
+        """Close the run: iSAM2's final (smoothed) estimate of every keyframe since the last
+        re-anchoring (marginals with ``options.marginals``), the statistics into
+        ``self.stats`` (``causal`` the causal estimates). Returns the final estimates."""
+        problem, stats, est, monitor = self.problem, self.stats, self.est, self.monitor
+        K = self.k
+        if not self.fixed_lag:
+            final = self.smoother.calculateEstimate()
+            est = _read_states(problem, final, est, range(monitor.first, K))
+            if problem.options.marginals and not monitor.resets:
+                _std_from_marginals(problem, est, self.smoother.marginalCovariance)
+        t_update = self.t_update
+        stats["t_preintegrate"] = self.t_pre
+        stats["causal_zupts"] = self.n_zupt
+        if self.fixed_lag:
+            stats["hold_release"] = self.hold.released_at
+        stats["resets"] = monitor.resets
+        stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
+        stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
+        stats["update_ms"] = 1e3 * np.asarray(t_update, float)     #: per-keyframe update times [ms]
+        for q in (50, 99):
+            stats[f"update_ms_p{q}"] = float(np.percentile(stats["update_ms"], q)) if t_update else 0.0
+        stats["causal"] = self.causal
+        return est
+
+
+def run_online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
+    """A whole recorded problem through :class:`OnlineEstimator` (``fusion online FILE``)."""
+    return OnlineEstimator(problem, fixed_lag, stats).run()
+
+
+def predict_next(problem: GraphProblem, est: KeyframeStates, k: int):
+    """Preintegrate segment ``k-1`` from the estimate at ``k-1`` and predict keyframe ``k``.
+
+    The bias of the preintegration is the latest estimate of segment ``k-1``'s (effective)
+    bias; with scale states keyframe ``k`` starts from the same bias proper and scales,
+    ``E_k = E_{k-1} + (D_k - D_{k-1}) S_{k-1}``.
+    """
+    s = k - 1
+    pim = problem.make_pim(s, est.p_e[s], est.v_e[s], est.bias[s])
+    b = bias_of(est.bias[s])
+    x = gtsam.NavState(gtsam.Rot3(est.R_eb[s]), est.p_e[s], est.v_e[s])
+    y = pim.predict(x, b)
+    est.R_eb[k] = y.attitude().matrix()
+    est.p_e[k] = y.position()
+    est.v_e[k] = y.velocity()
+    if problem.scale_states:
+        est.scale[k] = est.scale[s]
+        est.bias[k] = est.bias[s] + (problem.D[k] - problem.D[s]) * est.scale[s]
+    else:
+        est.bias[k] = est.bias[s]
+
+
+def new_smoother(problem: GraphProblem, params, fixed_lag: bool, k0: int = 0):
+    """A fresh iSAM2 or fixed-lag smoother starting at keyframe ``k0`` (and the fixed lag's
+    marginalization hold)."""
+    if fixed_lag:
+        return gtsam.IncrementalFixedLagSmoother(problem.options.lag, params), MarginalizationHold(problem, k0)
+    return gtsam.ISAM2(params), None
+
+
+class ConsistencyMonitor:
+    """Divergence test of the online estimators and their re-anchoring.
+
+    Before keyframe ``k``'s update, a GNSS position fix there is compared with the
+    prediction: innovation ``nu = p_fix - (p_k + R_eb,k l_b)``, covariance
+    ``S = C_p(k-1) + C_fix`` (``C_p`` the last keyframe's position marginal, which holds
+    the growth through an outage), normalized innovation squared ``nu' S^-1 nu`` against
+    the ``1 - reset_prob`` quantile of chi2(3) (the filter's innovation gate, memo
+    appendix A). A consistent estimator absorbs a surprising fix within one or two epochs;
+    a diverged one (wrong heading or bias, the robust loss then down-weighting every
+    returning fix) keeps failing. After ``reset_count`` consecutive failures the
+    estimator restarts at keyframe ``k``: position from the fix, velocity from the GNSS
+    velocity when there is one (else the prediction), attitude kept, biases back to the
+    set-up's, all with the set-up's initial sigmas (velocity and attitude at least the
+    prediction's error scale); the keyframes before stay as they were.
+    """
+
+    def __init__(self, problem: GraphProblem):
+        opt = problem.options
+        self.problem = problem
+        self.on = opt.reset_prob is not None and problem.gnss is not None
+        self.gate = _chi2_quantile(1.0 - opt.reset_prob, 3) if self.on else np.inf
+        self.count = 0
+        self.resets: list = []
+        self.first = 0          # first keyframe of the current smoother
+
+    def diverged(self, smoother, k: int, est: KeyframeStates) -> bool:
+        pr = self.problem
+        if not self.on or k == 0 or k - 1 < self.first:
+            return False
+        j = pr.gnss_at[k]
+        if j < 0:
+            return False
+        try:
+            Pt = smoother.marginalCovariance(X(k - 1))[3:, 3:]
+        except RuntimeError:
+            return False
+        R = est.R_eb[k - 1]
+        S_ = R @ Pt @ R.T + pr.cov_ant[j]
+        nu = pr.p_ant[j] - (est.p_e[k] + est.R_eb[k] @ pr.lever)
+        nis = float(nu @ np.linalg.solve(S_, nu))
+        self.count = self.count + 1 if nis > self.gate else 0
+        if self.count < pr.options.reset_count:
+            return False
+        self.count = 0
+        self.resets.append(float(pr.kf_t[k]))
+        log.warning("online: %d GNSS fixes inconsistent with the estimate (NIS %.0f > %.1f) at t=%.2f: re-anchoring",
+                    pr.options.reset_count, nis, self.gate, pr.kf_t[k])
+        return True
+
+    def reanchor(self, k: int, est: KeyframeStates, fs: list) -> list:
+        """Keyframe ``k``'s new start: ``est`` reset in place; ``fs`` without the factors
+        that reach back to keyframe ``k-1``, plus the priors."""
+        pr = self.problem
+        self.first = k
+        j = pr.gnss_at[k]
+        est.p_e[k] = pr.p_ant[j] - est.R_eb[k] @ pr.lever
+        vel_std = np.maximum(pr.vel_std0, 1.0)
+        if pr.v_ant is not None and np.all(np.isfinite(pr.v_ant[j])):
+            est.v_e[k] = pr.v_ant[j]
+            vel_std = np.maximum(pr.vel_std0, pr.vel_std[j])
+        lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
+        pos_std = np.sqrt(np.maximum(np.diag(earth.rot_ne(lat, lon) @ pr.cov_ant[j] @ earth.rot_ne(lat, lon).T),
+                                     pr.pos_std0 ** 2))
+        att_std = np.maximum(pr.att_std0, np.radians([5.0, 5.0, 30.0]))
+        old = {int(X(k - 1)), int(V(k - 1)), int(B(k - 1))}
+        if pr.scale_states and pr.scale_key(k - 1) != pr.scale_key(k):
+            old.add(int(pr.scale_key(k - 1)))
+        keep = [f for f in fs if not old.intersection(int(x) for x in f.keys())]
+        keep.append(F.pose_prior(X(k), est.pose(k), lat, lon, att_std, pos_std))
+        keep.append(F.velocity_prior(V(k), est.v_e[k], lat, lon, vel_std))
+        if pr.scale_states:
+            est.scale[k] = pr.scale0
+            est.bias[k] = pr.effective_bias(k, pr.bias0, pr.scale0)
+            keep.append(F.effective_bias_prior(B(k), pr.scale_key(k), pr.D[k], pr.bias0, pr.bias_std0))
+            keep.append(F.scale_prior(pr.scale_key(k), pr.scale0, pr.scale_std0))
+        else:
+            est.bias[k] = pr.bias0
+            keep.append(F.bias_prior(B(k), pr.bias0, pr.bias_std0))
+        return keep
+
+
+def _chi2_quantile(prob: float, dof: int) -> float:
+    from scipy.stats import chi2
+    return float(chi2.ppf(prob, dof))
+
+
+class MarginalizationHold:
+    """Fixed lag: keep every keyframe in the window until the attitude has converged.
+
+    A marginal factor keeps the Jacobians of the linearization point at which it was taken.
+    At a start with a GNSS-derived heading (30 deg sigma) the first seconds' keyframes are
+    linearized at a heading that later moves by tens of degrees; marginalized then, they tie
+    accelerometer bias, tilt and velocity in a frame rotated by that error for good (F450:
+    accelerometer bias frozen at 0.9 m/s^2, outage errors 77/163 m against iSAM2's 13/18 m).
+    So the window's time stamps are refreshed (nothing leaves it) until the newest keyframe's
+    yaw sigma is below ``options.hold_yaw_std`` -- where the second-order term of a rotation
+    Jacobian, ~sigma^2/2, is negligible -- or ``options.hold_max`` seconds have passed; then
+    ordinary marginalization by ``options.lag`` resumes.
+    """
+
+    def __init__(self, problem: GraphProblem, k0: int = 0):
+        opt = problem.options
+        self.problem = problem
+        self.on = opt.hold_yaw_std is not None and opt.hold_yaw_std > 0
+        self.keys: dict = {}
+        self.released_at = None
+        self.t0 = float(problem.kf_t[k0])
+
+    def stamps(self, k: int, values, problem: GraphProblem) -> dict:
+        t = float(problem.kf_t[k])
+        new = list(values.keys())
+        if problem.scale_states:      # the block's scale lives as long as its newest keyframe
+            new.append(problem.scale_key(k))
+        if not self.on:
+            return {key: t for key in new}
+        self.keys.update(dict.fromkeys(new))
+        return {key: t for key in self.keys}
+
+    def observe(self, smoother, k: int, est: "KeyframeStates"):
+        """After the update of keyframe ``k``: release the hold once the yaw has converged."""
+        if not self.on:
+            return
+        opt = self.problem.options
+        t = float(self.problem.kf_t[k])
+        done = t - self.t0 >= opt.hold_max
+        if not done:
+            try:
+                P = smoother.marginalCovariance(X(k))[:3, :3]
+            except RuntimeError:
+                return
+            lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
+            R_nb = earth.rot_ne(lat, lon) @ est.R_eb[k]
+            done = float(np.sqrt(max((R_nb @ P @ R_nb.T)[2, 2], 0.0))) < opt.hold_yaw_std
+        if done:
+            self.on = False
+            self.keys = {}
+            self.released_at = t
+
+
+def _recovering_update(update, retry, linearization_point, values, problem, stats, name):
+    """Run ``update()``; on an IndeterminantLinearSystemException put a weak prior on the
+    variable GTSAM names (at its linearization point), log it, ``retry(prior_graph)``, and
+    repeat up to ``options.max_recoveries`` times (the failed update kept its factors)."""
+    try:
+        update()
+        return
+    except RuntimeError as err:
+        if not _is_indeterminant(err):
+            raise
+        err0 = err
+    for attempt in range(problem.options.max_recoveries):
+        key = _offending_key(err0)
+        lin = linearization_point()
+        src = lin if (key is not None and lin.exists(key)) else values
+        if key is None or not src.exists(key):
+            raise err0
+        log.warning("%s: indeterminant system near %s: weak prior added", name, gtsam.DefaultKeyFormatter(key))
+        stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
+        g = gtsam.NonlinearFactorGraph()
+        g.add(F.weak_prior(key, src))
+        try:
+            retry(g)
+            return
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            err0 = err
+    raise err0
+
+
+def update_isam2(isam, graph, values, problem, stats):
+    def retry(g):
+        up = gtsam.ISAM2UpdateParams()
+        up.force_relinearize = True
+        isam.update(g, gtsam.Values(), up)
+    _recovering_update(lambda: isam.update(graph, values), retry, isam.getLinearizationPoint, values,
+                       problem, stats, "iSAM2")
+
+
+def update_fixed_lag(smoother, graph, values, stamps, problem, stats):
+    _recovering_update(lambda: smoother.update(graph, values, stamps),
+                       lambda g: smoother.update(g, gtsam.Values(), {}), smoother.getLinearizationPoint, values,
+                       problem, stats, "fixed lag")
+
+
+def smoothed_output(problem: GraphProblem, est: KeyframeStates) -> Trajectory:
+    """The fixed lag's second output: each keyframe as it left the window (``lag`` s after
+    it was newest), predicted to full rate like the first."""
+    traj = problem.trajectory(est, dict(estimator="fixed_lag", output="smoothed", lag=problem.options.lag))
+    return traj
