@@ -56,6 +56,12 @@ def _cmd_smooth(args):
 
 
 def _cmd_online(args):
+    if args.source is not None:
+        return _cmd_online_live(args)
+    if args.config is None:
+        raise InputError("online needs CONFIG_OR_LOG, or --source URL for a live stream")
+    if args.out is None:
+        raise InputError("online needs --out FILE.nav (or --source URL, whose estimates go to stdout)")
     if args.smoothed_out is not None:
         if args.lag is None:
             raise InputError("--smoothed-out needs --lag (the fixed-lag smoother's second output)")
@@ -69,6 +75,55 @@ def _cmd_online(args):
             print(f"  smoothed output (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}")
 
 
+def _cmd_online_live(args):
+    """``fusion online --source URL``: the live estimator (:mod:`fusion.live`), NDJSON per
+    keyframe to stdout or ``--emit``; ``--out`` the full-rate causal .nav at the end (also
+    after Ctrl-C); ``--tlog`` the datagrams received."""
+    import signal
+
+    import numpy as np
+
+    from fusion.live import LiveEstimator
+    from fusion.live_sources import NdjsonSink, run_source, write_tlog
+    if args.config is not None:
+        raise InputError("give either CONFIG_OR_LOG or --source, not both")
+    if args.smoothed_out is not None:
+        raise InputError("--smoothed-out is not available with --source")
+    sink = NdjsonSink(args.emit)
+    live = LiveEstimator(args.source, grade=args.grade, overrides=_overrides(args.set), lag=args.lag,
+                         setup_seconds=args.setup_seconds, emit=sink, sigmas=not args.no_sigmas)
+    received: list | None = [] if args.tlog else None
+    interrupted = False
+    try:
+        run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received)
+    except KeyboardInterrupt:
+        interrupted = True
+    # the rest is finished even on a second Ctrl-C: a result is written completely
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        traj = live.close()
+        if args.tlog:
+            write_tlog(args.tlog, received)
+        if traj is not None and args.out:
+            from fusion.io.navfile import write_result
+            write_result(args.out, traj)
+    finally:
+        signal.signal(signal.SIGINT, old)
+        sink.close()
+    if not args.quiet:
+        n = 0 if live.problem is None else live.online.k
+        lat = 1e3 * np.asarray(live.latencies[n // 4:] if n else [], float)   # after the catch-up
+        msg = f"online --source: {n} keyframes"
+        if len(lat):
+            msg += (f"; arrival to estimate p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
+                    f" max {lat.max():.2f} ms (after the set-up catch-up)")
+        if traj is not None and args.out:
+            msg += f"; {len(traj.t)} epochs -> {args.out}"
+        print(msg + (" (interrupted)" if interrupted else ""), file=sys.stderr)
+    if traj is None:
+        raise InputError("the stream ended before the set-up had data", args.source)
+
+
 def _cmd_report(args):
     from fusion.report import run_from_args
     summary = run_from_args(args)
@@ -80,9 +135,9 @@ def _cmd_report(args):
             print(f"report: interactive page -> {page}")
 
 
-def _input_args(p):
+def _input_args(p, optional: bool = False):
     """The shared input options: a KF-GINS YAML config, or a recorded log with a grade."""
-    p.add_argument("config", metavar="CONFIG_OR_LOG",
+    p.add_argument("config", metavar="CONFIG_OR_LOG", nargs="?" if optional else None,
                    help="KF-GINS-style YAML config (.yaml), or a log: PX4 .ulg, ArduPilot .mat, InertialNav "
                         "zip/folder, comma2k19 segment, KITTI folder, i2Nav IMU file")
     p.add_argument("--grade", choices=GRADES, default="consumer",
@@ -349,14 +404,26 @@ def build_parser() -> argparse.ArgumentParser:
                                    "fixed-lag smoother with --lag). The .nav is causal: between keyframes k and k+1 "
                                    "the IMU is integrated from keyframe k's first estimate, made before any later "
                                    "measurement arrived. Prints the update latency (mean, p50, p99, max).")
-    _input_args(o)
+    _input_args(o, optional=True)
     _verbosity_args(o)
-    o.add_argument("--out", required=True, help="output .nav file")
+    o.add_argument("--out", default=None, help="output .nav file (with --source: written at the end of the "
+                                               "stream or on Ctrl-C)")
     o.add_argument("--lag", type=_positive_seconds, default=None, metavar="SECONDS",
                    help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
     o.add_argument("--smoothed-out", default=None, metavar="FILE.nav",
                    help="with --lag: also write the fixed lag's smoothed output (each state as it leaves the "
                         "window, LAG seconds late)")
+    lv = o.add_argument_group("live input (instead of CONFIG_OR_LOG; docs/live.md)")
+    lv.add_argument("--source", default=None, metavar="URL",
+                    help="udp://HOST:PORT or udpin:HOST:PORT (MAVLink), a .tlog file, - or tcp://HOST:PORT (i2Nav "
+                         "IMU and GNSS text lines); one NDJSON line per keyframe to stdout")
+    lv.add_argument("--emit", default=None, metavar="udp://HOST:PORT", help="send the NDJSON lines as UDP datagrams")
+    lv.add_argument("--tlog", default=None, metavar="FILE.tlog", help="also keep the MAVLink datagrams received")
+    lv.add_argument("--setup-seconds", type=_positive_seconds, default=30.0, metavar="S",
+                    help="data the set-up (alignment, GNSS latency and noise) runs on before estimation starts")
+    lv.add_argument("--idle-timeout", type=_positive_seconds, default=None, metavar="S",
+                    help="end when no data came for S seconds (default: run until Ctrl-C)")
+    lv.add_argument("--no-sigmas", action="store_true", help="NDJSON without the marginal sigmas (faster)")
     o.set_defaults(func=_cmd_online)
 
     r = sub.add_parser("report", help="figures and summary tables of results against a reference",

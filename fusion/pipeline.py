@@ -223,11 +223,19 @@ def _load_config(path, overrides, allow_unknown_keys):
 def _load_log(path, grade, overrides):
     """A log's stages: GNSS preparation, standstills, alignment, then the config (grade
     noise, overrides, typed options), baro heights, outages and the GNSS latency."""
+    if grade not in _grades():
+        raise OptionError("grade", f"unknown grade {grade!r}{suggest(grade, _grades())}")
+    return setup_log(read_log(path), path, grade, overrides)
+
+
+def setup_log(flight: Flight, path, grade: str = "consumer", overrides: dict | None = None):
+    """The set-up stages of :func:`load` for a log already read (``path`` names it in
+    messages): ``(flight, init, config)``. The live estimator (:mod:`fusion.live`) runs them
+    on the data received before its start."""
     fields, sections, knob_ov = split_overrides(overrides, log=True)
     knobs = {**SETUP_DEFAULTS, **knob_ov}
     if grade not in _grades():
         raise OptionError("grade", f"unknown grade {grade!r}{suggest(grade, _grades())}")
-    flight = read_log(path)
     msgs: list = []
     info: dict = {}
     flight.meta["warnings"], flight.meta["setup"], flight.meta["input"] = msgs, info, "log"

@@ -99,6 +99,8 @@ class OnlineEstimator:
         K, sc, est, causal, monitor = problem.K, problem.scale_states, self.est, self.causal, self.monitor
         if k >= K:
             raise IndexError(f"keyframe {k}: the problem has {K}")
+        if self.fixed_lag and k > 0:
+            self.read_leaving(problem.kf_t[k] - opt.lag + 1e-6)
         if k > 0:
             t = time.perf_counter()
             predict_next(problem, est, k)
@@ -125,26 +127,41 @@ class OnlineEstimator:
         else:
             update_isam2(self.smoother, graph, values, problem, self.stats)
         self.t_update.append(time.perf_counter() - t)
-        # read back the newest keyframe (causal) and, for fixed lag, the keyframes that
-        # leave the window at the next update (their fixed-lag smoothed estimate)
-        read = [k]
+        # read back the newest keyframe (causal); for the fixed lag it stays in the window
+        # list until it leaves (read_leaving)
         if self.fixed_lag:
             self.window.append(k)
-            t_next = problem.kf_t[k + 1] - opt.lag + 1e-6 if k + 1 < K else np.inf
-            read = [j for j in self.window if problem.kf_t[j] <= t_next or j == k]
-            self.window = [j for j in self.window if problem.kf_t[j] > t_next]
+        self._read([k])
         sm = self.smoother
-        for j in read:
-            if j < monitor.first:       # before a reset: its last estimate stays
-                continue
-            est.set_from(j, sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
-                         sm.calculateEstimateConstantBias(B(j)),
-                         sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
         causal.copy_from(est, k)
         if self.fixed_lag:
             self.hold.observe(sm, k, est)
         self.k = k + 1
         return k
+
+    def _read(self, ks):
+        """Keyframes ``ks`` from the smoother into ``est`` (those before a reset keep their
+        last estimate)."""
+        sm, est, problem = self.smoother, self.est, self.problem
+        sc = problem.scale_states
+        for j in ks:
+            if j < self.monitor.first:
+                continue
+            est.set_from(j, sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
+                         sm.calculateEstimateConstantBias(B(j)),
+                         sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
+
+    def read_leaving(self, t_cut: float = np.inf):
+        """Fixed lag: read the window's keyframes at or before ``t_cut`` (those the next
+        update marginalizes: their fixed-lag smoothed estimate) and drop them from the list.
+
+        Called at the start of the next step (the smoother has not changed since the last
+        update, so this is the estimate they had when they left) and by :meth:`finish`
+        (``t_cut`` infinite); the next keyframe's time is then known without waiting for it.
+        """
+        kf_t = self.problem.kf_t
+        self._read([j for j in self.window if kf_t[j] <= t_cut])
+        self.window = [j for j in self.window if kf_t[j] > t_cut]
 
     def covariance(self, k: int):
         """Marginal covariances of keyframe ``k`` in the smoother now: ``(P_pose, P_vel)``,
@@ -167,7 +184,9 @@ class OnlineEstimator:
         ``self.stats`` (``causal`` the causal estimates). Returns the final estimates."""
         problem, stats, est, monitor = self.problem, self.stats, self.est, self.monitor
         K = self.k
-        if not self.fixed_lag:
+        if self.fixed_lag:
+            self.read_leaving()
+        else:
             final = self.smoother.calculateEstimate()
             est = _read_states(problem, final, est, range(monitor.first, K))
             if problem.options.marginals and not monitor.resets:

@@ -431,6 +431,12 @@ class GraphProblem:
         cand[0] = False
         return cand
 
+    def extend(self, imu, t_end: float, gnss=None, src_offset: int = 0, zupt_candidate=None) -> int:
+        """Append keyframes up to ``t_end`` (stream pieces, preintegration inputs, GNSS rows):
+        :func:`fusion.graph.growth.extend_problem`. Returns the number of keyframes added."""
+        from fusion.graph.growth import extend_problem
+        return extend_problem(self, imu, t_end, gnss, src_offset, zupt_candidate)
+
     # --- pieces ------------------------------------------------------------------
     def make_pim(self, s: int, p_i, v_i, bias_hat):
         """Preintegrate segment ``s`` seen from ``p_i, v_i`` (gravity midpoint)."""

@@ -141,6 +141,8 @@ class MavlinkDecoder:
         from fusion.io.mavframes import scan
         frames = scan(data)
         self.counts.junk_bytes += frames[4]
+        if len(frames[3]) == 1 and self._feed_one_imu(data, frames):
+            return
         kind, (t, w, f), gps = decode_frames(frames, self.imu_message)
         self.imu_message = self.imu_message or kind
         self.counts.other += len(frames[3]) - len(t) - len(gps)
@@ -148,6 +150,30 @@ class MavlinkDecoder:
             self._push("imu", float(t[k]), (float(t[k]), tuple(w[k]), tuple(f[k])))
         for row in gps:
             self._push("gnss", float(row[0]), tuple(row))
+
+    def _feed_one_imu(self, data, frames) -> bool:
+        """A datagram of one IMU frame, decoded without the bulk arrays (a live link's
+        common case: ~5 us instead of ~100 us); the same arithmetic as :func:`decode_imu`.
+        False when the frame is something else."""
+        from fusion.io.mavframes import message_dtype
+        mid = int(frames[3][0])
+        kind = self.imu_message
+        if kind is None:
+            kind = next((k for k in IMU_MESSAGES if message_dtype(k)[0] == mid), None)
+            if kind is None:
+                return False
+        msgid, dt = message_dtype(kind)
+        if mid != msgid:
+            return False
+        self.imu_message = kind
+        off, ln = int(frames[1][0]), int(frames[2][0])
+        pay = bytes(data[off:off + min(ln, dt.itemsize)]).ljust(dt.itemsize, b"\0")
+        r = np.frombuffer(pay, dt)[0]
+        tf, kt, kw, kf = _IMU_UNITS[kind]
+        t = float(r[tf]) * kt
+        self._push("imu", t, (t, (float(r["xgyro"]) * kw, float(r["ygyro"]) * kw, float(r["zgyro"]) * kw),
+                              (float(r["xacc"]) * kf, float(r["yacc"]) * kf, float(r["zacc"]) * kf)))
+        return True
 
     def _push(self, stream, t, rec):
         key = (stream, round(t * 1e6))

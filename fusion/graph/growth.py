@@ -1,0 +1,180 @@
+"""Appending to a :class:`~fusion.graph.smoother.GraphProblem`: new keyframes, stream pieces,
+preintegration inputs and GNSS rows, for an estimator that receives its data as it comes.
+
+Everything a keyframe needs is causal once its own data is in (the keyframe schedule up to
+it, the IMU stream cut at it, coning / sculling over the previous sample, the segment's
+preintegration inputs, the GNSS table), so :func:`extend_problem` computes those tables
+for the new part only and appends them; nothing already in the problem changes, except,
+with scale-factor states, the mean-rate row ``D`` of the previous last keyframe (it took
+its predecessor's while its own segment did not exist yet).
+
+:func:`certain_keyframes` tells the caller which keyframe times are final given the data
+received so far (a grid point can still be displaced by a GNSS epoch up to a quarter
+keyframe spacing later).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fusion import earth
+from fusion.graph import _kernels
+from fusion.graph.preintegration import build_stream, keyframe_times
+from fusion.types import GnssData
+
+
+def certain_keyframes(t_last: float, t_known: float, gnss_t, keyframe_dt: float) -> np.ndarray:
+    """Keyframe times after ``t_last`` that no later data can change: the schedule of
+    :func:`~fusion.graph.preintegration.keyframe_times` over ``(t_last, t_known]`` (GNSS
+    epochs ``gnss_t`` known up to ``t_known``), cut a quarter keyframe spacing (the GNSS
+    exclusion distance) plus 1 ms (the merge distance) before ``t_known``."""
+    if not t_known > t_last:
+        return np.zeros(0)
+    kf = keyframe_times(t_last, t_known, gnss_t, keyframe_dt)[1:]
+    return kf[kf <= t_known - keyframe_dt / 4 - 1e-3]
+
+
+def concat_gnss(a: GnssData | None, b: GnssData | None) -> GnssData | None:
+    """The fixes of ``a`` then ``b`` (either may be None or empty)."""
+    if a is None or not len(a):
+        return b if b is not None and len(b) else None
+    if b is None or not len(b):
+        return a
+    cat = lambda x, y: None if x is None or y is None else np.concatenate([x, y])  # noqa: E731
+    return GnssData(np.r_[a.t, b.t], np.r_[a.lat, b.lat], np.r_[a.lon, b.lon], np.r_[a.h, b.h],
+                    np.concatenate([a.pos_std, b.pos_std]), cat(a.vel_n, b.vel_n), cat(a.vel_std, b.vel_std))
+
+
+def extend_problem(pr, imu, t_end: float, gnss: GnssData | None = None, src_offset: int = 0,
+                   zupt_candidate=None) -> int:
+    """Append keyframes up to ``t_end`` to the problem ``pr`` (in place).
+
+    Parameters
+    ----------
+    pr : the :class:`~fusion.graph.smoother.GraphProblem`.
+    imu : :class:`~fusion.types.ImuData` covering ``(pr.kf_t[-1], t_end]`` and at least the
+        two samples before ``pr.kf_t[-1]`` (the coning / sculling terms use the previous
+        sample).
+    t_end : the new last keyframe (a time :func:`certain_keyframes` gave, or the end of data).
+    gnss : the prepared fixes in ``(pr.kf_t[-1], t_end]`` (antenna, on the IMU clock).
+    src_offset : index of ``imu``'s first sample in the whole flight (``stream.src``).
+    zupt_candidate : callable ``kf_t -> (n,) bool``, the gated-ZUPT candidates of the new
+        keyframes (default: none).
+
+    Returns the number of keyframes added.
+    """
+    opt = pr.options
+    t_last = float(pr.kf_t[-1])
+    if not t_end > t_last:
+        return 0
+    gt = None if gnss is None else gnss.t
+    kf = keyframe_times(t_last, float(t_end), gt, opt.keyframe_dt)
+    st, kfi, kft = build_stream(imu, kf, compensate=opt.compensate)
+    if kfi[0] != 0 or abs(kft[0] - t_last) > 1e-9:
+        raise ValueError(f"extend: the stream does not start at the last keyframe {t_last}")
+    K0, n0 = pr.K, len(pr.stream)
+    new = len(kft) - 1
+    if new <= 0:
+        return 0
+    _append_stream(pr, st, kfi, kft, src_offset)
+    _append_preintegration(pr, st, kfi, n0)
+    pr.pims.extend([None] * new)
+    _append_gnss(pr, gnss, K0)
+    pr.static = np.r_[pr.static, np.zeros(new, bool)]
+    pr.seg_static = np.r_[pr.seg_static, np.zeros(new, bool)]
+    cand = np.zeros(new, bool) if zupt_candidate is None else np.asarray(zupt_candidate(kft[1:]), bool)
+    pr.zupt_candidate = np.r_[pr.zupt_candidate, cand]
+    if pr.scale_states:
+        _append_scale(pr, K0)
+    return new
+
+
+def _append_stream(pr, st, kfi, kft, src_offset):
+    s = pr.stream
+    s.t, s.dt = np.r_[s.t, st.t], np.r_[s.dt, st.dt]
+    s.acc, s.gyr = np.concatenate([s.acc, st.acc]), np.concatenate([s.gyr, st.gyr])
+    s.src, s.is_end = np.r_[s.src, st.src + src_offset], np.r_[s.is_end, st.is_end]
+    s._rows = None
+    pr.kf_index = np.r_[pr.kf_index, np.asarray(kfi[1:], np.int64) + len(s.t) - len(st.t)]
+    pr.kf_t = np.r_[pr.kf_t, kft[1:]]
+    pr.K = len(pr.kf_t)
+
+
+def _append_preintegration(pr, st, kfi, n0):
+    """Segment lengths, params slots and merged GTSAM steps of the new segments."""
+    pre = pr.pre
+    c = np.concatenate([[0.0], np.cumsum(st.dt)])
+    pre.T = np.r_[pre.T, c[kfi[1:]] - c[kfi[:-1]]]
+    pre.params.extend([None] * (len(kfi) - 1))
+    pre.stream = pr.stream
+    pre.kf_index = np.asarray(pr.kf_index, np.int64)
+    if pre.combine == 1:
+        pre._steps = (pr.stream.acc, pr.stream.gyr, pr.stream.dt, pre.kf_index)
+        return
+    a, g, d, ki = _kernels.combine_pieces(st.acc, st.gyr, st.dt, np.asarray(kfi, np.int64), pre.combine)
+    if pre._steps is None:
+        pre._steps = _kernels.combine_pieces(pr.stream.acc[:n0], pr.stream.gyr[:n0], pr.stream.dt[:n0],
+                                             pre.kf_index[:len(pre.kf_index) - len(kfi) + 1], pre.combine)
+    A, G, D, KI = pre._steps
+    pre._steps = (np.concatenate([A, a]), np.concatenate([G, g]), np.r_[D, d], np.r_[KI, ki[1:] + len(D)])
+
+
+def _append_gnss(pr, g, K0):
+    """GNSS rows of the new keyframes (the tables of ``GraphProblem._gnss_tables``)."""
+    K, opt = pr.K, pr.options
+    pr.gnss_at = np.r_[pr.gnss_at, np.full(K - K0, -1)]
+    if g is None or not len(g):
+        return
+    sel = np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h)
+    g = g.select(sel)
+    if not len(g):
+        return
+    j0 = 0 if pr.gnss is None else len(pr.gnss)
+    kf_new = pr.kf_t[K0:]
+    k = np.clip(np.searchsorted(kf_new, g.t), 0, len(kf_new) - 1)
+    dt_med = _dt_median(pr)
+    for j in (k, np.maximum(k - 1, 0)):
+        ok = np.abs(kf_new[j] - g.t) <= 1e-3 * dt_med + 1e-9
+        pr.gnss_at[K0 + j[ok]] = j0 + np.nonzero(ok)[0]
+    p_ant = earth.geodetic_to_ecef(g.lat, g.lon, g.h)
+    R_ne = earth.rot_ne(g.lat, g.lon)
+    ps = np.maximum(np.asarray(g.pos_std, float), opt.gnss_pos_std_min)
+    cov = np.einsum("nji,nj,njk->nik", R_ne, ps ** 2, R_ne)
+    first = pr.gnss is None
+    pr.gnss = concat_gnss(pr.gnss, g)
+    pr.p_ant = p_ant if first else np.concatenate([pr.p_ant, p_ant])
+    pr.cov_ant = cov if first else np.concatenate([pr.cov_ant, cov])
+    if opt.use_gnss_velocity and g.vel_n is not None and (first or pr.v_ant is not None):
+        v = np.einsum("nji,nj->ni", R_ne, g.vel_n)
+        vs = np.maximum(np.asarray(g.vel_std, float), opt.gnss_vel_std_min)
+        pr.v_ant = v if first else np.concatenate([pr.v_ant, v])
+        pr.vel_std = vs if first else np.concatenate([pr.vel_std, vs])
+
+
+def _dt_median(pr) -> float:
+    """The stream's median piece length, frozen at the first extension (GNSS matching tolerance)."""
+    if getattr(pr, "_dt_med_frozen", None) is None:
+        pr._dt_med_frozen = float(np.median(pr.stream.dt))
+    return pr._dt_med_frozen
+
+
+def _append_scale(pr, K0):
+    """Mean measured rates ``D`` of the new segments (and of the former last keyframe's,
+    now complete) and the scale blocks of the new keyframes."""
+    st = pr.stream
+    K = pr.K
+    D = np.zeros((K, 6))
+    D[:K0 - 1] = pr.D[:K0 - 1]
+    i0 = np.asarray(pr.kf_index[K0 - 1:-1], np.int64)
+    n = int(pr.kf_index[-1])
+    T = np.maximum(pr.pre.T[K0 - 1:], 1e-12)[:, None]
+    a = int(i0[0])
+    for j, rate in ((0, st.acc), (3, st.gyr)):
+        D[K0 - 1:-1, j:j + 3] = np.add.reduceat(rate[a:n] * st.dt[a:n, None], i0 - a, axis=0) / T
+    D[-1] = D[-2]
+    pr.D = D
+    blk = float(pr.options.scale_block)
+    if blk > 0:
+        pr.scale_of = np.floor((pr.kf_t - pr.kf_t[0]) / blk + 1e-9).astype(np.int64)
+    else:
+        pr.scale_of = np.arange(K, dtype=np.int64)
+    pr.scale_first = np.r_[True, np.diff(pr.scale_of) > 0]

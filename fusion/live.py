@@ -1,0 +1,356 @@
+"""The live estimator: IMU and GNSS records as they arrive in, one causal estimate per keyframe
+out (``fusion online --source URL``).
+
+:class:`LiveEstimator` takes the time-ordered records a :class:`~fusion.io.mavlink.MavlinkDecoder`
+releases (or the lines of an i2Nav stream, :mod:`fusion.live_sources`) and runs the online
+graph (:class:`fusion.graph.online.OnlineEstimator`, iSAM2 or the fixed lag) on them:
+
+1. **Set-up** on the data received in the first ``setup_seconds``: the log set-up stages of
+   :func:`fusion.pipeline.setup_log` (standstills, alignment, GNSS velocity noise and latency
+   estimated on that window and then frozen, the grade's noise, ``relinearize_threshold:
+   auto`` from those fixes). Estimation starts at the set-up's ``t_init`` and catches up
+   over the buffer.
+2. **Growth**: every record moves the time up to which the data is complete; the keyframes
+   that no later record can change (:func:`fusion.graph.growth.certain_keyframes`) are
+   appended to the :class:`~fusion.graph.smoother.GraphProblem`
+   (:meth:`~fusion.graph.smoother.GraphProblem.extend`) with their stream pieces and GNSS
+   rows, and stepped. With scale-factor states a keyframe waits for its successor (its
+   segment's mean rates are part of its bias factor).
+3. **Output**: each stepped keyframe's causal estimate as a dict (:meth:`LiveEstimator.record`:
+   time, geodetic position, NED velocity, roll / pitch / yaw, their sigmas from the
+   smoother's marginals at that moment, the update time and the latency from the arrival of
+   the packet that completed it) to ``emit``; :meth:`~LiveEstimator.close` steps what is
+   left and returns the full-rate causal :class:`~fusion.types.Trajectory`.
+
+Zero-velocity candidates in outages are causal here (the trailing-window IMU detector at the
+keyframe, and no GNSS fix in the last second); standstill intervals (still IMU and slow
+GNSS) come from the set-up window only. So the same records give the same estimates
+however they are chunked: a stream and its ``.tlog`` agree (tests/test_live.py).
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import time
+
+import numpy as np
+
+from fusion import earth
+from fusion.errors import InputError
+from fusion.types import Flight, GnssData, ImuData
+
+log = logging.getLogger("fusion")
+
+#: seconds of data the set-up runs on before the estimator starts
+SETUP_SECONDS = 30.0
+#: a keyframe is a zero-velocity candidate only with no GNSS fix in the last ... [s]
+ZUPT_SLACK = 1.0
+
+
+class _Grow:
+    """A growable float array of rows (amortized doubling)."""
+
+    def __init__(self, width: int):
+        self.a = np.zeros((1024, width))
+        self.n = 0
+
+    def append(self, rows):
+        rows = np.asarray(rows, float).reshape(-1, self.a.shape[1])
+        m = len(rows)
+        if self.n + m > len(self.a):
+            b = np.zeros((max(2 * len(self.a), self.n + m), self.a.shape[1]))
+            b[:self.n] = self.a[:self.n]
+            self.a = b
+        self.a[self.n:self.n + m] = rows
+        self.n += m
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.a[:self.n]
+
+
+class LiveEstimator:
+    """The online graph on records as they arrive (see the module docstring).
+
+    Parameters
+    ----------
+    source : name of the stream (messages, ``meta["source"]``).
+    grade : IMU grade preset of the set-up (:data:`fusion.sensors.GRADE_DATASHEETS`).
+    overrides : ``--set`` overrides (as for a log).
+    lag : fixed-lag window [s]; None: iSAM2.
+    setup_seconds : data before the set-up runs [s].
+    emit : callable taking each keyframe's :meth:`record` (None: kept in ``self.records``).
+    sigmas : the records carry the marginal sigmas (one marginal per keyframe).
+    """
+
+    def __init__(self, source: str = "stream", grade: str = "consumer", overrides: dict | None = None,
+                 lag: float | None = None, setup_seconds: float = SETUP_SECONDS, emit=None, sigmas: bool = True):
+        self.source, self.grade, self.overrides = source, grade, overrides
+        self.lag, self.setup_seconds = lag, float(setup_seconds)
+        self.emit = emit
+        self.sigmas = bool(sigmas)
+        self.records: list = []
+        self._imu = _Grow(7)            # t (raw), w_ib_b (3), f_b (3)
+        self._gps = _Grow(13)           # decode_gps rows (raw clock)
+        self._tc = _Grow(1)             # IMU times on the estimator clock
+        self.t_newest = -np.inf         # newest record released (raw clock)
+        self.problem = self.online = None
+        self.flight = self.init = self.config = None
+        self.week0 = None
+        self.latencies: list = []       #: arrival-to-output times [s] of the emitted keyframes
+        self._gnss_used = 0             # prepared GNSS rows handed to the problem
+        self._g_prep: GnssData | None = None
+        self._t_arrival = None
+
+    # --- input -----------------------------------------------------------------------
+    def feed(self, records, t_arrival: float | None = None) -> list:
+        """Take ``[(stream, record), ...]`` in time order (``"imu"``: ``(t, w, f)`` rates;
+        ``"gnss"``: a :func:`~fusion.io.mavlink.decode_gps` row) received at
+        ``t_arrival`` (``time.perf_counter()``); step what they complete. Returns the
+        keyframe records emitted."""
+        if not records:
+            return []
+        imu = [(r[0], *r[1], *r[2]) for s, r in records if s == "imu"]
+        gps = [r for s, r in records if s == "gnss"]
+        if imu:
+            self._imu.append(imu)
+            self._tc.append(self._clock(np.array([r[0] for r in imu], float)))
+        if gps:
+            self._gps.append(gps)
+            if self.problem is not None:
+                self._prepare_gnss(np.array(gps, float))
+        self.t_newest = max(self.t_newest, max(float(r[0]) for s, r in records))
+        self._t_arrival = time.perf_counter() if t_arrival is None else t_arrival
+        if self.problem is None:
+            if self._imu.n >= 2 and self.t_newest - self._imu.rows[0, 0] >= self.setup_seconds:
+                self._start()
+            return self._step_ready() if self.problem is not None else []
+        self._grow()
+        return self._step_ready()
+
+    def close(self):
+        """End of data: append the keyframes up to the last IMU sample, step them all, finish
+        the run. Returns the full-rate causal :class:`~fusion.types.Trajectory` (None when
+        the set-up never ran)."""
+        if self.problem is None:
+            if self._imu.n < 2:
+                return None
+            self._start()
+        pr = self.problem
+        t_end = float(self._tc.rows[-1, 0])
+        if t_end > pr.kf_t[-1] + 1e-9:
+            self._extend(t_end)
+        out = self._step_ready(final=True)
+        del out
+        stats = self.online.stats
+        self.online.finish()
+        causal = stats.pop("causal")
+        from fusion.graph.run import latency_stats, std_table
+        traj = pr.trajectory(causal, dict(estimator="fixed_lag" if self.lag else "isam2", stats=stats,
+                                          source=self.source))
+        stats["latency"] = latency_stats(stats.get("update_ms", ()))
+        traj.week = int(self.flight.meta.get("gps_week", 0) or 0)
+        traj.meta["std_table"] = std_table(traj)
+        traj.meta["live"] = dict(keyframes=pr.K, latency_ms=1e3 * np.asarray(self.latencies))
+        return traj
+
+    # --- clock -------------------------------------------------------------------------
+    def _clock(self, t):
+        """Record times on the estimator's clock (GPS seconds of the first record's week for
+        Unix ``time_usec``, as :func:`fusion.io.mavlink.flight_from_arrays`)."""
+        from fusion.io import _logutil as U
+        from fusion.io.mavlink import UNIX_2001
+        t = np.asarray(t, float)
+        if self.week0 is None:
+            self.week0 = int(U.utc_to_gps(t[:1])[0][0]) if t[0] > UNIX_2001 else 0
+            self._unix = bool(t[0] > UNIX_2001)
+        if not self._unix:
+            return t
+        week, sow = U.utc_to_gps(t)
+        return sow + (week - self.week0) * U.SECONDS_PER_WEEK
+
+    # --- set-up ------------------------------------------------------------------------
+    def _start(self):
+        """The set-up on the buffer, then the problem up to its last certain keyframe."""
+        from fusion import gnssprep
+        from fusion.graph.online import OnlineEstimator
+        from fusion.graph.smoother import GraphProblem
+        from fusion.io.mavlink import flight_from_arrays
+        from fusion.pipeline import setup_log
+        from fusion.standstill import StandstillOptions, thresholds
+        rows = self._imu.rows
+        fl = flight_from_arrays((rows[:, 0], rows[:, 1:4], rows[:, 4:7]), self._gps.rows.copy(), self.source)
+        fl.imu = ImuData(self._tc.rows[:, 0].copy(), fl.imu.dtheta, fl.imu.dvel, None, fl.imu.t0)
+        self.imu_t0 = float(fl.imu.t0)
+        self.flight, self.init, self.config = setup_log(fl, self.source, self.grade, self.overrides)
+        fl, cfg = self.flight, self.config
+        info = fl.meta.get("setup", {})
+        self.latency = float((info.get("gnss_delay") or {}).get("pos", 0.0) or 0.0)
+        vstd = info.get("gnss_vel_std")
+        self.vel_floor = None if vstd is None else np.asarray(vstd, float)
+        go = copy.copy(cfg.graph)
+        go.output = "causal"
+        if self.lag is not None:
+            go.lag = float(self.lag)
+        self.options = go
+        self.estimator = "fixed_lag" if self.lag is not None else "isam2"
+        # the trailing-window still detector of the set-up (fixed window and thresholds)
+        so = StandstillOptions()
+        self._still_thr = thresholds(cfg.noise, fl.imu.rate, so)
+        self._still_w = max(2, int(round(so.standstill_window * fl.imu.rate)))
+        self._g_prep = gnssprep.in_window(fl.gnss, cfg.start_time, np.inf)
+        self._gnss_used = 0
+        t_cut = self._certain(float(cfg.start_time))
+        if not len(t_cut):
+            raise InputError(f"the set-up window ({self.setup_seconds:g} s) ends before the first keyframe after "
+                             f"t_init = {cfg.start_time:.3f}: give a longer --setup-seconds", self.source)
+        c2 = copy.copy(cfg)
+        c2.end_time = float(t_cut[-1])
+        g = self._g_prep
+        flp = Flight(fl.imu, g, zupt=fl.zupt, meta=fl.meta)
+        pr = GraphProblem(flp, c2, go, estimator=self.estimator, init=self.init)
+        pr.zupt_candidate = self._zupt_candidates(pr.kf_t) & ~pr.static
+        pr.zupt_candidate[0] = False
+        self._gnss_used = 0 if g is None else int(np.searchsorted(g.t, pr.kf_t[-1], side="right"))
+        self.problem = pr
+        self.online = OnlineEstimator(pr, self.estimator == "fixed_lag")
+        log.info("live: set-up on %.1f s of data: t_init %.3f, GNSS latency %.3f s; %d keyframes ready",
+                 self.t_newest - rows[0, 0], cfg.start_time, self.latency, pr.K)
+
+    def _prepare_gnss(self, rows):
+        """New GNSS rows as the set-up prepared the first ones: the clock, the frozen latency,
+        the frozen velocity-noise floor."""
+        rows = rows.copy()
+        rows[:, 0] = self._clock(rows[:, 0]) - self.latency
+        ok = np.all(np.isfinite(rows[:, 1:4]), axis=1)
+        rows = rows[ok]
+        if not len(rows):
+            return
+        vs = rows[:, 10:13]
+        if self.vel_floor is not None:
+            vs = np.maximum(vs, self.vel_floor[None, :])
+        g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], rows[:, 7:10], vs)
+        from fusion.graph.growth import concat_gnss
+        self._g_prep = concat_gnss(self._g_prep, g)
+
+    def _certain(self, t_last: float) -> np.ndarray:
+        """The keyframe times after ``t_last`` that are final with the data received."""
+        from fusion.graph.growth import certain_keyframes
+        t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
+        t_imu = float(self._tc.rows[-1, 0])
+        g = self._g_prep
+        gt = None if g is None else g.t[g.t > t_last]
+        kf = certain_keyframes(t_last, min(t_gnss_known, t_imu + self.options.keyframe_dt), gt,
+                               self.options.keyframe_dt)
+        return kf[kf <= t_imu]
+
+    # --- growth and steps --------------------------------------------------------------
+    def _grow(self):
+        pr, dt = self.problem, self.options.keyframe_dt
+        t_last = float(pr.kf_t[-1])
+        # the earliest time the next keyframe could be (a grid point or a GNSS epoch) and so
+        # the data time needed to be sure of it: skip the schedule until then
+        nxt = (np.floor(t_last / dt) + 1.0) * dt
+        g = self._g_prep
+        if g is not None and len(g) > self._gnss_used:
+            nxt = min(nxt, float(g.t[self._gnss_used]))
+        t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
+        if t_gnss_known < nxt + dt / 4 + 1e-3:
+            return
+        kf = self._certain(t_last)
+        if len(kf):
+            self._extend(float(kf[-1]))
+
+    def _extend(self, t_end: float):
+        pr = self.problem
+        t_last = float(pr.kf_t[-1])
+        tc = self._tc.rows[:, 0]
+        i0 = max(int(np.searchsorted(tc, t_last)) - 2, 0)
+        i1 = int(np.searchsorted(tc, t_end, side="left")) + 1
+        imu = self._imu_slice(i0, min(i1, len(tc)))
+        g = self._g_prep
+        gnew = None
+        if g is not None:
+            sel = (g.t > t_last) & (g.t <= t_end)
+            gnew = g.select(sel) if sel.any() else None
+        pr.extend(imu, t_end, gnew, i0, self._zupt_candidates)
+        self._gnss_used = 0 if g is None else int(np.searchsorted(g.t, t_end, side="right"))
+        self.online.grow()
+
+    def _imu_slice(self, i0: int, i1: int) -> ImuData:
+        """Samples ``i0:i1`` as increments (the set-up's conversion: mean rate x interval)."""
+        tc = self._tc.rows[:, 0]
+        r = self._imu.rows
+        t_prev = tc[i0 - 1] if i0 > 0 else self.imu_t0
+        t = tc[i0:i1]
+        dt = np.diff(np.concatenate([[t_prev], t]))[:, None]
+        return ImuData(t.copy(), np.ascontiguousarray(r[i0:i1, 1:4] * dt), np.ascontiguousarray(r[i0:i1, 4:7] * dt),
+                       None, float(t_prev))
+
+    def _zupt_candidates(self, kf_t) -> np.ndarray:
+        """Causal zero-velocity candidates at keyframe times ``kf_t``: the trailing-window
+        still detector at the sample ending there, and no GNSS fix in the last
+        :data:`ZUPT_SLACK` seconds."""
+        from fusion.standstill import _moving_variance_flags
+        kf_t = np.asarray(kf_t, float)
+        tc = self._tc.rows[:, 0]
+        w = self._still_w
+        acc, gyr = self._still_thr
+        out = np.zeros(len(kf_t), bool)
+        g = self._g_prep
+        for n, t in enumerate(kf_t):
+            i = min(int(np.searchsorted(tc, t - 1e-9)), len(tc) - 1)
+            if i + 1 < w:
+                continue
+            if g is not None and len(g):
+                j = int(np.searchsorted(g.t, t, side="right")) - 1
+                if j >= 0 and t - g.t[j] <= ZUPT_SLACK:
+                    continue
+            sl = self._imu_slice(i - w + 1, i + 1)
+            flags = np.zeros(w, np.bool_)
+            _moving_variance_flags(np.diff(np.r_[sl.t0, sl.t]), sl.dtheta, sl.dvel, w, acc * acc, gyr * gyr, flags)
+            out[n] = bool(flags[-1])
+        return out
+
+    def _step_ready(self, final: bool = False) -> list:
+        on, pr = self.online, self.problem
+        last = pr.K if (final or not pr.scale_states) else pr.K - 1
+        out = []
+        while on.k < last:
+            k = on.step()
+            rec = self.record(k)
+            out.append(rec)
+            if self.emit is not None:
+                self.emit(rec)
+            else:
+                self.records.append(rec)
+        return out
+
+    # --- output ------------------------------------------------------------------------
+    def record(self, k: int) -> dict:
+        """Keyframe ``k``'s causal estimate as a plain dict (JSON-ready): ``t`` [s], ``lat``,
+        ``lon`` [deg], ``h`` [m], ``vel_ned`` [m/s], ``rpy`` [deg] (roll, pitch, yaw), with
+        ``sigmas``: ``pos_std_ned`` [m], ``vel_std_ned`` [m/s], ``att_std`` [deg] (NED axes,
+        from the smoother's marginals right after the update); ``gnss`` (a fix at this
+        keyframe), ``update_ms`` (the smoother update), ``latency_ms`` (arrival of the
+        packet that completed the keyframe to this record)."""
+        from fusion.attitude import dcm_to_euler
+        pr, c = self.problem, self.online.causal
+        lat, lon, h = earth.ecef_to_geodetic(c.p_e[k])
+        R_ne = earth.rot_ne(lat, lon)
+        R_nb = R_ne @ c.R_eb[k]
+        rec = dict(k=int(k), t=float(pr.kf_t[k]), lat=float(np.degrees(lat)), lon=float(np.degrees(lon)),
+                   h=float(h), vel_ned=(R_ne @ c.v_e[k]).tolist(),
+                   rpy=np.degrees(np.asarray(dcm_to_euler(R_nb), float)).tolist(),
+                   gnss=bool(pr.gnss_at[k] >= 0), update_ms=1e3 * float(self.online.t_update[-1]))
+        if self.sigmas:
+            cov = self.online.covariance(k)
+            if cov is not None:
+                Px, Pv = cov
+                rec["att_std"] = np.degrees(np.sqrt(np.maximum(np.diag(R_nb @ Px[:3, :3] @ R_nb.T), 0))).tolist()
+                rec["pos_std_ned"] = np.sqrt(np.maximum(np.diag(R_nb @ Px[3:, 3:] @ R_nb.T), 0)).tolist()
+                rec["vel_std_ned"] = np.sqrt(np.maximum(np.diag(R_ne @ Pv @ R_ne.T), 0)).tolist()
+        lat_s = time.perf_counter() - self._t_arrival if self._t_arrival is not None else 0.0
+        rec["latency_ms"] = 1e3 * lat_s
+        self.latencies.append(lat_s)
+        return rec
