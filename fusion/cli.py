@@ -94,8 +94,13 @@ def _cmd_online_live(args):
                          setup_seconds=args.setup_seconds, emit=sink, sigmas=not args.no_sigmas)
     received: list | None = [] if args.tlog else None
     interrupted = False
+    decoder = None
+
+    def ready():
+        if not args.quiet:
+            print(f"online --source: listening on {args.source}", file=sys.stderr, flush=True)
     try:
-        run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received)
+        decoder = run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received, ready=ready)
     except KeyboardInterrupt:
         interrupted = True
     # the rest is finished even on a second Ctrl-C: a result is written completely
@@ -117,6 +122,9 @@ def _cmd_online_live(args):
         if len(lat):
             msg += (f"; arrival to estimate p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
                     f" max {lat.max():.2f} ms (after the set-up catch-up)")
+        if decoder is not None:
+            c = decoder.counts
+            msg += f"; stream: {c.imu} IMU, {c.gnss} GNSS records, {c.duplicates} duplicates, {c.late} late"
         if traj is not None and args.out:
             msg += f"; {len(traj.t)} epochs -> {args.out}"
         print(msg + (" (interrupted)" if interrupted else ""), file=sys.stderr)

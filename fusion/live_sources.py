@@ -261,6 +261,8 @@ def run_lines(url: str, live, idle_timeout: float | None = None, ready=None):
     returns the decoder."""
     dec = LineDecoder()
     if url == "-":
+        if ready is not None:
+            ready()
         for line in sys.stdin:
             dec.feed_line(line)
             live.feed(dec.ready(), time.perf_counter())
@@ -311,6 +313,8 @@ def run_source(url: str, live, idle_timeout: float | None = None, tlog=None, rea
     if url.startswith("udp://") or url.startswith("udpin:") or url.startswith("udpout:"):
         return run_udp(url, live, idle_timeout, tlog, ready=ready)
     if Path(url).suffix.lower() == ".tlog":
+        if ready is not None:
+            ready()
         return run_tlog(url, live)
     raise InputError(f"--source {url!r}: expected udp://HOST:PORT, udpin:HOST:PORT, a .tlog file, - or "
                      f"tcp://HOST:PORT")

@@ -48,6 +48,7 @@ UNKNOWN_VD_STD = 1.0e3          #: sigma of the missing vertical velocity of GPS
 DEFAULT_POS_STD = (2.5, 2.5, 5.0)   #: NED position sigma [m] when the fix states none
 DEFAULT_VEL_STD = 0.3           #: horizontal velocity sigma [m/s] when the fix states none
 IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+GPS_RAW_INT_ID = 24             #: MAVLink message id of GPS_RAW_INT
 
 
 # --- decoding --------------------------------------------------------------------------
@@ -397,12 +398,18 @@ def encode_flight(flight: Flight, mav):
     return out
 
 
-def _apply_faults(packets, faults: Faults, rng, gnss_times):
-    """Drop, duplicate and swap neighbouring packets; remove GNSS in the gap."""
+def _msgid(frame: bytes) -> int:
+    """Message id of one packed MAVLink v1 / v2 frame."""
+    return frame[5] if frame[0] == 0xFE else frame[7] | (frame[8] << 8) | (frame[9] << 16)
+
+
+def _apply_faults(packets, faults: Faults, rng):
+    """Drop, duplicate and swap neighbouring packets; remove the GNSS packets in the gap
+    (``GPS_RAW_INT`` only: an IMU sample at the same time stays)."""
     out = []
     gap = faults.gnss_gap
     for t, b in packets:
-        if gap is not None and t in gnss_times and gap[0] <= t < gap[1]:
+        if gap is not None and gap[0] <= t < gap[1] and _msgid(b) == GPS_RAW_INT_ID:
             continue
         if rng.random() < faults.drop:
             continue
@@ -433,8 +440,7 @@ def replay(flight: Flight, to: str, speed: float = 1.0, faults: Faults | None = 
     packets = encode_flight(flight, mav)
     n_gnss = 0 if flight.gnss is None else len(flight.gnss)
     if faults is not None:
-        gt = set(map(float, flight.gnss.t)) if n_gnss else set()
-        packets = _apply_faults(packets, faults, np.random.default_rng(seed), gt)
+        packets = _apply_faults(packets, faults, np.random.default_rng(seed))
     conn = mavutil.mavlink_connection(connection_string(to, listen=False), source_system=1)
     t0, w0 = packets[0][0], time.perf_counter()
     log = [] if tlog is not None else None
