@@ -101,6 +101,7 @@ class LiveEstimator:
         self._gnss_used = 0             # prepared GNSS rows handed to the problem
         self._g_prep: GnssData | None = None
         self._t_arrival = None
+        self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
 
     # --- input -----------------------------------------------------------------------
     def feed(self, records, t_arrival: float | None = None) -> list:
@@ -121,6 +122,8 @@ class LiveEstimator:
                 self._prepare_gnss(np.array(gps, float))
         self.t_newest = max(self.t_newest, max(float(r[0]) for s, r in records))
         self._t_arrival = time.perf_counter() if t_arrival is None else t_arrival
+        if self.t_first_arrival is None:
+            self.t_first_arrival = self._t_arrival
         if self.problem is None:
             if self._imu.n >= 2 and self.t_newest - self._imu.rows[0, 0] >= self.setup_seconds:
                 self._start()

@@ -22,6 +22,24 @@ from fusion.graph.preintegration import build_stream, keyframe_times
 from fusion.types import GnssData
 
 
+def append_rows(obj, name: str, new) -> None:
+    """``obj.name = concatenate([obj.name, new])`` in amortized O(len(new)): the attribute
+    becomes a view of a backing array of doubling capacity (kept in ``obj._grow_store``), so
+    a problem grown keyframe by keyframe does not copy its whole stream every time. Old
+    views stay valid (rows are only written past their end)."""
+    cur = getattr(obj, name)
+    new = np.asarray(new, dtype=cur.dtype)
+    store = obj.__dict__.setdefault("_grow_store", {})
+    buf = store.get(name)
+    n, m = len(cur), len(new)
+    if buf is None or cur.base is not buf or n + m > len(buf):
+        buf = np.empty((max(2 * (n + m), 256),) + cur.shape[1:], dtype=cur.dtype)
+        buf[:n] = cur
+        store[name] = buf
+    buf[n:n + m] = new
+    setattr(obj, name, buf[:n + m])
+
+
 def certain_keyframes(t_last: float, t_known: float, gnss_t, keyframe_dt: float) -> np.ndarray:
     """Keyframe times after ``t_last`` that no later data can change: the schedule of
     :func:`~fusion.graph.preintegration.keyframe_times` over ``(t_last, t_known]`` (GNSS
@@ -79,10 +97,10 @@ def extend_problem(pr, imu, t_end: float, gnss: GnssData | None = None, src_offs
     _append_preintegration(pr, st, kfi, n0)
     pr.pims.extend([None] * new)
     _append_gnss(pr, gnss, K0)
-    pr.static = np.r_[pr.static, np.zeros(new, bool)]
-    pr.seg_static = np.r_[pr.seg_static, np.zeros(new, bool)]
+    append_rows(pr, "static", np.zeros(new, bool))
+    append_rows(pr, "seg_static", np.zeros(new, bool))
     cand = np.zeros(new, bool) if zupt_candidate is None else np.asarray(zupt_candidate(kft[1:]), bool)
-    pr.zupt_candidate = np.r_[pr.zupt_candidate, cand]
+    append_rows(pr, "zupt_candidate", cand)
     if pr.scale_states:
         _append_scale(pr, K0)
     return new
@@ -90,12 +108,13 @@ def extend_problem(pr, imu, t_end: float, gnss: GnssData | None = None, src_offs
 
 def _append_stream(pr, st, kfi, kft, src_offset):
     s = pr.stream
-    s.t, s.dt = np.r_[s.t, st.t], np.r_[s.dt, st.dt]
-    s.acc, s.gyr = np.concatenate([s.acc, st.acc]), np.concatenate([s.gyr, st.gyr])
-    s.src, s.is_end = np.r_[s.src, st.src + src_offset], np.r_[s.is_end, st.is_end]
+    n0 = len(s.t)
+    for name in ("t", "dt", "acc", "gyr", "is_end"):
+        append_rows(s, name, getattr(st, name))
+    append_rows(s, "src", st.src + src_offset)
     s._rows = None
-    pr.kf_index = np.r_[pr.kf_index, np.asarray(kfi[1:], np.int64) + len(s.t) - len(st.t)]
-    pr.kf_t = np.r_[pr.kf_t, kft[1:]]
+    append_rows(pr, "kf_index", np.asarray(kfi[1:], np.int64) + n0)
+    append_rows(pr, "kf_t", kft[1:])
     pr.K = len(pr.kf_t)
 
 
@@ -103,10 +122,10 @@ def _append_preintegration(pr, st, kfi, n0):
     """Segment lengths, params slots and merged GTSAM steps of the new segments."""
     pre = pr.pre
     c = np.concatenate([[0.0], np.cumsum(st.dt)])
-    pre.T = np.r_[pre.T, c[kfi[1:]] - c[kfi[:-1]]]
+    append_rows(pre, "T", c[kfi[1:]] - c[kfi[:-1]])
     pre.params.extend([None] * (len(kfi) - 1))
     pre.stream = pr.stream
-    pre.kf_index = np.asarray(pr.kf_index, np.int64)
+    pre.kf_index = pr.kf_index
     if pre.combine == 1:
         pre._steps = (pr.stream.acc, pr.stream.gyr, pr.stream.dt, pre.kf_index)
         return
@@ -114,14 +133,26 @@ def _append_preintegration(pr, st, kfi, n0):
     if pre._steps is None:
         pre._steps = _kernels.combine_pieces(pr.stream.acc[:n0], pr.stream.gyr[:n0], pr.stream.dt[:n0],
                                              pre.kf_index[:len(pre.kf_index) - len(kfi) + 1], pre.combine)
-    A, G, D, KI = pre._steps
-    pre._steps = (np.concatenate([A, a]), np.concatenate([G, g]), np.r_[D, d], np.r_[KI, ki[1:] + len(D)])
+    h = pre.__dict__.get("_steps_rows")
+    if h is None or h.a is not pre._steps[0]:
+        h = pre._steps_rows = _Rows(*pre._steps)
+    m = len(h.d)
+    for name, x in (("a", a), ("g", g), ("d", d), ("ki", ki[1:] + m)):
+        append_rows(h, name, x)
+    pre._steps = (h.a, h.g, h.d, h.ki)
+
+
+class _Rows:
+    """The merged GTSAM steps of a Preintegrator, as growable attributes."""
+
+    def __init__(self, a, g, d, ki):
+        self.a, self.g, self.d, self.ki = a, g, d, ki
 
 
 def _append_gnss(pr, g, K0):
     """GNSS rows of the new keyframes (the tables of ``GraphProblem._gnss_tables``)."""
     K, opt = pr.K, pr.options
-    pr.gnss_at = np.r_[pr.gnss_at, np.full(K - K0, -1)]
+    append_rows(pr, "gnss_at", np.full(K - K0, -1))
     if g is None or not len(g):
         return
     sel = np.isfinite(g.lat) & np.isfinite(g.lon) & np.isfinite(g.h)

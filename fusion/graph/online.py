@@ -79,16 +79,15 @@ class OnlineEstimator:
 
     def grow(self):
         """Make room for the keyframes the problem gained (after ``problem.extend``)."""
+        from fusion.graph.growth import append_rows
         K = self.problem.K
         for st in (self.est, self.causal):
             n = len(st.t)
             if K > n:
                 more = KeyframeStates.empty(self.problem.kf_t[n:K], scale=st.scale is not None)
-                st.t = np.r_[st.t, more.t]
-                for name in ("R_eb", "p_e", "v_e", "bias", "scale"):
-                    a = getattr(st, name)
-                    if a is not None:
-                        setattr(st, name, np.concatenate([a, getattr(more, name)]))
+                for name in ("t", "R_eb", "p_e", "v_e", "bias", "scale"):
+                    if getattr(st, name) is not None:
+                        append_rows(st, name, getattr(more, name))
 
     def step(self) -> int:
         """Solve keyframe ``self.k``: predict it from ``k-1``, add its factors (IMU factor of

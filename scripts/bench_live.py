@@ -1,0 +1,186 @@
+#!/usr/bin/env python3
+"""The live estimator's latency and speed (issue 13 section 2): ``fusion replay`` sends a log as
+MAVLink over loopback UDP, the live estimator (``fusion online --source udp://...``, run in
+this process) receives it.
+
+1. Real pace (``--speed 1``): for every keyframe, the time from the arrival of the packet that
+   completed it (stamped by the reader process on receipt) to its NDJSON line written:
+   p50 / p99 / max, after the set-up's catch-up; the smoother update alone; the age of the
+   estimate in log time (newest record received minus the keyframe's time: the jitter buffer
+   plus the wait that makes a keyframe final).
+2. As fast as possible (``--speed 0``): real-time factor = log seconds / wall seconds from the
+   first packet to the last estimate (network, decoding, set-up and estimation), and the same
+   for the ``.tlog`` of the packets fed from a file (no network).
+
+The default log is a simulated car drive (200 Hz consumer IMU, 1 Hz GNSS; ``fusion simulate``)
+of ``--minutes`` plus the set-up; ``--log`` takes any log or config fusion reads.
+
+Usage::
+
+    python scripts/bench_live.py [--minutes 10] [--log PATH] [--lag 10] [--grade consumer]
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _load(log):
+    from fusion.io.detect import read_log
+    from fusion.pipeline import is_config, load
+    return load(log)[0] if is_config(log) else read_log(log)
+
+
+def send(log, port: int, speed: float, seconds: float | None):
+    """The sender (a child process): ``log`` cut to its first ``seconds`` as MAVLink."""
+    from fusion.io.mavlink import replay
+    fl = _load(log)
+    if seconds is not None:
+        t1 = fl.imu.t0 + seconds
+        fl = copy.copy(fl)
+        fl.imu = fl.imu.slice(-np.inf, t1)
+        if fl.gnss is not None:
+            fl.gnss = fl.gnss.select(fl.gnss.t <= t1)
+    res = replay(fl, f"udp://127.0.0.1:{port}", speed=speed)
+    print(json.dumps(res), file=sys.stderr)
+
+
+class Sink:
+    """NDJSON lines to a file; the arrival-to-written time of each."""
+
+    def __init__(self, path, live, decoder):
+        self.fh = open(path, "w")
+        self.live, self.decoder = live, decoder
+        self.lat, self.t, self.age = [], [], []
+
+    def __call__(self, rec):
+        self.fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+        self.fh.flush()
+        self.lat.append(time.perf_counter() - self.live._t_arrival)
+        self.t.append(rec["t"])
+        newest = self.live._clock(np.array([self.decoder._newest]))[0]     # newest packet received
+        self.age.append(newest - rec["t"])
+
+
+def receive(log, speed, seconds, lag, grade, out_dir, name):
+    """One replay into the live estimator; returns its figures."""
+    from fusion.live import LiveEstimator
+    from fusion.io.mavlink import MavlinkDecoder
+    from fusion.live_sources import run_udp, write_tlog
+    port = _free_port()
+    live = LiveEstimator(name, grade=grade, lag=lag)
+    dec = MavlinkDecoder()
+    sink = Sink(out_dir / f"{name}.ndjson", live, dec)
+    live.emit = sink
+    received: list = []
+    first: list = []
+    proc = []
+
+    def ready():
+        proc.append(subprocess.Popen([sys.executable, __file__, "--send", str(log), "--port", str(port), "--speed",
+                                      str(speed)] + (["--seconds", str(seconds)] if seconds else []),
+                                     cwd=ROOT, stderr=subprocess.PIPE, text=True))
+    run_udp(f"udp://127.0.0.1:{port}", live, idle_timeout=2.0, tlog=received, decoder=dec, ready=ready)
+    traj = live.close()
+    t_end = time.perf_counter() - 2.0          # the idle wait is not work
+    err = proc[0].communicate()[1]
+    sent = json.loads(err.strip().splitlines()[-1])
+    write_tlog(out_dir / f"{name}.tlog", received)
+    del first
+    span = float(traj.t[-1] - traj.t[0]) if traj is not None else 0.0
+    setup_end = live.problem.kf_t[0] + live.setup_seconds + 1.0
+    k = np.asarray(sink.t) > setup_end
+    st = traj.meta["stats"]
+    return dict(name=name, sent=sent["packets"], imu=dec.counts.imu, gnss=dec.counts.gnss, late=dec.counts.late,
+                duplicates=dec.counts.duplicates, keyframes=len(sink.t), span=span,
+                wall=t_end - live.t_first_arrival, lat=1e3 * np.asarray(sink.lat)[k], age=np.asarray(sink.age)[k],
+                update=np.asarray(st["update_ms"]), resets=len(st.get("resets", [])))
+
+
+def file_rtf(tlog, lag, grade):
+    from fusion.live import LiveEstimator
+    from fusion.live_sources import run_tlog
+    live = LiveEstimator(str(tlog), grade=grade, lag=lag, emit=lambda r: None)
+    t = time.perf_counter()
+    run_tlog(tlog, live)
+    traj = live.close()
+    return float(traj.t[-1] - traj.t[0]) / (time.perf_counter() - t)
+
+
+def _pct(a):
+    a = np.asarray(a, float)
+    if not len(a):
+        return "n/a"
+    return f"p50 {np.percentile(a, 50):.2f}  p99 {np.percentile(a, 99):.2f}  max {a.max():.2f}"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="minutes of log streamed at real pace")
+    ap.add_argument("--log", default=None, help="log or config to replay (default: a simulated 200 Hz car drive)")
+    ap.add_argument("--lag", type=float, default=10.0, help="fixed-lag window [s] (0: iSAM2)")
+    ap.add_argument("--grade", default="consumer")
+    ap.add_argument("--skip-real-pace", action="store_true")
+    ap.add_argument("--send", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--port", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--speed", type=float, default=1.0, help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.send:
+        return send(a.send, a.port, a.speed, a.seconds)
+    lag = a.lag or None
+    tmp = Path(tempfile.mkdtemp(prefix="bench_live_"))
+    seconds = 60.0 * a.minutes + 35.0            # the set-up's 30 s come first
+    log = a.log
+    if log is None:
+        subprocess.run([sys.executable, "-m", "fusion.cli", "simulate", "--profile", "car", "--grade", "consumer",
+                        "--duration", str(seconds + 5), "--out", str(tmp / "sim")], cwd=ROOT, check=True,
+                       stdout=subprocess.DEVNULL)
+        log = tmp / "sim" / "config.yaml"
+    fl = _load(log)
+    print(f"log {log}: IMU {fl.imu.rate:.0f} Hz, {len(fl.gnss) if fl.gnss is not None else 0} GNSS fixes, "
+          f"{fl.imu.t[-1] - fl.imu.t0:.0f} s; streamed {min(seconds, fl.imu.t[-1] - fl.imu.t0):.0f} s; "
+          f"{'fixed lag %g s' % lag if lag else 'iSAM2'}")
+    runs = [] if a.skip_real_pace else [("real pace", 1.0)]
+    runs.append(("speed 0", 0.0))
+    for label, speed in runs:
+        r = receive(log, speed, seconds, lag, a.grade, tmp, label.replace(" ", "_"))
+        print(f"\n[{label}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
+              f"({r['late']} late, {r['duplicates']} duplicates); {r['keyframes']} keyframes, {r['resets']} resets")
+        if speed > 0:
+            print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up)")
+            print(f"  smoother update [ms]           {_pct(r['update'])}")
+            print(f"  estimate age in log time [s]   {_pct(r['age'])}   (newest packet received minus the keyframe: jitter buffer + keyframe finality)")
+        else:
+            print(f"  real-time factor (UDP, first packet to last estimate): {r['span'] / r['wall']:.1f}x "
+                  f"({r['span']:.0f} s of log in {r['wall']:.1f} s)")
+            print(f"  real-time factor (the received .tlog fed from a file):  "
+                  f"{file_rtf(tmp / (label.replace(' ', '_') + '.tlog'), lag, a.grade):.1f}x")
+    print(f"\n(outputs in {tmp})")
+
+
+if __name__ == "__main__":
+    main()
