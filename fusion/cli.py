@@ -100,7 +100,8 @@ def _cmd_online_live(args):
         if not args.quiet:
             print(f"online --source: listening on {args.source}", file=sys.stderr, flush=True)
     try:
-        decoder = run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received, ready=ready)
+        decoder = run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received, ready=ready,
+                             reader=args.reader)
     except KeyboardInterrupt:
         interrupted = True
     # the rest is finished even on a second Ctrl-C: a result is written completely
@@ -432,6 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--idle-timeout", type=_positive_seconds, default=None, metavar="S",
                     help="end when no data came for S seconds (default: run until Ctrl-C)")
     lv.add_argument("--no-sigmas", action="store_true", help="NDJSON without the marginal sigmas (faster)")
+    lv.add_argument("--reader", choices=["direct", "process"], default="direct",
+                    help="UDP: read the socket on the estimator's thread (lowest latency; the kernel buffers "
+                         "~30 s of a 200 Hz link) or in a reader process that buffers any burst in memory "
+                         "(a sender faster than real time, e.g. replay --speed 0)")
     o.set_defaults(func=_cmd_online)
 
     r = sub.add_parser("report", help="figures and summary tables of results against a reference",

@@ -90,6 +90,8 @@ class LiveEstimator:
         self.emit = emit
         self.sigmas = bool(sigmas)
         self.records: list = []
+        #: what a reader knew about a recorded log (lever arm, GNSS sigma source), for the set-up
+        self.meta: dict = {}
         self._imu = _Grow(7)            # t (raw), w_ib_b (3), f_b (3)
         self._gps = _Grow(13)           # decode_gps rows (raw clock)
         self._tc = _Grow(1)             # IMU times on the estimator clock
@@ -102,6 +104,8 @@ class LiveEstimator:
         self._g_prep: GnssData | None = None
         self._t_arrival = None
         self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
+        self.timing: list = []
+        self._t_extend = 0.0
 
     # --- input -----------------------------------------------------------------------
     def feed(self, records, t_arrival: float | None = None) -> list:
@@ -183,6 +187,7 @@ class LiveEstimator:
         from fusion.standstill import StandstillOptions, thresholds
         rows = self._imu.rows
         fl = flight_from_arrays((rows[:, 0], rows[:, 1:4], rows[:, 4:7]), self._gps.rows.copy(), self.source)
+        fl.meta.update(self.meta)
         fl.imu = ImuData(self._tc.rows[:, 0].copy(), fl.imu.dtheta, fl.imu.dvel, None, fl.imu.t0)
         self.imu_t0 = float(fl.imu.t0)
         self.flight, self.init, self.config = setup_log(fl, self.source, self.grade, self.overrides)
@@ -276,7 +281,9 @@ class LiveEstimator:
         if g is not None:
             sel = (g.t > t_last) & (g.t <= t_end)
             gnew = g.select(sel) if sel.any() else None
+        t = time.perf_counter()
         pr.extend(imu, t_end, gnew, i0, self._zupt_candidates)
+        self._t_extend = time.perf_counter() - t
         self._gnss_used = 0 if g is None else int(np.searchsorted(g.t, t_end, side="right"))
         self.online.grow()
 
@@ -320,8 +327,13 @@ class LiveEstimator:
         last = pr.K if (final or not pr.scale_states) else pr.K - 1
         out = []
         while on.k < last:
+            t = time.perf_counter()
             k = on.step()
+            t1 = time.perf_counter()
             rec = self.record(k)
+            #: per keyframe: [extend that made it, step, record] [s]
+            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1))
+            self._t_extend = 0.0
             out.append(rec)
             if self.emit is not None:
                 self.emit(rec)

@@ -208,8 +208,73 @@ def _reader_process(url: str, pipe, stop):
     conn.close()
 
 
+def _direct_datagrams(url: str, stop_after, ready):
+    """Datagrams read on this thread, each with its kernel arrival time (``SO_TIMESTAMPNS``,
+    turned into ``time.perf_counter`` units) and Unix microseconds; ``stop_after()`` is asked
+    after every quiet 0.1 s."""
+    conn, sock = _udp_socket(url)
+    so_ts = getattr(socket, "SO_TIMESTAMPNS", 35)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, so_ts, 1)
+    except OSError:
+        so_ts = None
+    sock.settimeout(0.1)
+    if ready is not None:
+        ready()
+    try:
+        while True:
+            try:
+                data, anc, _, _ = sock.recvmsg(65535, 64)
+            except (socket.timeout, BlockingIOError):
+                if stop_after():
+                    return
+                continue
+            now_perf, now_unix = time.perf_counter(), time.time()
+            t_arr = now_perf
+            for level, kind, raw in anc:
+                if so_ts is not None and level == socket.SOL_SOCKET and kind == so_ts and len(raw) >= 16:
+                    sec, nsec = struct.unpack("qq", raw[:16])
+                    t_arr = now_perf - max(now_unix - (sec + 1e-9 * nsec), 0.0)
+            yield t_arr, int(now_unix * 1e6), data
+    finally:
+        conn.close()
+
+
 def run_udp(url: str, live, idle_timeout: float | None = None, tlog: list | None = None,
-            decoder: MavlinkDecoder | None = None, ready=None):
+            decoder: MavlinkDecoder | None = None, ready=None, reader: str = "direct"):
+    """Receive MAVLink datagrams on ``url`` until SIGINT (KeyboardInterrupt, after which the
+    records received are still fed) or ``idle_timeout`` seconds without data after the first.
+
+    ``reader="direct"`` (default): this thread reads the socket (4 MB receive buffer: ~30 s
+    of a 200 Hz link while the set-up runs), arrival stamped by the kernel; ``"process"``:
+    :func:`run_udp_buffered` (a burst faster than the estimator, e.g. ``replay --speed 0``).
+    Datagrams are decoded and estimated one at a time in arrival order, as a ``.tlog`` of
+    them is replayed. ``tlog``: a list the datagrams are appended to (``(stamp_us, bytes)``);
+    ``ready``: called once the socket listens. Returns the decoder."""
+    if reader == "process":
+        return run_udp_buffered(url, live, idle_timeout, tlog, decoder, ready)
+    if reader != "direct":
+        raise InputError(f"--reader {reader!r}: direct or process")
+    if url.startswith("udpout:") or url.startswith("tcp"):
+        raise InputError(f"--source {url!r}: listen with udp://HOST:PORT or udpin:HOST:PORT")
+    decoder = decoder or MavlinkDecoder()
+    state = {"got": False, "t_last": time.perf_counter()}
+
+    def stop_after():
+        return state["got"] and idle_timeout is not None and time.perf_counter() - state["t_last"] > idle_timeout
+    try:
+        for t_arr, stamp, data in _direct_datagrams(url, stop_after, ready):
+            if tlog is not None:
+                tlog.append((stamp, data))
+            _feed(decoder, live, data, t_arr)
+            state["got"], state["t_last"] = True, time.perf_counter()
+    finally:
+        live.feed(decoder.drain(), time.perf_counter())
+    return decoder
+
+
+def run_udp_buffered(url: str, live, idle_timeout: float | None = None, tlog: list | None = None,
+                     decoder: MavlinkDecoder | None = None, ready=None):
     """Receive MAVLink datagrams on ``url`` until SIGINT (KeyboardInterrupt, after which the
     records received are still fed) or ``idle_timeout`` seconds without data after the first.
 
@@ -306,15 +371,62 @@ def write_tlog(path, datagrams):
         fh.write(b"".join(struct.pack(">Q", s) + d for s, d in datagrams))
 
 
-def run_source(url: str, live, idle_timeout: float | None = None, tlog=None, ready=None):
+def flight_records(flight):
+    """A recorded :class:`~fusion.types.Flight` as the records a live link would deliver, in
+    time order: ``("imu", (t, w, f))`` mean rates per interval, ``("gnss", row)`` fixes in the
+    :func:`~fusion.io.mavlink.decode_gps` layout (radians, SI; a fix without velocity gets
+    zero velocity with :data:`~fusion.io.mavlink.UNKNOWN_VD_STD`)."""
+    imu, g = flight.imu, flight.gnss
+    dt = imu.dt
+    w = imu.dtheta / dt[:, None]
+    f = imu.dvel / dt[:, None]
+    recs = [(float(t), 0, ("imu", (float(t), tuple(a), tuple(b)))) for t, a, b in zip(imu.t, w.tolist(), f.tolist())]
+    if g is not None and len(g):
+        n = len(g)
+        vn = g.vel_n if g.vel_n is not None else np.zeros((n, 3))
+        vs = g.vel_std if g.vel_std is not None else np.full((n, 3), UNKNOWN_VD_STD)
+        rows = np.column_stack([g.t, g.lat, g.lon, g.h, g.pos_std, vn, vs])
+        recs += [(float(r[0]), 1, ("gnss", tuple(r))) for r in rows.tolist()]
+    recs.sort(key=lambda x: (x[0], x[1]))
+    return [r[2] for r in recs]
+
+
+def run_flight(flight, live):
+    """Feed a recorded flight to ``live`` record by record, as a link would (the set-up and
+    every keyframe then see only the data before them)."""
+    for rec in flight_records(flight):
+        live.feed([rec], time.perf_counter())
+
+
+def log_meta(flight) -> dict:
+    """What a reader knows about a log that a stream does not carry and the set-up uses (the
+    lever arm, where the GNSS sigmas come from)."""
+    keep = ("antlever", "gnss_std_source", "gps_week", "sensor", "vehicle")
+    return {k: flight.meta[k] for k in keep if k in flight.meta}
+
+
+def run_source(url: str, live, idle_timeout: float | None = None, tlog=None, ready=None, reader: str = "direct"):
     """Dispatch ``--source``: a ``.tlog`` file, UDP MAVLink, or i2Nav lines (``-``, tcp://)."""
     if url == "-" or url.startswith("tcp://"):
         return run_lines(url, live, idle_timeout, ready)
     if url.startswith("udp://") or url.startswith("udpin:") or url.startswith("udpout:"):
-        return run_udp(url, live, idle_timeout, tlog, ready=ready)
+        return run_udp(url, live, idle_timeout, tlog, ready=ready, reader=reader)
     if Path(url).suffix.lower() == ".tlog":
         if ready is not None:
             ready()
         return run_tlog(url, live)
-    raise InputError(f"--source {url!r}: expected udp://HOST:PORT, udpin:HOST:PORT, a .tlog file, - or "
-                     f"tcp://HOST:PORT")
+    if Path(url).exists():
+        # any other log: its records in time order through the live estimator (the causal
+        # set-up and growth of a live run); stated receiver delays removed first
+        from fusion import gnssprep
+        from fusion.io.detect import read_log
+        fl = read_log(url)
+        if fl.gnss is not None and len(fl.gnss):
+            fl.gnss, _ = gnssprep.undelay(fl.gnss, fl.meta)
+        live.meta = log_meta(fl)
+        if ready is not None:
+            ready()
+        run_flight(fl, live)
+        return MavlinkDecoder()
+    raise InputError(f"--source {url!r}: expected udp://HOST:PORT, udpin:HOST:PORT, a .tlog or other log file, "
+                     f"- or tcp://HOST:PORT")

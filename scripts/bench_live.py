@@ -54,7 +54,7 @@ def _load(log):
     return load(log)[0] if is_config(log) else read_log(log)
 
 
-def send(log, port: int, speed: float, seconds: float | None):
+def send(log, port: int, speed: float, seconds: float | None, tlog=None):
     """The sender (a child process): ``log`` cut to its first ``seconds`` as MAVLink."""
     from fusion.io.mavlink import replay
     fl = _load(log)
@@ -64,7 +64,7 @@ def send(log, port: int, speed: float, seconds: float | None):
         fl.imu = fl.imu.slice(-np.inf, t1)
         if fl.gnss is not None:
             fl.gnss = fl.gnss.select(fl.gnss.t <= t1)
-    res = replay(fl, f"udp://127.0.0.1:{port}", speed=speed)
+    res = replay(fl, f"udp://127.0.0.1:{port}", speed=speed, tlog=tlog)
     print(json.dumps(res), file=sys.stderr)
 
 
@@ -85,7 +85,7 @@ class Sink:
         self.age.append(newest - rec["t"])
 
 
-def receive(log, speed, seconds, lag, grade, out_dir, name):
+def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
     """One replay into the live estimator; returns its figures."""
     from fusion.live import LiveEstimator
     from fusion.io.mavlink import MavlinkDecoder
@@ -101,9 +101,11 @@ def receive(log, speed, seconds, lag, grade, out_dir, name):
 
     def ready():
         proc.append(subprocess.Popen([sys.executable, __file__, "--send", str(log), "--port", str(port), "--speed",
-                                      str(speed)] + (["--seconds", str(seconds)] if seconds else []),
+                                      str(speed), "--sent-tlog", str(out_dir / f"{name}_sent.tlog")]
+                                     + (["--seconds", str(seconds)] if seconds else []),
                                      cwd=ROOT, stderr=subprocess.PIPE, text=True))
-    run_udp(f"udp://127.0.0.1:{port}", live, idle_timeout=2.0, tlog=received, decoder=dec, ready=ready)
+    run_udp(f"udp://127.0.0.1:{port}", live, idle_timeout=2.0, tlog=received, decoder=dec, ready=ready,
+            reader=reader)
     traj = live.close()
     t_end = time.perf_counter() - 2.0          # the idle wait is not work
     err = proc[0].communicate()[1]
@@ -117,7 +119,8 @@ def receive(log, speed, seconds, lag, grade, out_dir, name):
     return dict(name=name, sent=sent["packets"], imu=dec.counts.imu, gnss=dec.counts.gnss, late=dec.counts.late,
                 duplicates=dec.counts.duplicates, keyframes=len(sink.t), span=span,
                 wall=t_end - live.t_first_arrival, lat=1e3 * np.asarray(sink.lat)[k], age=np.asarray(sink.age)[k],
-                update=np.asarray(st["update_ms"]), resets=len(st.get("resets", [])))
+                update=np.asarray(st["update_ms"]), resets=len(st.get("resets", [])),
+                parts=1e3 * np.asarray(live.timing)[-len(sink.t):][k])
 
 
 def file_rtf(tlog, lag, grade):
@@ -144,13 +147,16 @@ def main(argv=None):
     ap.add_argument("--lag", type=float, default=10.0, help="fixed-lag window [s] (0: iSAM2)")
     ap.add_argument("--grade", default="consumer")
     ap.add_argument("--skip-real-pace", action="store_true")
+    ap.add_argument("--reader", default="direct", choices=["direct", "process"],
+                    help="UDP reader at real pace (speed 0 always uses the buffering process)")
     ap.add_argument("--send", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--speed", type=float, default=1.0, help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--sent-tlog", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.send:
-        return send(a.send, a.port, a.speed, a.seconds)
+        return send(a.send, a.port, a.speed, a.seconds, a.sent_tlog)
     lag = a.lag or None
     tmp = Path(tempfile.mkdtemp(prefix="bench_live_"))
     seconds = 60.0 * a.minutes + 35.0            # the set-up's 30 s come first
@@ -167,18 +173,22 @@ def main(argv=None):
     runs = [] if a.skip_real_pace else [("real pace", 1.0)]
     runs.append(("speed 0", 0.0))
     for label, speed in runs:
-        r = receive(log, speed, seconds, lag, a.grade, tmp, label.replace(" ", "_"))
-        print(f"\n[{label}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
+        r = receive(log, speed, seconds, lag, a.grade, tmp, label.replace(" ", "_"),
+                    a.reader if speed > 0 else "process")
+        print(f"\n[{label}{', ' + a.reader + ' reader' if speed > 0 else ', process reader'}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
               f"({r['late']} late, {r['duplicates']} duplicates); {r['keyframes']} keyframes, {r['resets']} resets")
         if speed > 0:
             print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up)")
             print(f"  smoother update [ms]           {_pct(r['update'])}")
+            for j, part in enumerate(("problem extend", "keyframe step (predict, factors, update, read)",
+                                      "record (marginal sigmas, output dict)")):
+                print(f"  {part} [ms]: {_pct(r['parts'][:, j])}")
             print(f"  estimate age in log time [s]   {_pct(r['age'])}   (newest packet received minus the keyframe: jitter buffer + keyframe finality)")
         else:
             print(f"  real-time factor (UDP, first packet to last estimate): {r['span'] / r['wall']:.1f}x "
                   f"({r['span']:.0f} s of log in {r['wall']:.1f} s)")
-            print(f"  real-time factor (the received .tlog fed from a file):  "
-                  f"{file_rtf(tmp / (label.replace(' ', '_') + '.tlog'), lag, a.grade):.1f}x")
+            print(f"  real-time factor (every packet sent, from the sender's .tlog, no network): "
+                  f"{file_rtf(tmp / (label.replace(' ', '_') + '_sent.tlog'), lag, a.grade):.1f}x")
     print(f"\n(outputs in {tmp})")
 
 

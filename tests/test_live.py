@@ -26,6 +26,7 @@ CONFIG = ROOT / "data" / "sample_flight" / "config.yaml"
 LEVER = [1.2, 0.1, -0.9]                    # the sample flight's antenna lever arm [m]
 GAP = (300092.0, 300112.0)                  # 20 s without GNSS (straight, then a turn out)
 SET = ["--grade", "tactical", "--set", "antlever=[1.2,0.1,-0.9]", "--lag", "10"]
+READER = ["--reader", "process"]            # the senders run at --speed 0: bursts
 
 
 def _free_port() -> int:
@@ -49,7 +50,7 @@ def _receiver(tmp, name, port, *extra, idle=True):
     out = dict(nav=tmp / f"{name}.nav", ndjson=tmp / f"{name}.ndjson", tlog=tmp / f"{name}.tlog",
                err=tmp / f"{name}.err")
     args = _cli("online", "--source", f"udp://127.0.0.1:{port}", "--out", out["nav"], "--tlog", out["tlog"], *SET,
-                *extra)
+                *READER, *extra)
     if idle:
         args += ["--idle-timeout", "1.5"]
     p = subprocess.Popen(args, cwd=ROOT, env=_env(), stdout=open(out["ndjson"], "w"), stderr=open(out["err"], "w"))

@@ -65,6 +65,9 @@ class OnlineEstimator:
         self.causal = KeyframeStates.empty(problem.kf_t, scale=sc)
         self.params = _isam2_params(opt, self.fixed_lag, problem.relinearize_threshold())
         self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag)
+        #: the smoother's marginals since its last update (the monitor, the hold and the live
+        #: output ask for the same keyframe's: computed once)
+        self.marginals = MarginalCache(self)
         self.monitor = ConsistencyMonitor(problem)
         self.window: list = []     # keyframes possibly still in the fixed-lag window
         self.t_update: list = []
@@ -106,8 +109,9 @@ class OnlineEstimator:
             self.t_pre += time.perf_counter() - t
         # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
         fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        if monitor.diverged(self.smoother, k, est):
+        if monitor.diverged(self.marginals, k, est):
             self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag, k)
+            self.marginals.clear()
             fs = monitor.reanchor(k, est, fs)
         if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
                 and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
@@ -120,6 +124,7 @@ class OnlineEstimator:
         if monitor.first == k and k > 0 and sc and not problem.scale_first[k]:
             values.insert(problem.scale_key(k), np.asarray(est.scale[k], float))    # re-anchored mid-block
         t = time.perf_counter()
+        self.marginals.clear()
         if self.fixed_lag:
             stamps = self.hold.stamps(k, values, problem)
             update_fixed_lag(self.smoother, graph, values, stamps, problem, self.stats)
@@ -131,10 +136,9 @@ class OnlineEstimator:
         if self.fixed_lag:
             self.window.append(k)
         self._read([k])
-        sm = self.smoother
         causal.copy_from(est, k)
         if self.fixed_lag:
-            self.hold.observe(sm, k, est)
+            self.hold.observe(self.marginals, k, est)
         self.k = k + 1
         return k
 
@@ -167,7 +171,7 @@ class OnlineEstimator:
         (6, 6) in GTSAM's ``Pose3`` tangent (body-frame rotation, then position in body
         axes) and (3, 3) ECEF velocity; None when GTSAM cannot give them."""
         try:
-            return self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k))
+            return self.marginals.marginalCovariance(X(k)), self.marginals.marginalCovariance(V(k))
         except RuntimeError:
             return None
 
@@ -203,6 +207,32 @@ class OnlineEstimator:
             stats[f"update_ms_p{q}"] = float(np.percentile(stats["update_ms"], q)) if t_update else 0.0
         stats["causal"] = self.causal
         return est
+
+
+class MarginalCache:
+    """``marginalCovariance(key)`` of the estimator's current smoother, each key computed once
+    between two updates (:meth:`clear` at every update and re-anchoring). A failure is
+    re-raised each time, as GTSAM's own call would."""
+
+    def __init__(self, owner: OnlineEstimator):
+        self.owner = owner
+        self._cov: dict = {}
+
+    def clear(self):
+        self._cov.clear()
+
+    def marginalCovariance(self, key):
+        key = int(key)
+        got = self._cov.get(key)
+        if got is None:
+            try:
+                got = self.owner.smoother.marginalCovariance(key)
+            except RuntimeError as err:
+                got = err
+            self._cov[key] = got
+        if isinstance(got, RuntimeError):
+            raise got
+        return got
 
 
 def run_online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
