@@ -5,7 +5,8 @@ out (``fusion online --source URL``).
 releases (or the lines of an i2Nav stream, :mod:`fusion.live_sources`) and runs the online
 graph (:class:`fusion.graph.online.OnlineEstimator`, iSAM2 or the fixed lag) on them:
 
-1. **Set-up** on the data received in the first ``setup_seconds``: the log set-up stages of
+1. **Set-up** on the data received in the first ``setup_seconds`` (longer for a vehicle at
+   rest: until the fixes have shown motion, :meth:`LiveEstimator._setup_ready`): the log set-up stages of
    :func:`fusion.pipeline.setup_log` (standstills, alignment, GNSS velocity noise and latency
    estimated on that window and then frozen, the grade's noise, ``relinearize_threshold:
    auto`` from those fixes). Estimation starts at the set-up's ``t_init`` and catches up
@@ -43,6 +44,12 @@ log = logging.getLogger("fusion")
 
 #: seconds of data the set-up runs on before the estimator starts
 SETUP_SECONDS = 30.0
+#: ... and, if the vehicle starts at rest, until the fixes have shown this speed [m/s] ...
+SETUP_MOTION_SPEED = 2.0
+#: ... over this many seconds (the heading fit needs motion; a consumer gyro cannot
+#: gyrocompass), or SETUP_MAX seconds have passed
+SETUP_MOTION_SECONDS = 10.0
+SETUP_MAX = 120.0
 #: a keyframe is a zero-velocity candidate only with no GNSS fix in the last ... [s]
 ZUPT_SLACK = 1.0
 
@@ -129,7 +136,7 @@ class LiveEstimator:
         if self.t_first_arrival is None:
             self.t_first_arrival = self._t_arrival
         if self.problem is None:
-            if self._imu.n >= 2 and self.t_newest - self._imu.rows[0, 0] >= self.setup_seconds:
+            if self._imu.n >= 2 and self._setup_ready():
                 self._start()
             return self._step_ready() if self.problem is not None else []
         self._grow()
@@ -177,6 +184,20 @@ class LiveEstimator:
         return sow + (week - self.week0) * U.SECONDS_PER_WEEK
 
     # --- set-up ------------------------------------------------------------------------
+    def _setup_ready(self) -> bool:
+        """``setup_seconds`` of data, and motion in them: the fixes above
+        :data:`SETUP_MOTION_SPEED` over :data:`SETUP_MOTION_SECONDS` (or no motion by
+        ``max(SETUP_MAX, setup_seconds)``: a vehicle that stays put, or no GNSS)."""
+        span = self.t_newest - self._imu.rows[0, 0]
+        if span < self.setup_seconds:
+            return False
+        if span >= max(SETUP_MAX, self.setup_seconds):
+            return True
+        g = self._gps.rows
+        if len(g) < 2:
+            return False
+        moving = g[np.hypot(g[:, 7], g[:, 8]) > SETUP_MOTION_SPEED, 0]
+        return len(moving) > 1 and moving[-1] - moving[0] >= SETUP_MOTION_SECONDS
     def _start(self):
         """The set-up on the buffer, then the problem up to its last certain keyframe."""
         from fusion import gnssprep

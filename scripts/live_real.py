@@ -65,19 +65,19 @@ def main(argv=None):
     ap.add_argument("--pattern", default="issue")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
-    from fusion.logsetup import setup_from_log
+    from fusion import pipeline
     print(f"pattern {a.pattern}, lag {a.lag:g} s, live set-up {a.setup:g} s")
     print(f"{'log':9s} {'run':5s} {'n':>3s} {'mean':>8s} {'max':>8s} {'rms_seen':>9s} {'wall':>6s}  notes")
     for name in a.logs.split(","):
         path, ov, tref, pats = R.LOGS[name]
-        flight, cfg = setup_from_log(path, "consumer", dict(ov), quiet=True)
+        flight, init, cfg = pipeline.load(path, "consumer", dict(ov))
         t_ref = float(flight.imu.t0) if tref == "start" else float(tref)
         t0, L, P = pats[a.pattern]
         fl, out, wins, k = R.withhold(flight, cfg, (t_ref + t0, L, P))
         seen = fl.gnss.select((fl.gnss.t > cfg.start_time) & (fl.gnss.t <= cfg.end_time))
         lever = np.asarray(cfg.antlever, float)
         t = time.perf_counter()
-        traj = R.run_graph(fl, cfg, "fixed_lag", a.lag, {})
+        traj = pipeline.estimate("fixed_lag", fl, init, cfg, lag=a.lag)       # = fusion online FILE --lag
         s = R.score(traj, lever, seen, out, k)
         info = flight.meta.get("setup", {})
         print(f"{name:9s} {'lag':5s} {len(s['per']):3d} {s['mean']:8.2f} {s['max']:8.2f} {s['rms_seen']:9.2f} "

@@ -9,6 +9,7 @@ arm given); replays at ``--speed 0``.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 import signal
@@ -73,13 +74,17 @@ def _records(path):
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
+@functools.lru_cache(maxsize=1)
+def _fixes():
+    from fusion import pipeline
+    return pipeline.load(CONFIG)[0].gnss
+
+
 def _held_score(nav):
     """Horizontal antenna error [m] at the fixes withheld in the gap: (RMS, max)."""
-    from fusion import pipeline
     from fusion.io.navfile import read_nav
     from fusion.validate import antenna_distance
-    fl, _, _ = pipeline.load(CONFIG)
-    g = fl.gnss
+    g = _fixes()
     held = g.select((g.t >= GAP[0]) & (g.t < GAP[1]))
     inside, d = antenna_distance(read_nav(nav), held, np.array(LEVER))
     assert inside.sum() == len(held) == 20
@@ -105,16 +110,15 @@ def gap_stream(tmp_path_factory):
     return tmp, out
 
 
-def test_stream_equals_the_file_run_on_its_tlog(gap_stream):
+def test_stream_equals_the_file_run_on_its_tlog(gap_stream, capsys):
     """What the receiver estimated live equals ``fusion online --source`` on the .tlog of the
     packets it received (keyframe records and the full-rate .nav), and the estimate holds the
     fixes it saw (a tactical IMU with 5 cm fixes: within a few decimetres)."""
     tmp, out = gap_stream
     live = _records(out["ndjson"])
-    r = subprocess.run(_cli("online", "--source", out["tlog"], "--out", tmp / "file.nav", *SET), cwd=ROOT,
-                       env=_env(), capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    file = [json.loads(x) for x in r.stdout.splitlines()]
+    from fusion.cli import main                     # the same command, in this process
+    assert main(["online", "--source", str(out["tlog"]), "--out", str(tmp / "file.nav"), "--quiet", *SET]) == 0
+    file = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert len(live) == len(file) > 100             # a keyframe per second over ~2 min
     assert [x["t"] for x in live] == [x["t"] for x in file]
     assert _metres(live, file) <= 1e-6
@@ -127,10 +131,9 @@ def test_stream_equals_the_file_run_on_its_tlog(gap_stream):
     assert "24000 IMU, 100 GNSS records" in out["err"].read_text()
     # the causal estimate at the fixes it saw, after the 60 s at rest: the fix noise (5 cm)
     # and the IMU's drift between 1 Hz fixes
-    from fusion import pipeline
     from fusion.validate import antenna_distance
-    fl, _, _ = pipeline.load(CONFIG)
-    seen = fl.gnss.select((fl.gnss.t > 300061) & ((fl.gnss.t < GAP[0]) | (fl.gnss.t >= GAP[1] + 3)))
+    g = _fixes()
+    seen = g.select((g.t > 300061) & ((g.t < GAP[0]) | (g.t >= GAP[1] + 3)))
     _, d = antenna_distance(read_nav(out["nav"]), seen, np.array(LEVER))
     assert np.nanmax(d) < 0.5
 
