@@ -242,6 +242,8 @@ class LiveEstimator:
         pr.zupt_candidate[0] = False
         self._gnss_used = 0 if g is None else int(np.searchsorted(g.t, pr.kf_t[-1], side="right"))
         self.problem = pr
+        #: newest record (estimator clock) when the set-up ran: the catch-up covers up to it
+        self.t_setup = float(self._clock(np.array([self.t_newest]))[0])
         self.online = OnlineEstimator(pr, self.estimator == "fixed_lag")
         log.info("live: set-up on %.1f s of data: t_init %.3f, GNSS latency %.3f s; %d keyframes ready",
                  self.t_newest - rows[0, 0], cfg.start_time, self.latency, pr.K)

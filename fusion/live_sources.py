@@ -170,7 +170,9 @@ def _reader_process(url: str, pipe, stop):
     keep this loop from the socket."""
     import collections
     import select
+    import signal
     import threading
+    signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's to handle
     conn, sock = _udp_socket(url)
     sock.setblocking(False)
     pending: collections.deque = collections.deque()

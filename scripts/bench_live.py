@@ -113,14 +113,14 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
     write_tlog(out_dir / f"{name}.tlog", received)
     del first
     span = float(traj.t[-1] - traj.t[0]) if traj is not None else 0.0
-    setup_end = live.problem.kf_t[0] + live.setup_seconds + 1.0
+    setup_end = live.t_setup + 1.0             # the keyframes of the catch-up are not live
     k = np.asarray(sink.t) > setup_end
     st = traj.meta["stats"]
     return dict(name=name, sent=sent["packets"], imu=dec.counts.imu, gnss=dec.counts.gnss, late=dec.counts.late,
                 duplicates=dec.counts.duplicates, keyframes=len(sink.t), span=span,
                 wall=t_end - live.t_first_arrival, lat=1e3 * np.asarray(sink.lat)[k], age=np.asarray(sink.age)[k],
                 update=np.asarray(st["update_ms"]), resets=len(st.get("resets", [])),
-                parts=1e3 * np.asarray(live.timing)[-len(sink.t):][k])
+                parts=1e3 * np.asarray(live.timing)[-len(sink.t):][k], setup=live.t_setup - live.problem.kf_t[0])
 
 
 def file_rtf(tlog, lag, grade):
@@ -178,7 +178,8 @@ def main(argv=None):
         print(f"\n[{label}{', ' + a.reader + ' reader' if speed > 0 else ', process reader'}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
               f"({r['late']} late, {r['duplicates']} duplicates); {r['keyframes']} keyframes, {r['resets']} resets")
         if speed > 0:
-            print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up)")
+            print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up "
+                  f"at {r['setup']:.0f} s of data and its catch-up)")
             print(f"  smoother update [ms]           {_pct(r['update'])}")
             for j, part in enumerate(("problem extend", "keyframe step (predict, factors, update, read)",
                                       "record (marginal sigmas, output dict)")):
