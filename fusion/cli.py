@@ -118,7 +118,8 @@ def _cmd_online_live(args):
         sink.close()
     if not args.quiet:
         n = 0 if live.problem is None else live.online.k
-        lat = 1e3 * np.asarray(live.latencies[n // 4:] if n else [], float)   # after the catch-up
+        t_kf = live.problem.kf_t[:n] if n else np.zeros(0)
+        lat = 1e3 * np.asarray(live.latencies, float)[t_kf > live.t_setup + 1.0] if n else np.zeros(0)
         msg = f"online --source: {n} keyframes"
         if len(lat):
             msg += (f"; arrival to estimate p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
