@@ -154,8 +154,7 @@ class LiveEstimator:
         t_end = float(self._tc.rows[-1, 0])
         if t_end > pr.kf_t[-1] + 1e-9:
             self._extend(t_end)
-        out = self._step_ready(final=True)
-        del out
+        self._step_ready(final=True)
         stats = self.online.stats
         self.online.finish()
         causal = stats.pop("causal")

@@ -96,7 +96,6 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
     sink = Sink(out_dir / f"{name}.ndjson", live, dec)
     live.emit = sink
     received: list = []
-    first: list = []
     proc = []
 
     def ready():
@@ -111,7 +110,6 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
     err = proc[0].communicate()[1]
     sent = json.loads(err.strip().splitlines()[-1])
     write_tlog(out_dir / f"{name}.tlog", received)
-    del first
     span = float(traj.t[-1] - traj.t[0]) if traj is not None else 0.0
     setup_end = live.t_setup + 1.0             # the keyframes of the catch-up are not live
     k = np.asarray(sink.t) > setup_end
