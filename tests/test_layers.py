@@ -13,7 +13,7 @@ Layers, bottom up (a module may import its own layer and those below):
 3. the mechanization: ``strapdown``
 4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
 5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
-6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``
+6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``, ``live*``
 7. ``cli`` (and ``precompile``, the install step that runs its commands once)
 
 ``strapdown`` sits below the estimators because the EKF propagates its nominal state with
@@ -35,7 +35,8 @@ LAYERS = {
     3: ("strapdown",),
     4: ("ekf", "graph"),
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
-    6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary", "fleet_cost"),
+    6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary", "fleet_cost",
+        "live", "live_sources"),
     7: ("cli", "precompile"),
 }
 LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}

@@ -488,6 +488,12 @@ class GraphProblem:
         cand[0] = False
         return cand
 
+    def extend(self, imu, t_end: float, gnss=None, src_offset: int = 0, zupt_candidate=None) -> int:
+        """Append keyframes up to ``t_end`` (stream pieces, preintegration inputs, GNSS rows):
+        :func:`fusion.graph.growth.extend_problem`. Returns the number of keyframes added."""
+        from fusion.graph.growth import extend_problem
+        return extend_problem(self, imu, t_end, gnss, src_offset, zupt_candidate)
+
     # --- pieces ------------------------------------------------------------------
     def make_pim(self, s: int, p_i, v_i, bias_hat):
         """Preintegrate segment ``s`` seen from ``p_i, v_i`` (gravity midpoint)."""
@@ -814,307 +820,22 @@ def _isam2_params(opt: GraphOptions, fixed_lag: bool = False, threshold=None) ->
     return p
 
 
-def _predict_next(problem: GraphProblem, est: KeyframeStates, k: int):
-    """Preintegrate segment ``k-1`` from the estimate at ``k-1`` and predict keyframe ``k``.
-
-    The bias of the preintegration is the latest estimate of segment ``k-1``'s (effective)
-    bias; with scale states keyframe ``k`` starts from the same bias proper and scales,
-    ``E_k = E_{k-1} + (D_k - D_{k-1}) S_{k-1}``.
-    """
-    s = k - 1
-    pim = problem.make_pim(s, est.p_e[s], est.v_e[s], est.bias[s])
-    b = bias_of(est.bias[s])
-    x = gtsam.NavState(gtsam.Rot3(est.R_eb[s]), est.p_e[s], est.v_e[s])
-    y = pim.predict(x, b)
-    est.R_eb[k] = y.attitude().matrix()
-    est.p_e[k] = y.position()
-    est.v_e[k] = y.velocity()
-    if problem.scale_states:
-        est.scale[k] = est.scale[s]
-        est.bias[k] = est.bias[s] + (problem.D[k] - problem.D[s]) * est.scale[s]
-    else:
-        est.bias[k] = est.bias[s]
-
-
+# --- online: the stepping estimator lives in fusion.graph.online ---------------------------
 def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
-    opt = problem.options
-    K = problem.K
-    sc = problem.scale_states
-    est = KeyframeStates.empty(problem.kf_t, scale=sc)
-    est.R_eb[0], est.p_e[0], est.v_e[0], est.bias[0] = problem.R0, problem.p0, problem.v0, problem.bias0
-    if sc:
-        est.scale[0] = problem.scale0
-        est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
-    causal = KeyframeStates.empty(problem.kf_t, scale=sc)
-    params = _isam2_params(opt, fixed_lag, problem.relinearize_threshold())
-    smoother, hold = _new_smoother(problem, params, fixed_lag)
-    monitor = _ConsistencyMonitor(problem)
-    window: list = []     # keyframes possibly still in the fixed-lag window
-    t_update = []
-    t_pre = 0.0
-    n_zupt = 0
-    for k in range(K):
-        if k > 0:
-            t = time.perf_counter()
-            _predict_next(problem, est, k)
-            t_pre += time.perf_counter() - t
-        # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        if monitor.diverged(smoother, k, est):
-            smoother, hold = _new_smoother(problem, params, fixed_lag, k)
-            fs = monitor.reanchor(k, est, fs)
-        if problem.zupt_candidate[k] and np.linalg.norm(est.v_e[k]) < opt.causal_zupt_vmax \
-                and np.linalg.norm(est.v_e[k] - causal.v_e[k - 1]) < opt.causal_zupt_dvmax:
-            fs.append(F.zero_velocity_factor(V(k), opt.zupt_sigma))
-            n_zupt += 1
-        graph = gtsam.NonlinearFactorGraph()
-        for f in fs:
-            graph.add(f)
-        values = problem.values_at(k, est, extra)
-        if monitor.first == k and k > 0 and sc and not problem.scale_first[k]:
-            values.insert(problem.scale_key(k), np.asarray(est.scale[k], float))    # re-anchored mid-block
-        t = time.perf_counter()
-        if fixed_lag:
-            stamps = hold.stamps(k, values, problem)
-            _update_fixed_lag(smoother, graph, values, stamps, problem, stats)
-        else:
-            _update_isam2(smoother, graph, values, problem, stats)
-        t_update.append(time.perf_counter() - t)
-        # read back the newest keyframe (causal) and, for fixed lag, the keyframes that
-        # leave the window at the next update (their fixed-lag smoothed estimate)
-        read = [k]
-        if fixed_lag:
-            window.append(k)
-            t_next = problem.kf_t[k + 1] - opt.lag + 1e-6 if k + 1 < K else np.inf
-            read = [j for j in window if problem.kf_t[j] <= t_next or j == k]
-            window = [j for j in window if problem.kf_t[j] > t_next]
-        for j in read:
-            if j < monitor.first:       # before a reset: its last estimate stays
-                continue
-            est.set_from(j, smoother.calculateEstimatePose3(X(j)), smoother.calculateEstimateVector(V(j)),
-                         smoother.calculateEstimateConstantBias(B(j)),
-                         smoother.calculateEstimateVector(problem.scale_key(j)) if sc else None)
-        causal.copy_from(est, k)
-        if fixed_lag:
-            hold.observe(smoother, k, est)
-    if not fixed_lag:
-        final = smoother.calculateEstimate()
-        est = _read_states(problem, final, est, range(monitor.first, K))
-        if opt.marginals and not monitor.resets:
-            _std_from_marginals(problem, est, smoother.marginalCovariance)
-    stats["t_preintegrate"] = t_pre
-    stats["causal_zupts"] = n_zupt
-    if fixed_lag:
-        stats["hold_release"] = hold.released_at
-    stats["resets"] = monitor.resets
-    stats["update_ms_mean"] = 1e3 * float(np.mean(t_update)) if t_update else 0.0
-    stats["update_ms_max"] = 1e3 * float(np.max(t_update)) if t_update else 0.0
-    stats["update_ms"] = 1e3 * np.asarray(t_update, float)     #: per-keyframe update times [ms]
-    for q in (50, 99):
-        stats[f"update_ms_p{q}"] = float(np.percentile(stats["update_ms"], q)) if t_update else 0.0
-    stats["causal"] = causal
-    return est
-
-
-def _new_smoother(problem: GraphProblem, params, fixed_lag: bool, k0: int = 0):
-    """A fresh iSAM2 or fixed-lag smoother starting at keyframe ``k0`` (and the fixed lag's
-    marginalization hold)."""
-    if fixed_lag:
-        return gtsam.IncrementalFixedLagSmoother(problem.options.lag, params), _MarginalizationHold(problem, k0)
-    return gtsam.ISAM2(params), None
-
-
-class _ConsistencyMonitor:
-    """Divergence test of the online estimators and their re-anchoring.
-
-    Before keyframe ``k``'s update, a GNSS position fix there is compared with the
-    prediction: innovation ``nu = p_fix - (p_k + R_eb,k l_b)``, covariance
-    ``S = C_p(k-1) + C_fix`` (``C_p`` the last keyframe's position marginal, which holds
-    the growth through an outage), normalized innovation squared ``nu' S^-1 nu`` against
-    the ``1 - reset_prob`` quantile of chi2(3) (the filter's innovation gate, memo
-    appendix A). A consistent estimator absorbs a surprising fix within one or two epochs;
-    a diverged one (wrong heading or bias, the robust loss then down-weighting every
-    returning fix) keeps failing. After ``reset_count`` consecutive failures the
-    estimator restarts at keyframe ``k``: position from the fix, velocity from the GNSS
-    velocity when there is one (else the prediction), attitude kept, biases back to the
-    set-up's, all with the set-up's initial sigmas (velocity and attitude at least the
-    prediction's error scale); the keyframes before stay as they were.
-    """
-
-    def __init__(self, problem: GraphProblem):
-        opt = problem.options
-        self.problem = problem
-        self.on = opt.reset_prob is not None and problem.gnss is not None
-        self.gate = _chi2_quantile(1.0 - opt.reset_prob, 3) if self.on else np.inf
-        self.count = 0
-        self.resets: list = []
-        self.first = 0          # first keyframe of the current smoother
-
-    def diverged(self, smoother, k: int, est: KeyframeStates) -> bool:
-        pr = self.problem
-        if not self.on or k == 0 or k - 1 < self.first:
-            return False
-        j = pr.gnss_at[k]
-        if j < 0:
-            return False
-        try:
-            Pt = smoother.marginalCovariance(X(k - 1))[3:, 3:]
-        except RuntimeError:
-            return False
-        R = est.R_eb[k - 1]
-        S_ = R @ Pt @ R.T + pr.cov_ant[j]
-        nu = pr.p_ant[j] - (est.p_e[k] + est.R_eb[k] @ pr.lever)
-        nis = float(nu @ np.linalg.solve(S_, nu))
-        self.count = self.count + 1 if nis > self.gate else 0
-        if self.count < pr.options.reset_count:
-            return False
-        self.count = 0
-        self.resets.append(float(pr.kf_t[k]))
-        log.warning("online: %d GNSS fixes inconsistent with the estimate (NIS %.0f > %.1f) at t=%.2f: re-anchoring",
-                    pr.options.reset_count, nis, self.gate, pr.kf_t[k])
-        return True
-
-    def reanchor(self, k: int, est: KeyframeStates, fs: list) -> list:
-        """Keyframe ``k``'s new start: ``est`` reset in place; ``fs`` without the factors
-        that reach back to keyframe ``k-1``, plus the priors."""
-        pr = self.problem
-        self.first = k
-        j = pr.gnss_at[k]
-        est.p_e[k] = pr.p_ant[j] - est.R_eb[k] @ pr.lever
-        vel_std = np.maximum(pr.vel_std0, 1.0)
-        if pr.v_ant is not None and np.all(np.isfinite(pr.v_ant[j])):
-            est.v_e[k] = pr.v_ant[j]
-            vel_std = np.maximum(pr.vel_std0, pr.vel_std[j])
-        lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
-        pos_std = np.sqrt(np.maximum(np.diag(earth.rot_ne(lat, lon) @ pr.cov_ant[j] @ earth.rot_ne(lat, lon).T),
-                                     pr.pos_std0 ** 2))
-        att_std = np.maximum(pr.att_std0, np.radians([5.0, 5.0, 30.0]))
-        old = {int(X(k - 1)), int(V(k - 1)), int(B(k - 1))}
-        if pr.scale_states and pr.scale_key(k - 1) != pr.scale_key(k):
-            old.add(int(pr.scale_key(k - 1)))
-        keep = [f for f in fs if not old.intersection(int(x) for x in f.keys())]
-        keep.append(F.pose_prior(X(k), est.pose(k), lat, lon, att_std, pos_std))
-        keep.append(F.velocity_prior(V(k), est.v_e[k], lat, lon, vel_std))
-        if pr.scale_states:
-            est.scale[k] = pr.scale0
-            est.bias[k] = pr.effective_bias(k, pr.bias0, pr.scale0)
-            keep.append(F.effective_bias_prior(B(k), pr.scale_key(k), pr.D[k], pr.bias0, pr.bias_std0))
-            keep.append(F.scale_prior(pr.scale_key(k), pr.scale0, pr.scale_std0))
-        else:
-            est.bias[k] = pr.bias0
-            keep.append(F.bias_prior(B(k), pr.bias0, pr.bias_std0))
-        return keep
-
-
-def _chi2_quantile(prob: float, dof: int) -> float:
-    from scipy.stats import chi2
-    return float(chi2.ppf(prob, dof))
-
-
-class _MarginalizationHold:
-    """Fixed lag: keep every keyframe in the window until the attitude has converged.
-
-    A marginal factor keeps the Jacobians of the linearization point at which it was taken.
-    At a start with a GNSS-derived heading (30 deg sigma) the first seconds' keyframes are
-    linearized at a heading that later moves by tens of degrees; marginalized then, they tie
-    accelerometer bias, tilt and velocity in a frame rotated by that error for good (F450:
-    accelerometer bias frozen at 0.9 m/s^2, outage errors 77/163 m against iSAM2's 13/18 m).
-    So the window's time stamps are refreshed (nothing leaves it) until the newest keyframe's
-    yaw sigma is below ``options.hold_yaw_std`` -- where the second-order term of a rotation
-    Jacobian, ~sigma^2/2, is negligible -- or ``options.hold_max`` seconds have passed; then
-    ordinary marginalization by ``options.lag`` resumes.
-    """
-
-    def __init__(self, problem: GraphProblem, k0: int = 0):
-        opt = problem.options
-        self.problem = problem
-        self.on = opt.hold_yaw_std is not None and opt.hold_yaw_std > 0
-        self.keys: dict = {}
-        self.released_at = None
-        self.t0 = float(problem.kf_t[k0])
-
-    def stamps(self, k: int, values, problem: GraphProblem) -> dict:
-        t = float(problem.kf_t[k])
-        new = list(values.keys())
-        if problem.scale_states:      # the block's scale lives as long as its newest keyframe
-            new.append(problem.scale_key(k))
-        if not self.on:
-            return {key: t for key in new}
-        self.keys.update(dict.fromkeys(new))
-        return {key: t for key in self.keys}
-
-    def observe(self, smoother, k: int, est: "KeyframeStates"):
-        """After the update of keyframe ``k``: release the hold once the yaw has converged."""
-        if not self.on:
-            return
-        opt = self.problem.options
-        t = float(self.problem.kf_t[k])
-        done = t - self.t0 >= opt.hold_max
-        if not done:
-            try:
-                P = smoother.marginalCovariance(X(k))[:3, :3]
-            except RuntimeError:
-                return
-            lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
-            R_nb = earth.rot_ne(lat, lon) @ est.R_eb[k]
-            done = float(np.sqrt(max((R_nb @ P @ R_nb.T)[2, 2], 0.0))) < opt.hold_yaw_std
-        if done:
-            self.on = False
-            self.keys = {}
-            self.released_at = t
-
-
-def _recovering_update(update, retry, linearization_point, values, problem, stats, name):
-    """Run ``update()``; on an IndeterminantLinearSystemException put a weak prior on the
-    variable GTSAM names (at its linearization point), log it, ``retry(prior_graph)``, and
-    repeat up to ``options.max_recoveries`` times (the failed update kept its factors)."""
-    try:
-        update()
-        return
-    except RuntimeError as err:
-        if not _is_indeterminant(err):
-            raise
-        err0 = err
-    for attempt in range(problem.options.max_recoveries):
-        key = _offending_key(err0)
-        lin = linearization_point()
-        src = lin if (key is not None and lin.exists(key)) else values
-        if key is None or not src.exists(key):
-            raise err0
-        log.warning("%s: indeterminant system near %s: weak prior added", name, gtsam.DefaultKeyFormatter(key))
-        stats.setdefault("recoveries", []).append(gtsam.DefaultKeyFormatter(key))
-        g = gtsam.NonlinearFactorGraph()
-        g.add(F.weak_prior(key, src))
-        try:
-            retry(g)
-            return
-        except RuntimeError as err:
-            if not _is_indeterminant(err):
-                raise
-            err0 = err
-    raise err0
+    """Every keyframe of ``problem`` through :class:`fusion.graph.online.OnlineEstimator`."""
+    from fusion.graph.online import run_online
+    return run_online(problem, stats, fixed_lag)
 
 
 def _update_isam2(isam, graph, values, problem, stats):
-    def retry(g):
-        up = gtsam.ISAM2UpdateParams()
-        up.force_relinearize = True
-        isam.update(g, gtsam.Values(), up)
-    _recovering_update(lambda: isam.update(graph, values), retry, isam.getLinearizationPoint, values,
-                       problem, stats, "iSAM2")
-
-
-def _update_fixed_lag(smoother, graph, values, stamps, problem, stats):
-    _recovering_update(lambda: smoother.update(graph, values, stamps),
-                       lambda g: smoother.update(g, gtsam.Values(), {}), smoother.getLinearizationPoint, values,
-                       problem, stats, "fixed lag")
+    """:func:`fusion.graph.online.update_isam2` (one iSAM2 update with the weak-prior recovery)."""
+    from fusion.graph.online import update_isam2
+    return update_isam2(isam, graph, values, problem, stats)
 
 
 def _smoothed_output(problem: GraphProblem, est: KeyframeStates) -> Trajectory:
-    """The fixed lag's second output: each keyframe as it left the window (``lag`` s after
-    it was newest), predicted to full rate like the first."""
-    traj = problem.trajectory(est, dict(estimator="fixed_lag", output="smoothed", lag=problem.options.lag))
-    return traj
+    from fusion.graph.online import smoothed_output
+    return smoothed_output(problem, est)
 
 
 # --- entry point -----------------------------------------------------------------------

@@ -48,6 +48,7 @@ UNKNOWN_VD_STD = 1.0e3          #: sigma of the missing vertical velocity of GPS
 DEFAULT_POS_STD = (2.5, 2.5, 5.0)   #: NED position sigma [m] when the fix states none
 DEFAULT_VEL_STD = 0.3           #: horizontal velocity sigma [m/s] when the fix states none
 IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+GPS_RAW_INT_ID = 24             #: MAVLink message id of GPS_RAW_INT
 
 
 # --- decoding --------------------------------------------------------------------------
@@ -141,6 +142,8 @@ class MavlinkDecoder:
         from fusion.io.mavframes import scan
         frames = scan(data)
         self.counts.junk_bytes += frames[4]
+        if len(frames[3]) == 1 and self._feed_one_imu(data, frames):
+            return
         kind, (t, w, f), gps = decode_frames(frames, self.imu_message)
         self.imu_message = self.imu_message or kind
         self.counts.other += len(frames[3]) - len(t) - len(gps)
@@ -148,6 +151,30 @@ class MavlinkDecoder:
             self._push("imu", float(t[k]), (float(t[k]), tuple(w[k]), tuple(f[k])))
         for row in gps:
             self._push("gnss", float(row[0]), tuple(row))
+
+    def _feed_one_imu(self, data, frames) -> bool:
+        """A datagram of one IMU frame, decoded without the bulk arrays (a live link's
+        common case: ~5 us instead of ~100 us); the same arithmetic as :func:`decode_imu`.
+        False when the frame is something else."""
+        from fusion.io.mavframes import message_dtype
+        mid = int(frames[3][0])
+        kind = self.imu_message
+        if kind is None:
+            kind = next((k for k in IMU_MESSAGES if message_dtype(k)[0] == mid), None)
+            if kind is None:
+                return False
+        msgid, dt = message_dtype(kind)
+        if mid != msgid:
+            return False
+        self.imu_message = kind
+        off, ln = int(frames[1][0]), int(frames[2][0])
+        pay = bytes(data[off:off + min(ln, dt.itemsize)]).ljust(dt.itemsize, b"\0")
+        r = np.frombuffer(pay, dt)[0]
+        tf, kt, kw, kf = _IMU_UNITS[kind]
+        t = float(r[tf]) * kt
+        self._push("imu", t, (t, (float(r["xgyro"]) * kw, float(r["ygyro"]) * kw, float(r["zgyro"]) * kw),
+                              (float(r["xacc"]) * kf, float(r["yacc"]) * kf, float(r["zacc"]) * kf)))
+        return True
 
     def _push(self, stream, t, rec):
         key = (stream, round(t * 1e6))
@@ -371,12 +398,18 @@ def encode_flight(flight: Flight, mav):
     return out
 
 
-def _apply_faults(packets, faults: Faults, rng, gnss_times):
-    """Drop, duplicate and swap neighbouring packets; remove GNSS in the gap."""
+def _msgid(frame: bytes) -> int:
+    """Message id of one packed MAVLink v1 / v2 frame."""
+    return frame[5] if frame[0] == 0xFE else frame[7] | (frame[8] << 8) | (frame[9] << 16)
+
+
+def _apply_faults(packets, faults: Faults, rng):
+    """Drop, duplicate and swap neighbouring packets; remove the GNSS packets in the gap
+    (``GPS_RAW_INT`` only: an IMU sample at the same time stays)."""
     out = []
     gap = faults.gnss_gap
     for t, b in packets:
-        if gap is not None and t in gnss_times and gap[0] <= t < gap[1]:
+        if gap is not None and gap[0] <= t < gap[1] and _msgid(b) == GPS_RAW_INT_ID:
             continue
         if rng.random() < faults.drop:
             continue
@@ -407,8 +440,7 @@ def replay(flight: Flight, to: str, speed: float = 1.0, faults: Faults | None = 
     packets = encode_flight(flight, mav)
     n_gnss = 0 if flight.gnss is None else len(flight.gnss)
     if faults is not None:
-        gt = set(map(float, flight.gnss.t)) if n_gnss else set()
-        packets = _apply_faults(packets, faults, np.random.default_rng(seed), gt)
+        packets = _apply_faults(packets, faults, np.random.default_rng(seed))
     conn = mavutil.mavlink_connection(connection_string(to, listen=False), source_system=1)
     t0, w0 = packets[0][0], time.perf_counter()
     log = [] if tlog is not None else None
