@@ -110,3 +110,17 @@ def test_i2nav_lines_on_stdin(tmp_path):
     assert np.max(d) < 0.3, np.max(d)
     sig = np.array([x["pos_std_ned"] for x in recs])[k]
     assert np.all(sig > 0.005) and np.all(sig < 0.3)
+
+
+def test_growth_with_barometric_heights(sample):
+    """A problem with baro heights (height factors per keyframe) grows and steps: the grown
+    keyframes carry no height (the live sources have none), the first ones keep theirs."""
+    import dataclasses
+    flight, init, cfg = sample
+    g = flight.gnss
+    fl = dataclasses.replace(flight, heights=(np.asarray(g.t, float), np.asarray(g.h, float),
+                                              np.full(len(g.t), 1.0)))
+    whole, pr, on = _grown(fl, init, cfg, "isam2")
+    assert pr.K == whole.K and pr.h_at.shape == (pr.K,) and pr.h_std.shape == (pr.K,)
+    assert np.isfinite(pr.h_at[1:20]).all() and np.isnan(pr.h_at[26:]).all()
+    assert np.isfinite(whole.h_at[26:]).any()
