@@ -114,14 +114,14 @@ def score(traj, lever, seen, out, k):
 def run_graph(fl, cfg, estimator, lag, extra):
     from fusion.graph.run import options_from_dict
     from fusion.graph.smoother import solve_graph
-    from fusion.logsetup import _gnss_in_window
+    from fusion.gnssprep import in_window
     gopt = dict(cfg.extra.get("sections", {}).get("graph", {}))
     gopt.update(extra)
     if estimator != "batch":
         gopt.setdefault("output", "causal")
         gopt["lag"] = float(lag)
     f2 = copy.copy(fl)
-    f2.gnss = _gnss_in_window(fl, cfg)
+    f2.gnss = in_window(fl.gnss, cfg.start_time, cfg.end_time)
     return solve_graph(f2, cfg, options_from_dict(gopt)[0], estimator=estimator)
 
 

@@ -5,17 +5,15 @@ post-processed: good to a fraction of a degree)."""
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from datapaths import missing, shared_dir
 from fusion.alignment import coarse_level, mean_rates, velocity_matching_attitude
 
-_ROOT = Path(__file__).resolve().parents[1]
-#: the shared logs beside the project (a worktree one level deeper: beside its parent)
-SHARED = next((p for p in (_ROOT.parent / "shared" / "data", _ROOT.parent.parent / "shared" / "data") if p.exists()),
-              _ROOT.parent / "shared" / "data")
+#: the shared logs (tests/datapaths.py: beside the project or its parent, $FUSION_SHARED)
+SHARED = shared_dir("data")
 SEG = SHARED / "comma2k19_example1" / "segment"
 DEG = np.pi / 180.0
 #: the consumer preset's accelerometer turn-on bias (0.196 m/s^2, 1 sigma) tilts a leveling
@@ -30,7 +28,7 @@ def _truth_euler(truth, t):
 @pytest.fixture(scope="module")
 def comma():
     if not SEG.exists():
-        pytest.skip("comma2k19 segment not available")
+        missing("comma2k19 segment")
     from fusion.io.detect import read_log
     return read_log(SEG)
 

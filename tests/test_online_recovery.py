@@ -65,6 +65,7 @@ def test_sound_run_has_no_false_alarm(car):
     assert tr.meta["stats"]["resets"] == []
 
 
+from datapaths import missing  # noqa: E402
 from test_alignment_moving import SHARED  # noqa: E402
 
 DATA = SHARED / "inertialnav"
@@ -79,7 +80,7 @@ def test_f450_fixed_lag_within_ekf_and_smoothed_halves_it():
     # and the smoothed output (10 s late) 2.9 / 4.1 m
     p = DATA / "f450_glitch_log.zip"
     if not p.exists():
-        pytest.skip("real log f450_glitch_log.zip not available")
+        missing("real log f450_glitch_log.zip")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     import online_real as O
     from fusion.logsetup import run_ekf_on_log, setup_from_log
