@@ -42,6 +42,7 @@ import numpy as np
 
 from fusion import metrics
 from fusion.errors import InputError
+from fusion.io.navfile import _numeric_table as _table
 from fusion.io.navfile import read_companion  # noqa: F401 (re-exported; its home is the .nav format's module)
 from fusion.io.textparse import atomic_write_text
 from fusion.types import GnssData, Trajectory
@@ -124,19 +125,6 @@ def gnss_residuals(traj: Trajectory, gnss: GnssData, lever=None) -> Optional[dic
     lag, best = float(fine[int(np.argmin(r))]), float(np.min(r))
     return dict(n=int(ok.sum()), rms=float(np.sqrt(np.mean(d ** 2))), max=float(d.max()),
                 median=float(np.median(d)), lag=lag, rms_at_lag=best, t=t, d=d)
-
-
-def _table(path, ncols, header=False):
-    from fusion.io._textparse import parse_table
-    tab = parse_table(Path(path), max(ncols), header=header)
-    if tab.bad_line:
-        raise InputError(f"field {tab.bad_field} is not a number: {tab.bad_text!r}", path, tab.bad_line)
-    if len(tab) == 0:
-        raise InputError("no data lines", path)
-    n = int(tab.ncols[0])
-    if n not in ncols or np.any(tab.ncols != n):
-        raise InputError(f"expected {' or '.join(map(str, ncols))} columns, got {n}", path, int(tab.lines[0]))
-    return tab.values[:, :n]
 
 
 def _scale_line(text, key):

@@ -194,21 +194,10 @@ def _dt_median(pr) -> float:
 def _append_scale(pr, K0):
     """Mean measured rates ``D`` of the new segments (and of the former last keyframe's,
     now complete) and the scale blocks of the new keyframes."""
-    st = pr.stream
-    K = pr.K
-    D = np.zeros((K, 6))
+    from fusion.graph.smoother import scale_blocks, segment_mean_rates
+    D = np.zeros((pr.K, 6))
     D[:K0 - 1] = pr.D[:K0 - 1]
-    i0 = np.asarray(pr.kf_index[K0 - 1:-1], np.int64)
-    n = int(pr.kf_index[-1])
-    T = np.maximum(pr.pre.T[K0 - 1:], 1e-12)[:, None]
-    a = int(i0[0])
-    for j, rate in ((0, st.acc), (3, st.gyr)):
-        D[K0 - 1:-1, j:j + 3] = np.add.reduceat(rate[a:n] * st.dt[a:n, None], i0 - a, axis=0) / T
+    D[K0 - 1:-1] = segment_mean_rates(pr.stream, pr.kf_index[K0 - 1:], pr.pre.T[K0 - 1:])
     D[-1] = D[-2]
     pr.D = D
-    blk = float(pr.options.scale_block)
-    if blk > 0:
-        pr.scale_of = np.floor((pr.kf_t - pr.kf_t[0]) / blk + 1e-9).astype(np.int64)
-    else:
-        pr.scale_of = np.arange(K, dtype=np.int64)
-    pr.scale_first = np.r_[True, np.diff(pr.scale_of) > 0]
+    pr.scale_of, pr.scale_first = scale_blocks(pr.kf_t, pr.options.scale_block)

@@ -208,6 +208,29 @@ class KeyframeStates:
         return gtsam.Pose3(gtsam.Rot3(self.R_eb[k]), self.p_e[k])
 
 
+def segment_mean_rates(st, kf_index, T) -> np.ndarray:
+    """Mean measured specific force and angular rate (dt-weighted) of each segment between
+    the keyframes at stream indices ``kf_index`` (n + 1,), of durations ``T`` (n,): (n, 6)."""
+    i0 = np.asarray(kf_index[:-1], np.int64)
+    a, n = int(i0[0]), int(kf_index[-1])     # the samples of the segments (reduceat sums to the end)
+    T = np.maximum(np.asarray(T, float), 1e-12)[:, None]
+    out = np.empty((len(i0), 6))
+    for j, rate in ((0, st.acc), (3, st.gyr)):
+        out[:, j:j + 3] = np.add.reduceat(rate[a:n] * st.dt[a:n, None], i0 - a, axis=0) / T
+    return out
+
+
+def scale_blocks(kf_t, block: float):
+    """The scale-factor block of each keyframe (one block per ``block`` seconds; 0: one per
+    keyframe) and whether a keyframe is the first of its block."""
+    kf_t = np.asarray(kf_t, float)
+    if float(block) > 0:
+        of = np.floor((kf_t - kf_t[0]) / float(block) + 1e-9).astype(np.int64)
+    else:
+        of = np.arange(len(kf_t), dtype=np.int64)
+    return of, (np.r_[True, np.diff(of) > 0] if len(of) else np.zeros(0, bool))
+
+
 def _cfg(config, name, default=None):
     return getattr(config, name, default) if config is not None else default
 
@@ -309,23 +332,13 @@ class GraphProblem:
         q = gm_random_walk_psd(np.r_[np.broadcast_to(n.as_std, (3,)), np.broadcast_to(n.gs_std, (3,))],
                                float(n.corr_time))
         self.scale_psd = np.maximum(q, SCALE_RW_FLOOR)
-        st = self.stream
         D = np.zeros((self.K, 6))
         if self.K > 1:
-            i0 = np.asarray(self.kf_index[:-1], np.int64)
-            n = int(self.kf_index[-1])          # the samples of the segments (reduceat sums to the end)
-            T = np.maximum(self.pre.T, 1e-12)[:, None]
-            for j, rate in ((0, st.acc), (3, st.gyr)):
-                D[:-1, j:j + 3] = np.add.reduceat(rate[:n] * st.dt[:n, None], i0, axis=0) / T
+            D[:-1] = segment_mean_rates(self.stream, self.kf_index, self.pre.T)
             D[-1] = D[-2]
         self.D = D
-        blk = float(self.options.scale_block)
-        if blk > 0:
-            self.scale_of = np.floor((self.kf_t - self.kf_t[0]) / blk + 1e-9).astype(np.int64)
-        else:
-            self.scale_of = np.arange(self.K, dtype=np.int64)
-        #: the first keyframe of each scale block
-        self.scale_first = np.r_[True, np.diff(self.scale_of) > 0] if self.K else np.zeros(0, bool)
+        #: the scale block of each keyframe, and the first keyframe of each block
+        self.scale_of, self.scale_first = scale_blocks(self.kf_t, self.options.scale_block)
 
     def relinearize_threshold(self):
         """``options.relinearize_threshold`` with "auto" resolved (see :class:`GraphOptions`)."""
