@@ -87,7 +87,7 @@ class Config:
 
 # --- typed option sections: one generic loader ------------------------------------------
 #: option names whose value must be positive / non-negative (by name, for every section)
-_POSITIVE = ("keyframe_dt", "lag", "cov_dt", "node_dt", "zupt_dt", "zupt_window", "standstill_window",
+_POSITIVE = ("keyframe_dt", "lag", "cov_dt", "node_dt", "zupt_dt", "standstill_window",
              "robust_k", "preint_step", "lm_max_iterations", "cov_every", "relinearize_skip")
 _NONNEG_SUFFIX = ("_std", "_sigma", "_sigmas", "_min", "_tol", "_rw", "_vmax", "_dvmax", "_factor", "_slack")
 
@@ -176,6 +176,41 @@ def option_names(*classes) -> set:
     return {f.name for c in classes for f in dataclasses.fields(c)}
 
 
+def option_aliases(*classes) -> dict:
+    """Old name -> field name of option dataclasses (their ``ALIASES`` class attribute, e.g.
+    :data:`fusion.standstill.EKF_ALIASES` on :class:`~fusion.ekf.filter.EkfOptions`)."""
+    return {k: v for c in classes for k, v in getattr(c, "ALIASES", {}).items()}
+
+
+def canonical_keys(mapping: dict | None, aliases: dict, section: str = "", source=None,
+                   lines: dict | None = None):
+    """``(mapping, lines)`` with the old names of ``aliases`` replaced by their new ones (one
+    deprecation note per old name in the ``fusion`` log; ``lines`` follow their keys). Both
+    names of one option with different values is an error (file:line with ``source``)."""
+    import logging
+    if not mapping or not any(str(k) in aliases for k in mapping):
+        return dict(mapping or {}), dict(lines or {})
+    out, ln, given = {}, dict(lines or {}), {}          # given: new name -> the name first written
+    for key, v in mapping.items():
+        key = str(key)
+        new = aliases.get(key, key)
+        if new != key:
+            logging.getLogger("fusion").warning("%s%s is deprecated: use %s%s (same meaning)",
+                                                f"{section}." if section else "", key,
+                                                f"{section}." if section else "", new)
+        if new in out and out[new] != v:
+            where = f"{section}.{new}" if section else new
+            problem = f"given twice, as {given[new]} and as {key} ({out[new]!r} and {v!r}): keep one"
+            if source is not None:
+                raise InputError(f"{where}: {problem}", source, ln.get(key))
+            raise OptionError(where, problem)
+        out[new] = v
+        given.setdefault(new, key)
+        if key in ln:
+            ln.setdefault(new, ln[key])
+    return out, ln
+
+
 def build_options(classes, mapping: dict | None, section: str, source=None, lines: dict | None = None,
                   **over):
     """The option objects of one section (``ekf:``, ``graph:``) from its mapping: every key
@@ -195,15 +230,19 @@ def build_options(classes, mapping: dict | None, section: str, source=None, line
     # the annotations as written (the option modules use postponed annotations: strings)
     hints = [{f.name: f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
               for f in dataclasses.fields(c)} for c in classes]
-    known = option_names(*classes)
+    aliases = option_aliases(*classes)
+    known = option_names(*classes) | set(aliases)
+    written = {aliases.get(str(k), str(k)): str(k) for k in (mapping or {})}   # new name -> as written
+    mapping, lines = canonical_keys(mapping, aliases, section, source, lines)
 
     def fail(key, problem):
+        key = written.get(key, key)
         line = (lines or {}).get(key)
         if source is not None:
             return InputError(f"{section}.{key}: {problem}", source, line)
         return OptionError(f"{section}.{key}", problem)
 
-    for key, v in (mapping or {}).items():
+    for key, v in mapping.items():
         key = str(key)
         j = next((i for i, c in enumerate(classes) if key in {f.name for f in dataclasses.fields(c)}), None)
         if j is None:

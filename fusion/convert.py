@@ -43,8 +43,8 @@ def set_up(path, grade, overrides, quiet):
     with the flight's GNSS already prepared (delays, latency, noise)."""
     from fusion.logsetup import SETUP_DEFAULTS, setup_from_log
     flight, cfg = setup_from_log(path, grade, overrides, quiet=quiet)
-    ekf = dict(zupt_acc_std=SETUP_DEFAULTS["static_acc_std"], zupt_gyro_std=SETUP_DEFAULTS["static_gyro_std"],
-               zupt_dvmax=0.3)
+    ekf = dict(standstill_acc_std=SETUP_DEFAULTS["standstill_acc_std"],
+               standstill_gyro_std=SETUP_DEFAULTS["standstill_gyro_std"], zupt_dvmax=0.3)
     ekf.update(cfg.extra.get("sections", {}).get("ekf", {}))
     return flight, cfg, ekf
 

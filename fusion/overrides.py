@@ -20,20 +20,26 @@ the nearest known names (:func:`difflib.get_close_matches`).
 """
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from fusion.config import Config, suggest
 from fusion.earth import GRAVITY_MODELS
 from fusion.errors import OptionError
 from fusion.io.kfgins_yaml import _INIT_ERR, _INIT_ERR_STD, _NOISE, DEG, EARTH_MODELS, HOUR
+from fusion.standstill import SETUP_ALIASES, SETUP_STANDSTILL
 
-#: set-up knobs of a log (overridable through ``overrides`` with these names)
+#: set-up knobs of a log (overridable through ``overrides`` with these names; the old
+#: ``static_acc_std``, ``static_gyro_std``, ``static_vmax`` are aliases of the
+#: ``standstill_*`` ones, :data:`fusion.standstill.SETUP_ALIASES`)
 SETUP_DEFAULTS = dict(
     static_min=2.0,          # shortest static stretch at the start used for leveling [s]
     static_search=30.0,      # a static stretch beginning this soon after the start is "at the start" [s]
-    static_vmax=0.5,         # GNSS speed below which a still IMU is a standstill [m/s]
-    static_acc_std=0.15,     # standstill detector thresholds (moving variance, 1 s window) [m/s^2]
-    static_gyro_std=0.01,    # ... [rad/s]
+    # the standstill detector (fusion.standstill.imu_gnss_intervals; StandstillOptions names):
+    # standstill_vmax GNSS speed [m/s] below which a still IMU is a standstill,
+    # standstill_acc_std [m/s^2] / standstill_gyro_std [rad/s] moving-variance thresholds (1 s window)
+    **SETUP_STANDSTILL,
     level_window=1.0,        # leveling window when not static [s]
     move_speed=2.0,          # GNSS speed that counts as moving [m/s] ...
     move_hold=3.0,           # ... for this long [s]
@@ -49,6 +55,7 @@ SETUP_DEFAULTS = dict(
     operating_noise=False,   # floor the preset's ARW / VRW at the log's own (fusion.operating_noise)
 )
 
+log_ = logging.getLogger("fusion")
 _VEC3 = ("init_pos", "init_vel", "init_att", "init_pos_std", "init_vel_std", "init_att_std", "init_gyro_bias",
          "init_accel_bias", "init_gyro_scale", "init_accel_scale", "init_gyro_bias_std", "init_accel_bias_std",
          "init_gyro_scale_std", "init_accel_scale_std", "antlever")
@@ -123,8 +130,12 @@ def _unknown(key: str, log: bool):
     if key == "earth_rotation":
         return OptionError(key, "earth_rotation is a graph option: use graph.earth_rotation "
                                 "(in a config: 'graph:' then 'earth_rotation: false' under it)")
-    names = override_names(log) + ["ekf.<option>", "graph.<option>"]
+    names = override_names(log) + (sorted(SETUP_ALIASES) if log else []) + ["ekf.<option>", "graph.<option>"]
     hint = suggest(key, names)
+    if not log and SETUP_ALIASES.get(key, key) in SETUP_STANDSTILL:
+        name = SETUP_ALIASES.get(key, key)
+        return OptionError(key, f"a log set-up knob: on a config the detectors are set by ekf.{name} "
+                                f"(the EKF) and graph.{name} (the graph)")
     if not hint and not log and key in SETUP_DEFAULTS:
         return OptionError(key, "a log set-up knob: it has no meaning for a config")
     return OptionError(key, f"unknown key{hint or ' (see fusion.pipeline.override_names())'}")
@@ -200,6 +211,7 @@ def split_overrides(overrides: dict | None, log: bool):
     "graph": {}}`` option mappings and the log set-up knobs, every key checked
     (:class:`~fusion.errors.OptionError` with the nearest names for an unknown one)."""
     fields, sections, knobs = {}, {"ekf": {}, "graph": {}}, {}
+    written = {}                                      # knob -> its old name as given (messages)
     for key, v in (overrides or {}).items():
         key = str(key).strip()
         if key in ("ekf", "graph"):
@@ -216,7 +228,17 @@ def split_overrides(overrides: dict | None, log: bool):
             fields[key] = (key, v, 1.0)
         elif key in ODOMETER_KEYS:
             fields.setdefault("odometer", {})[key] = v
+        elif log and key in SETUP_ALIASES:
+            new = SETUP_ALIASES[key]
+            log_.warning("%s is deprecated: use %s (same meaning)", key, new)
+            if new in knobs and knobs[new] != v:
+                raise OptionError(new, f"given twice, as {new} and as {key} ({knobs[new]!r} and {v!r}): keep one")
+            knobs[new] = v
+            written[new] = key
         elif log and key in SETUP_DEFAULTS:
+            if key in knobs and key in SETUP_STANDSTILL and knobs[key] != v:
+                old = next(a for a, b in SETUP_ALIASES.items() if b == key)
+                raise OptionError(key, f"given twice, as {old} and as {key} ({knobs[key]!r} and {v!r}): keep one")
             knobs[key] = v
         else:
             raise _unknown(key, log)
@@ -227,7 +249,7 @@ def split_overrides(overrides: dict | None, log: bool):
             if not (isinstance(v, bool) or v in (0, 1)):
                 raise OptionError(k, f"must be true or false, got {v!r}")
             continue
-        x = _finite(k, v, nonneg=k != "gnss_latency")
+        x = _finite(written.get(k, k), v, nonneg=k != "gnss_latency")
         if k in ("static_min", "level_window", "move_hold", "heading_window", "heading_dt", "baro_rate") and x <= 0:
             raise OptionError(k, f"must be positive, got {v!r}")
         knobs[k] = x

@@ -63,7 +63,7 @@ import numpy as np
 
 from fusion import gnssprep, standstill, strapdown
 from fusion.alignment import align_log
-from fusion.config import Config, build_options, suggest
+from fusion.config import Config, build_options, canonical_keys, option_aliases, suggest
 from fusion.ekf.filter import EkfOptions
 from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
 from fusion.errors import InputError, OptionError
@@ -89,8 +89,8 @@ GRAPH_DEFAULTS = dict(scale_noise=True, scale_states=False)
 #: EKF options of every log run: standstills come from the set-up's detector (still IMU and
 #: slow GNSS); MEMS accelerometer biases (20 mg) move the mechanization by ~0.2 m/s per
 #: second until the filter has them, so the EKF's own drift test is widened accordingly
-EKF_LOG_DEFAULTS = dict(zupt_acc_std=SETUP_DEFAULTS["static_acc_std"],
-                        zupt_gyro_std=SETUP_DEFAULTS["static_gyro_std"], zupt_dvmax=0.3)
+EKF_LOG_DEFAULTS = dict(standstill_acc_std=SETUP_DEFAULTS["standstill_acc_std"],
+                        standstill_gyro_std=SETUP_DEFAULTS["standstill_gyro_std"], zupt_dvmax=0.3)
 
 
 def is_config(path) -> bool:
@@ -115,7 +115,13 @@ def _options(cfg: Config, sections: dict, base_ekf: dict | None = None, base_gra
                 continue
             from fusion.graph.smoother import GraphOptions
             classes = (GraphOptions, StandstillOptions)
-        ln = (lines or {}).get(sec, {})
+        # old names -> new ones first (fusion.standstill's table), so that the file, --set and
+        # the defaults meet under one name (and sections[sec] keeps the new names)
+        aliases = option_aliases(*classes)
+        file_part, ln = canonical_keys(file_part, aliases, sec, src, (lines or {}).get(sec, {}))
+        set_part, _ = canonical_keys(set_part, aliases, sec)
+        if sec in sections:
+            sections[sec] = set_part
         objs = build_options(classes, {**(base or {}), **file_part}, sec, src if file_part else None, ln, **over)
         if set_part:                                    # --set on top: checked, key errors
             objs = _apply_set(objs, classes, set_part, sec)
@@ -252,7 +258,7 @@ def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> No
         cfg.start_time = float(gnss.t[j])
         return
     k = SETUP_DEFAULTS
-    zupt = standstill.imu_gnss_intervals(imu, gnss, k["static_acc_std"], k["static_gyro_std"], k["static_vmax"], 1.0)
+    zupt = standstill.imu_gnss_intervals(imu, gnss, standstill.setup_options(k))
     istd = dict(gyro_bias=cfg.noise.gb_std, accel_bias=cfg.noise.ab_std, gyro_scale=np.zeros(3),
                 accel_scale=np.zeros(3))
     init, _ = align_log(imu, gnss, zupt, cfg.start_time, cfg.end_time, "consumer", k, cfg.noise, istd,
@@ -293,8 +299,7 @@ def setup_log(flight: Flight, path, grade: str = "consumer", overrides: dict | N
         _warn(msgs, f"IMU rate {rate:.0f} Hz is low: coning / sculling terms from two samples are coarse and "
                     f"vibration aliases; expect attitude noise")
     # standstills (IMU still and GNSS slow), then the alignment
-    flight.zupt = zupt = standstill.imu_gnss_intervals(imu, g, knobs["static_acc_std"], knobs["static_gyro_std"],
-                                                       knobs["static_vmax"], 1.0)
+    flight.zupt = zupt = standstill.imu_gnss_intervals(imu, g, standstill.setup_options(knobs))
     info["standstills"] = zupt.copy()
     init, ainfo = align_log(imu, g, zupt, t_start, t_end, grade, knobs, noise, istd,
                             gnss_rate=float(flight.meta.get("gnss_rate_median", 5.0)),

@@ -27,6 +27,30 @@ its middle in which the 1 s running means of specific force stay within
 interval's central mean, and the running mean rate matches the Earth rate (vertical
 component and horizontal magnitude, no heading needed) within ``standstill_rate_sigmas`` x
 ARW / sqrt(window) + 3 gyro-bias sigmas [rad/s].
+
+One vocabulary. Wherever a detector is configured its settings are ``standstill_*``
+(:class:`StandstillOptions` field names); ``zupt_*`` / ``zaru_*`` name only the
+zero-velocity / zero-rate measurement updates and their in-loop gates. The old names keep
+working as aliases (a deprecation note in the log):
+
+=========================  ============================  ======================================
+where                      old name                      name
+=========================  ============================  ======================================
+``ekf:`` / ``--set ekf.``  ``zupt_window``               ``standstill_window``
+``ekf:`` / ``--set ekf.``  ``zupt_acc_std``              ``standstill_acc_std``
+``ekf:`` / ``--set ekf.``  ``zupt_gyro_std``             ``standstill_gyro_std``
+``ekf:`` / ``--set ekf.``  ``zupt_factor``               ``standstill_factor``
+log set-up ``--set``       ``static_acc_std``            ``standstill_acc_std``
+log set-up ``--set``       ``static_gyro_std``           ``standstill_gyro_std``
+log set-up ``--set``       ``static_vmax``               ``standstill_vmax``
+=========================  ============================  ======================================
+
+Unchanged: ``graph:`` (already ``standstill_*``); the EKF's measurement and gate keys
+``zupt``, ``zaru``, ``zupt_std``, ``zaru_std``, ``zupt_dt``, ``zupt_vmax`` (navigation
+speed gate), ``zupt_dvmax``, ``zupt_rot_prob``; the log's leveling knobs ``static_min``,
+``static_search`` (static alignment, not detection). The three detectors keep their own
+rules (:func:`standstill_intervals` for a config's graph, the EKF's in-loop detector on a
+config, :func:`imu_gnss_intervals` on a log): the same names, different defaults.
 """
 from __future__ import annotations
 
@@ -147,11 +171,14 @@ def imu_gnss_flags(imu: ImuData, gnss, acc_std: float, gyro_std: float, vmax: fl
     return st
 
 
-def imu_gnss_intervals(imu: ImuData, gnss, acc_std: float = 0.15, gyro_std: float = 0.01, vmax: float = 0.5,
-                       min_len: float = 1.0) -> np.ndarray:
-    """Standstill intervals of a recorded log (:func:`imu_gnss_flags` runs of at least
-    ``min_len`` [s]); the defaults are the log set-up's (``fusion.pipeline.SETUP_DEFAULTS``)."""
-    return runs_to_intervals(imu_gnss_flags(imu, gnss, acc_std, gyro_std, vmax), imu.t, min_len)
+def imu_gnss_intervals(imu: ImuData, gnss, options: "StandstillOptions | None" = None) -> np.ndarray:
+    """Standstill intervals of a recorded log: :func:`imu_gnss_flags` at ``standstill_acc_std``,
+    ``standstill_gyro_std``, ``standstill_vmax`` over ``standstill_window``, runs of at least
+    ``standstill_min`` [s] (the other fields are not used). Default: :func:`setup_options`
+    (the log set-up's thresholds, ``fusion.overrides.SETUP_DEFAULTS``)."""
+    o = options or setup_options()
+    return runs_to_intervals(imu_gnss_flags(imu, gnss, o.standstill_acc_std, o.standstill_gyro_std,
+                                            o.standstill_vmax, o.standstill_window), imu.t, o.standstill_min)
 
 
 @dataclass
@@ -181,6 +208,25 @@ class StandstillOptions:
     @classmethod
     def names(cls):
         return {f.name for f in fields(cls)}
+
+
+#: the log set-up's detector thresholds (:func:`imu_gnss_intervals`; set-up knobs of these
+#: names in ``fusion.overrides.SETUP_DEFAULTS``): a still IMU at fixed thresholds, slow GNSS
+SETUP_STANDSTILL = dict(standstill_acc_std=0.15,   # [m/s^2], moving variance over 1 s
+                        standstill_gyro_std=0.01,  # [rad/s]
+                        standstill_vmax=0.5)       # GNSS speed below which a still IMU is at rest [m/s]
+#: old option names -> ``standstill_*`` names, per place (module docstring's table)
+EKF_ALIASES = {"zupt_window": "standstill_window", "zupt_acc_std": "standstill_acc_std",
+               "zupt_gyro_std": "standstill_gyro_std", "zupt_factor": "standstill_factor"}
+SETUP_ALIASES = {"static_acc_std": "standstill_acc_std", "static_gyro_std": "standstill_gyro_std",
+                 "static_vmax": "standstill_vmax"}
+
+
+def setup_options(knobs: dict | None = None) -> StandstillOptions:
+    """The :class:`StandstillOptions` of a log's detector from the set-up ``knobs``
+    (:data:`SETUP_STANDSTILL` names; missing ones at their set-up defaults)."""
+    k = {**SETUP_STANDSTILL, **{n: v for n, v in (knobs or {}).items() if n in SETUP_STANDSTILL}}
+    return StandstillOptions(**k)
 
 
 def thresholds(noise, rate: float, o: StandstillOptions):

@@ -61,7 +61,7 @@ def test_outage_keys_and_cli(tmp_path):
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["isuseoutage"] is True and (cfg["outagelen"], cfg["outageperiod"]) == (2, 3)
     assert cfg["outagetime"] == pytest.approx(cfg["starttime"] + 1.0, abs=1e-6)
-    assert cfg["ekf"]["zupt_acc_std"] == 0.15
+    assert cfg["ekf"]["standstill_acc_std"] == 0.15 and "zupt_acc_std" not in cfg["ekf"]
     g = read_gnss(out / "gnss.txt")
     assert len(g) > 20 and g.vel_n is not None
     imu = read_imu(out / "imu.txt", 7, cfg["imudatarate"])           # no gaps left: the config reader takes it

@@ -22,7 +22,7 @@ from fusion.ekf import loop as _L
 from fusion.ekf.model import IL, NL, NX
 from fusion import strapdown as _sd
 from fusion.strapdown import StrapdownOutputs, StrapdownState
-from fusion.standstill import detect_standstill, noise_thresholds  # noqa: F401 (re-exported)
+from fusion.standstill import EKF_ALIASES, detect_standstill, noise_thresholds  # noqa: F401 (re-exported)
 from fusion.types import GnssData, ImuData, InitialState, Trajectory  # noqa: F401 (InitialState re-exported)
 
 KINDS = ("gnss_pos", "gnss_vel", "height", "zupt", "zaru", "odometer")
@@ -37,10 +37,14 @@ class EkfOptions:
         covariance on the i2Nav drives (KF-GINS propagates at every sample).
     node_dt : longest time between smoother nodes [s] (nodes also at every update).
     zupt, zaru : zero-velocity / zero-angular-rate updates on detected standstills.
-    zupt_window : standstill detector window [s]; zupt_acc_std, zupt_gyro_std: thresholds
-        on the window's specific-force and rate standard deviation (root of the summed
-        per-axis variances) [m/s^2, rad/s]; None: ``zupt_factor`` x the white-noise level
-        of the config's VRW / ARW, with floors 0.02 m/s^2 and 2e-4 rad/s.
+    standstill_window : standstill detector window [s] (also the window of the
+        ``zupt_dvmax`` test); standstill_acc_std, standstill_gyro_std: thresholds on the
+        window's specific-force and rate standard deviation (root of the summed per-axis
+        variances) [m/s^2, rad/s]; None: ``standstill_factor`` x the white-noise level of
+        the config's VRW / ARW, with floors 0.02 m/s^2 and 2e-4 rad/s
+        (:func:`fusion.standstill.noise_thresholds`). The detector's names are
+        :class:`fusion.standstill.StandstillOptions`'; the old ``zupt_window``,
+        ``zupt_acc_std``, ``zupt_gyro_std``, ``zupt_factor`` are aliases (:attr:`ALIASES`).
     zupt_vmax : a standstill is only used while the navigation speed is below this [m/s]
         (a vibration-free vehicle at constant velocity looks static to an IMU), and
     zupt_dvmax : while the mechanization's own velocity changed by less than this over the
@@ -70,10 +74,10 @@ class EkfOptions:
     node_dt: float = 1.0
     zupt: bool = True
     zaru: bool = True
-    zupt_window: float = 1.0
-    zupt_acc_std: Optional[float] = None
-    zupt_gyro_std: Optional[float] = None
-    zupt_factor: float = 3.0
+    standstill_window: float = 1.0
+    standstill_acc_std: Optional[float] = None
+    standstill_gyro_std: Optional[float] = None
+    standstill_factor: float = 3.0
     zupt_vmax: float = 0.5
     zupt_dvmax: float = 0.02
     zupt_rot_prob: float = 0.99999
@@ -92,6 +96,9 @@ class EkfOptions:
     estimate_lever: bool = False
     lever_std: Union[float, Sequence[float]] = 0.1
     lever_rw: float = 0.0
+
+    #: old names of the detector settings -> their names (:mod:`fusion.standstill`)
+    ALIASES = EKF_ALIASES
 
     @classmethod
     def from_dict(cls, d: Optional[dict], **over) -> "EkfOptions":
@@ -330,9 +337,9 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
 
     if static is None:
         if o.zupt:
-            acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.zupt_factor,
-                                                o.zupt_acc_std, o.zupt_gyro_std)
-            static = detect_standstill(imu_w, o.zupt_window, acc_thr, gyr_thr)
+            acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.standstill_factor,
+                                                o.standstill_acc_std, o.standstill_gyro_std)
+            static = detect_standstill(imu_w, o.standstill_window, acc_thr, gyr_thr)
         else:
             static = np.zeros(n, bool)
     elif len(static) == len(imu) and len(static) != n:
@@ -367,7 +374,7 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
         gravity_gradient=o.earth_model != "flat",
         ncov=cov_every, arw2=arw2, vrw2=vrw2, qgm=qgm, taus=taus, qlev=float(o.lever_rw) ** 2,
         gates=gates, max_reject=int(o.max_reject),
-        zupt=bool(o.zupt), zaru=bool(o.zaru), zupt_window=max(1, int(round(o.zupt_window * imu_w.rate))),
+        zupt=bool(o.zupt), zaru=bool(o.zaru), zupt_window=max(1, int(round(o.standstill_window * imu_w.rate))),
         zupt_vmax=float(o.zupt_vmax), zupt_dvmax=float(o.zupt_dvmax), rot_gate=chi2_quantile(o.zupt_rot_prob, 3),
         zupt_dt=float(o.zupt_dt), zupt_std=float(o.zupt_std), zaru_std=float(o.zaru_std),
         arw_mean=float(np.mean(arw2)), fej=bool(o.standstill_fej), fej_angle=float(o.fej_angle),

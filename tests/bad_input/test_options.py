@@ -75,6 +75,11 @@ def nothing_written(out):
     ("initpos=[95,0,0]", ["initpos", "latitude"]),
     ("odometer.std=-1", ["odometer.std", "positive"]),                # odometer / NHC (fusion.odometer)
     ("nhc.std=abc", ["nhc.std", "numbers"]),
+    # the standstill vocabulary (fusion.standstill): old names are known, checked as the new
+    ("ekf.zupt_windw=1", ["ekf.zupt_windw", "zupt_window"]),
+    ("ekf.zupt_window=-1", ["ekf.zupt_window", "positive"]),
+    ("ekf.standstill_acc_std=-1", ["ekf.standstill_acc_std", "negative"]),
+    ("static_acc_std=0.2", ["static_acc_std", "ekf.standstill_acc_std", "graph.standstill_acc_std"]),
 ])
 def test_bad_set_on_a_config(tmp_path, pair, words):
     out = tmp_path / "o.nav"
@@ -88,6 +93,9 @@ def test_bad_set_on_a_config(tmp_path, pair, words):
     ("antlever=[1,2]", ["antlever", "3 numbers"]),
     ("noise.arw=-1", ["noise.arw", "negative"]),
     ("static_mni=2", ["static_mni", "static_min"]),
+    ("static_vmx=1", ["static_vmx", "static_vmax"]),
+    ("static_vmax=-1", ["static_vmax", "negative"]),
+    ("standstill_acc_std=abc", ["standstill_acc_std", "number"]),
 ])
 def test_bad_set_on_a_log(tmp_path, pair, words):
     # the same vocabulary and the same errors for a log (checked before the log is read)
@@ -100,6 +108,10 @@ def test_bad_set_on_a_log(tmp_path, pair, words):
     ("graph:\n  keyframe_dt: -1\n", "keyframe_dt", ["graph.keyframe_dt", "positive"]),
     ("graph:\n  keyfram_dt: 1\n", "keyfram_dt", ["graph.keyfram_dt", "keyframe_dt"]),
     ("ekf:\n  zupt_vmax: fast\n", "zupt_vmax", ["ekf.zupt_vmax", "float"]),
+    ("ekf:\n  zupt_window: -1\n", "zupt_window", ["ekf.zupt_window", "positive"]),
+    ("ekf:\n  zupt_acc_std: loud\n", "zupt_acc_std", ["ekf.zupt_acc_std", "float"]),
+    ("ekf:\n  standstill_windw: 1\n", "standstill_windw", ["ekf.standstill_windw", "standstill_window"]),
+    ("ekf:\n  zupt_window: 0.5\n  standstill_window: 1\n", "standstill_window", ["given twice", "zupt_window"]),
     ("earth_rotation: false\n", "earth_rotation", ["earth_rotation", "graph:"]),
     ("windows: 20\n", "windows", ["unknown key 'windows'"]),
     ("gravty: wgs84\n", "gravty", ["gravty", "gravity"]),
