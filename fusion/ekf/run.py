@@ -55,7 +55,7 @@ def estimate(flight, init, config, smooth: bool = False):
     :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
 
     Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
-    config's by the EKF's own detector rule (``ekf: zupt_*``, :mod:`fusion.standstill`)."""
+    config's by the EKF's own detector rule (``ekf: standstill_*``, :mod:`fusion.standstill`)."""
     opts = config.ekf if config.ekf is not None else EkfOptions(gravity_model=config.gravity_model,
                                                                 earth_model=config.earth_model)
     static = None

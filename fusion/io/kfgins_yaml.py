@@ -220,7 +220,10 @@ KNOWN_KEYS = ("imupath", "gnsspath", "outputpath", "imudatalen", "imudatarate", 
               "ekf", "graph", "odometer", "nhc", "odolever", "bodyangle")
 #: keys that belong to a section, not to the top level: the section they belong to
 _MISPLACED = {"earth_rotation": "graph", "keyframe_dt": "graph", "robust": "graph", "lag": "graph",
-              "zupt": "ekf", "cov_dt": "ekf", "estimate_lever": "ekf"}
+              "zupt": "ekf", "cov_dt": "ekf", "estimate_lever": "ekf", "zupt_window": "ekf",
+              "zupt_acc_std": "ekf", "zupt_gyro_std": "ekf", "zupt_factor": "ekf", "zupt_std": "ekf",
+              "standstill_window": "ekf|graph", "standstill_acc_std": "ekf|graph",
+              "standstill_gyro_std": "ekf|graph", "standstill_factor": "ekf|graph"}
 
 
 def _unknown_message(name: str, known) -> str:
@@ -228,6 +231,10 @@ def _unknown_message(name: str, known) -> str:
     base = name.rsplit(".", 1)[-1]
     if name in _MISPLACED:
         sec = _MISPLACED[name]
+        if "|" in sec:                      # a standstill detector setting: each estimator has its own
+            a, b = sec.split("|")
+            return (f"'{name}' is an {a} and a {b} option (each estimator's standstill detector): put it "
+                    f"under '{a}:' and / or '{b}:' ('  {name}: ...' below it)")
         return f"'{name}' is a {sec} option: put it under '{sec}:' ({sec}: then '  {name}: ...' below it)"
     close = difflib.get_close_matches(base, sorted(known), n=3, cutoff=0.6)
     return f"unknown key '{name}'" + (f"; did you mean {', '.join(close)}?" if close else "")

@@ -112,6 +112,8 @@ def test_bad_set_on_a_log(tmp_path, pair, words):
     ("ekf:\n  zupt_acc_std: loud\n", "zupt_acc_std", ["ekf.zupt_acc_std", "float"]),
     ("ekf:\n  standstill_windw: 1\n", "standstill_windw", ["ekf.standstill_windw", "standstill_window"]),
     ("ekf:\n  zupt_window: 0.5\n  standstill_window: 1\n", "standstill_window", ["given twice", "zupt_window"]),
+    ("standstill_window: 0.5\n", "standstill_window", ["'standstill_window' is an ekf and a graph option"]),
+    ("zupt_acc_std: 0.5\n", "zupt_acc_std", ["'zupt_acc_std' is a ekf option", "ekf:"]),
     ("earth_rotation: false\n", "earth_rotation", ["earth_rotation", "graph:"]),
     ("windows: 20\n", "windows", ["unknown key 'windows'"]),
     ("gravty: wgs84\n", "gravty", ["gravty", "gravity"]),
