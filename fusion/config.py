@@ -92,11 +92,13 @@ _POSITIVE = ("keyframe_dt", "lag", "cov_dt", "node_dt", "zupt_dt", "standstill_w
 _NONNEG_SUFFIX = ("_std", "_sigma", "_sigmas", "_min", "_tol", "_rw", "_vmax", "_dvmax", "_factor", "_slack")
 
 
-def suggest(name: str, known) -> str:
+def suggest(name: str, known, aliases: dict | None = None) -> str:
     """``"; did you mean a, b?"`` with the nearest of ``known`` (:func:`difflib.get_close_matches`),
-    or ``""``."""
+    or ``""``; an old name of ``aliases`` is shown with its new one (``zupt_window (now
+    standstill_window)``)."""
     import difflib
     close = difflib.get_close_matches(str(name), sorted(known), n=3, cutoff=0.6)
+    close = [f"{c} (now {aliases[c]})" if aliases and c in aliases else c for c in close]
     return f"; did you mean {', '.join(close)}?" if close else ""
 
 
@@ -246,7 +248,7 @@ def build_options(classes, mapping: dict | None, section: str, source=None, line
         key = str(key)
         j = next((i for i, c in enumerate(classes) if key in {f.name for f in dataclasses.fields(c)}), None)
         if j is None:
-            raise fail(key, f"unknown {section} option{suggest(key, known)}")
+            raise fail(key, f"unknown {section} option{suggest(key, known, aliases)}")
         o = objs[j]
         cur = getattr(o, key)
         kinds = _kinds(hints[j].get(key, type(cur).__name__))

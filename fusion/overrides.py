@@ -131,7 +131,7 @@ def _unknown(key: str, log: bool):
         return OptionError(key, "earth_rotation is a graph option: use graph.earth_rotation "
                                 "(in a config: 'graph:' then 'earth_rotation: false' under it)")
     names = override_names(log) + (sorted(SETUP_ALIASES) if log else []) + ["ekf.<option>", "graph.<option>"]
-    hint = suggest(key, names)
+    hint = suggest(key, names, SETUP_ALIASES if log else None)
     if not log and SETUP_ALIASES.get(key, key) in SETUP_STANDSTILL:
         name = SETUP_ALIASES.get(key, key)
         return OptionError(key, f"a log set-up knob: on a config the detectors are set by ekf.{name} "

@@ -76,7 +76,7 @@ def nothing_written(out):
     ("odometer.std=-1", ["odometer.std", "positive"]),                # odometer / NHC (fusion.odometer)
     ("nhc.std=abc", ["nhc.std", "numbers"]),
     # the standstill vocabulary (fusion.standstill): old names are known, checked as the new
-    ("ekf.zupt_windw=1", ["ekf.zupt_windw", "zupt_window"]),
+    ("ekf.zupt_windw=1", ["ekf.zupt_windw", "zupt_window (now standstill_window)"]),
     ("ekf.zupt_window=-1", ["ekf.zupt_window", "positive"]),
     ("ekf.standstill_acc_std=-1", ["ekf.standstill_acc_std", "negative"]),
     ("static_acc_std=0.2", ["static_acc_std", "ekf.standstill_acc_std", "graph.standstill_acc_std"]),
@@ -93,7 +93,7 @@ def test_bad_set_on_a_config(tmp_path, pair, words):
     ("antlever=[1,2]", ["antlever", "3 numbers"]),
     ("noise.arw=-1", ["noise.arw", "negative"]),
     ("static_mni=2", ["static_mni", "static_min"]),
-    ("static_vmx=1", ["static_vmx", "static_vmax"]),
+    ("static_vmx=1", ["static_vmx", "static_vmax (now standstill_vmax)"]),
     ("static_vmax=-1", ["static_vmax", "negative"]),
     ("standstill_acc_std=abc", ["standstill_acc_std", "number"]),
 ])
