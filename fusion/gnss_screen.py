@@ -52,6 +52,14 @@ LEVER = 1.0             #: default antenna lever-arm length [m]: the antenna's d
                         #: differs from the IMU's by at most 2 |lever| (rotation of the arm)
 
 
+def chi2_quantile(prob: float, dof: int) -> float:
+    """The chi-square quantile ``F^-1(prob; dof) = 2 P^-1(dof / 2, prob)`` (``P`` the
+    regularized lower incomplete gamma function): the value ``scipy.stats.chi2.ppf`` computes,
+    through :mod:`scipy.special` alone (``scipy.stats`` costs ~1 s of import time)."""
+    from scipy.special import gammaincinv
+    return float(2.0 * gammaincinv(0.5 * dof, prob))
+
+
 @dataclass
 class ScreenResult:
     """Outcome of :func:`screen_gnss`: ``gnss`` the kept fixes, ``rejected`` the indices of
@@ -77,7 +85,6 @@ def _accel_integral(gnss_t, imu: ImuData | None):
 class _Tester:
     def __init__(self, gnss: GnssData, imu: ImuData | None, alpha: float, lever: float):
         self.lever = lever
-        from scipy.stats import chi2
         self.t = np.asarray(gnss.t, float)
         from fusion.earth import radii
         self.lat, self.lon, self.h = (np.asarray(x, float) for x in (gnss.lat, gnss.lon, gnss.h))
@@ -87,7 +94,7 @@ class _Tester:
         self.v = None if gnss.vel_n is None else np.asarray(gnss.vel_n, float)
         self.vs = None if gnss.vel_std is None else np.asarray(gnss.vel_std, float)
         self.S = _accel_integral(self.t, imu)
-        self.gate = float(chi2.ppf(1.0 - alpha, 3))
+        self.gate = chi2_quantile(1.0 - alpha, 3)
 
     def d(self, j, k):
         """NED displacement [m] from fix j to fix k (small-offset, radii at j)."""

@@ -119,14 +119,24 @@ def _is_config(path) -> bool:
     return Path(path).suffix.lower() in (".yaml", ".yml")
 
 
-def _setup(path, grade, overrides, quiet=True):
-    """:func:`fusion.pipeline.load` with the library's warnings kept quiet."""
-    from fusion.pipeline import load
+def _setup(path, grade, overrides, quiet=True, raw: dict | None = None):
+    """:func:`fusion.pipeline.load` with the library's warnings kept quiet.
+
+    ``raw`` (a log only): a dict keeping the log as read (``raw["flight"]``) between calls,
+    so that a second set-up of the same log (another heading window) runs
+    :func:`fusion.pipeline.setup_log` on a copy of it instead of reading the file again."""
+    from fusion.pipeline import load, setup_log, _grades
     try:
         with warnings.catch_warnings():
             if quiet:
                 warnings.simplefilter("ignore")
-            flight, init, cfg = load(path, grade, overrides)
+            if raw is None or grade not in _grades():
+                flight, init, cfg = load(path, grade, overrides)
+            else:
+                if "flight" not in raw:
+                    from fusion.io.detect import read_log
+                    raw["flight"] = read_log(path)
+                flight, init, cfg = setup_log(copy.deepcopy(raw["flight"]), path, grade, overrides)
     except ValueError as e:
         if isinstance(e, (InputError, OptionError)):
             raise
@@ -189,7 +199,8 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
     else:
         user_latency = "gnss_latency" in ov
         ov.setdefault("gnss_latency", 0.0)
-        flight, init, cfg = _setup(p, grade, ov, quiet)
+        raw: dict = {}                     # the log as read, kept for a second set-up
+        flight, init, cfg = _setup(p, grade, ov, quiet, raw)
         flight.meta["validate_input"] = "log"
         flight.meta["validate_user_latency"] = user_latency
         t_data0 = float(flight.imu.t0)
@@ -218,7 +229,7 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
         if s < t_end and s < a_end:
             hw = s - t_mv
             ov2 = dict(ov, heading_window=hw)
-            flight, init, cfg = _setup(p, grade, ov2, quiet)
+            flight, init, cfg = _setup(p, grade, ov2, quiet, raw)
             flight.meta["validate_input"] = "log"
             flight.meta["validate_user_latency"] = "gnss_latency" in (overrides or {})
             notes.append(f"heading fit shortened to {hw:.1f} s of motion so that it ends at the first outage "

@@ -353,8 +353,8 @@ class ConsistencyMonitor:
 
 
 def _chi2_quantile(prob: float, dof: int) -> float:
-    from scipy.stats import chi2
-    return float(chi2.ppf(prob, dof))
+    from fusion.gnss_screen import chi2_quantile     # scipy.special, not scipy.stats (~1 s import)
+    return chi2_quantile(prob, dof)
 
 
 class MarginalizationHold:
