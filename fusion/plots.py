@@ -237,8 +237,7 @@ def time_panels(title: str, panels: Sequence[str], unit: str, series: list, wind
     """
     P = len(panels)
     rows, cols = layout or (P, 1)
-    fig = _new_figure(11 if cols == 1 else 5.0 * cols, 2.3 * rows + 1.4 if cols == 1 else 3.2 * rows + 1.3,
-                      layout="constrained")
+    fig = _new_figure(11 if cols == 1 else 5.0 * cols, 2.3 * rows + 1.4 if cols == 1 else 3.2 * rows + 1.3)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     t_lo = min((s["t"][0] for s in series), default=0.0)
     t_hi = max((s["t"][-1] for s in series), default=1.0)
@@ -304,11 +303,27 @@ def time_panels(title: str, panels: Sequence[str], unit: str, series: list, wind
     for ax in axes[max(0, P - cols):P]:
         ax.set_xlabel(_time_label(t0))
     handles, labels = _handles(axes[0], _extra_handles(windows, skip_until), sigma=any_sigma)
-    fig.suptitle(title + (f"\n{note}" if note else ""), fontsize=12)
+    heading = title + (f"\n{note}" if note else "")
+    ncol = min(6, len(handles)) if handles else 1
+    _fixed_layout(fig, heading.count("\n") + 1, -(-len(handles) // ncol) if handles else 0, cols)
+    fig.suptitle(heading, fontsize=12, y=1.0 - 0.08 / fig.get_figheight(), va="top")
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", fontsize=9, frameon=False,
-                   ncol=min(6, len(handles)))
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.02 / fig.get_figheight()),
+                   fontsize=9, frameon=False, ncol=ncol)
     return fig
+
+
+def _fixed_layout(fig, title_lines: int, legend_rows: int, cols: int) -> None:
+    """Fixed margins in inches for :func:`time_panels` (title lines on top, the x label and
+    the legend rows below, tick and axis labels left): what the constrained layout found,
+    without its extra passes over every tick label (~40 % of the drawing time)."""
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    left, right = 0.95, 0.2
+    top = 0.2 + 0.24 * title_lines
+    bottom = 0.62 + 0.24 * legend_rows
+    ax_w = (w - left - right - (cols - 1) * left) / cols
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, top=1.0 - top / h, bottom=bottom / h,
+                        hspace=0.12, wspace=left / max(ax_w, 0.1))
 
 
 def error_figure(kind: str, series: list, windows, t0: float, skip_until: float = 0.0,
@@ -398,7 +413,8 @@ def save(fig: Figure, path) -> None:
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        fig.savefig(tmp, dpi=DPI, format="png")
+        # zlib level 1: ~20 % larger files, a fifth of the encoding time of the default 6
+        fig.savefig(tmp, dpi=DPI, format="png", pil_kwargs=dict(compress_level=1))
         os.replace(tmp, path)
     finally:
         if tmp.exists():
