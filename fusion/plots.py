@@ -138,6 +138,14 @@ def _p90(t, v, sel_fn):
     return float(np.percentile(v, 90)) if len(v) else np.inf
 
 
+def _margins(fig, left=0.9, right=0.2, top=0.45, bottom=0.6) -> None:
+    """Fixed margins [in] of a one-panel figure: the room ``tight_layout`` found for the
+    tick and axis labels and the title, without its extra pass over the tick labels (a
+    log axis' minor ticks made it ~0.3 s per figure)."""
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, top=1.0 - top / h, bottom=bottom / h)
+
+
 def _new_figure(w, h, layout=None):
     return Figure(figsize=(w, h), dpi=DPI, layout=layout)
 
@@ -192,7 +200,7 @@ def track_figure(reference: Optional[dict], results: list, gnss: Optional[dict] 
     ax.set_title(title + (f"\n{note}" if note else ""), fontsize=11)
     ax.grid(True, alpha=0.35)
     ax.legend(loc="best", fontsize=8, framealpha=0.85)
-    fig.tight_layout()
+    _margins(fig, top=0.25 + 0.2 * (2 if note else 1))
     return fig
 
 
@@ -217,7 +225,7 @@ def height_figure(reference: Optional[dict], results: list, gnss: Optional[dict]
     _legend(ax, _extra_handles(windows, skip_until))
     if results:
         ax.set_xlim(min(r["t"][0] for r in results) - t0, max(r["t"][-1] for r in results) - t0)
-    fig.tight_layout()
+    _margins(fig, top=0.25 + 0.2 * (2 if note else 1))
     return fig
 
 
@@ -484,5 +492,5 @@ def outage_growth_figure(rows: list, title: str = "horizontal error inside the G
     ax.grid(True, which="both", alpha=0.3)
     if rows:
         ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
+    _margins(fig, top=0.35)
     return fig
