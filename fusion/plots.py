@@ -138,6 +138,14 @@ def _p90(t, v, sel_fn):
     return float(np.percentile(v, 90)) if len(v) else np.inf
 
 
+def _margins(fig, left=0.9, right=0.2, top=0.45, bottom=0.6) -> None:
+    """Fixed margins [in] of a one-panel figure: the room ``tight_layout`` found for the
+    tick and axis labels and the title, without its extra pass over the tick labels (a
+    log axis' minor ticks made it ~0.3 s per figure)."""
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, top=1.0 - top / h, bottom=bottom / h)
+
+
 def _new_figure(w, h, layout=None):
     return Figure(figsize=(w, h), dpi=DPI, layout=layout)
 
@@ -192,7 +200,7 @@ def track_figure(reference: Optional[dict], results: list, gnss: Optional[dict] 
     ax.set_title(title + (f"\n{note}" if note else ""), fontsize=11)
     ax.grid(True, alpha=0.35)
     ax.legend(loc="best", fontsize=8, framealpha=0.85)
-    fig.tight_layout()
+    _margins(fig, top=0.25 + 0.2 * (2 if note else 1))
     return fig
 
 
@@ -217,7 +225,7 @@ def height_figure(reference: Optional[dict], results: list, gnss: Optional[dict]
     _legend(ax, _extra_handles(windows, skip_until))
     if results:
         ax.set_xlim(min(r["t"][0] for r in results) - t0, max(r["t"][-1] for r in results) - t0)
-    fig.tight_layout()
+    _margins(fig, top=0.25 + 0.2 * (2 if note else 1))
     return fig
 
 
@@ -237,8 +245,7 @@ def time_panels(title: str, panels: Sequence[str], unit: str, series: list, wind
     """
     P = len(panels)
     rows, cols = layout or (P, 1)
-    fig = _new_figure(11 if cols == 1 else 5.0 * cols, 2.3 * rows + 1.4 if cols == 1 else 3.2 * rows + 1.3,
-                      layout="constrained")
+    fig = _new_figure(11 if cols == 1 else 5.0 * cols, 2.3 * rows + 1.4 if cols == 1 else 3.2 * rows + 1.3)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     t_lo = min((s["t"][0] for s in series), default=0.0)
     t_hi = max((s["t"][-1] for s in series), default=1.0)
@@ -304,11 +311,27 @@ def time_panels(title: str, panels: Sequence[str], unit: str, series: list, wind
     for ax in axes[max(0, P - cols):P]:
         ax.set_xlabel(_time_label(t0))
     handles, labels = _handles(axes[0], _extra_handles(windows, skip_until), sigma=any_sigma)
-    fig.suptitle(title + (f"\n{note}" if note else ""), fontsize=12)
+    heading = title + (f"\n{note}" if note else "")
+    ncol = min(6, len(handles)) if handles else 1
+    _fixed_layout(fig, heading.count("\n") + 1, -(-len(handles) // ncol) if handles else 0, cols)
+    fig.suptitle(heading, fontsize=12, y=1.0 - 0.08 / fig.get_figheight(), va="top")
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", fontsize=9, frameon=False,
-                   ncol=min(6, len(handles)))
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.02 / fig.get_figheight()),
+                   fontsize=9, frameon=False, ncol=ncol)
     return fig
+
+
+def _fixed_layout(fig, title_lines: int, legend_rows: int, cols: int) -> None:
+    """Fixed margins in inches for :func:`time_panels` (title lines on top, the x label and
+    the legend rows below, tick and axis labels left): what the constrained layout found,
+    without its extra passes over every tick label (~40 % of the drawing time)."""
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    left, right = 0.95, 0.2
+    top = 0.2 + 0.24 * title_lines
+    bottom = 0.62 + 0.24 * legend_rows
+    ax_w = (w - left - right - (cols - 1) * left) / cols
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, top=1.0 - top / h, bottom=bottom / h,
+                        hspace=0.12, wspace=left / max(ax_w, 0.1))
 
 
 def error_figure(kind: str, series: list, windows, t0: float, skip_until: float = 0.0,
@@ -398,7 +421,8 @@ def save(fig: Figure, path) -> None:
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        fig.savefig(tmp, dpi=DPI, format="png")
+        # zlib level 1: ~20 % larger files, a fifth of the encoding time of the default 6
+        fig.savefig(tmp, dpi=DPI, format="png", pil_kwargs=dict(compress_level=1))
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -468,5 +492,5 @@ def outage_growth_figure(rows: list, title: str = "horizontal error inside the G
     ax.grid(True, which="both", alpha=0.3)
     if rows:
         ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
+    _margins(fig, top=0.35)
     return fig
