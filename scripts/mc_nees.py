@@ -176,35 +176,29 @@ def run_one(seed: int, grade: str = "tactical", kind: str = "constant", duration
     return out
 
 
-def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
-                  outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0, scale_states: bool | None = None,
-                  **_) -> dict:
-    """The same drive, IMU and initial error as :func:`run_one`, through the batch factor
-    graph (:func:`fusion.graph.smoother.solve_batch`, default options, no standstill factors
-    as the filter has no ZUPT; scale-factor states when the IMU has scale errors, ``kind``
-    ``constant`` / ``preset``, as the filter's). NEES at the keyframes on the ``stride`` grid
-    against the keyframe marginals (:func:`fusion.graph.marginals.keyframe_blocks`) in GTSAM's
-    tangent coordinates: ``R = R_hat Exp(dtheta)``, ``p = p_hat + R_hat dt`` (body frame),
-    velocity in ECEF. Returns the dict of :func:`run_one` (``nees``, ``t``, ``seed``, ...)."""
+def _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, estimator, robust="huber"):
+    """The drive, IMU and initial error of :func:`run_one` as a :class:`GraphProblem` for
+    ``estimator`` (default options, no standstill factors and no causal zero velocity, as the
+    filter has no ZUPT; scale-factor states when the IMU has scale errors, ``kind``
+    ``constant`` / ``preset``, as the filter's); ``robust`` the GNSS factors' M-estimator
+    (``GraphOptions.robust``: the default Huber, or None, the filter's Gaussian update)."""
     from fusion.graph import smoother as GS
-    from fusion.graph.marginals import keyframe_blocks
     from fusion.simulate.dataset import flight_config
-    import gtsam
     model = modelled_errors(grade, kind, tau)
     fl = simulate("car", error_model=model, seed=seed, duration=duration, outages=outages)
     fl.zupt = None
     rng = np.random.default_rng([seed, 20240517])
     init = perturbed_initial_state(fl, rng)
-    opts = GS.GraphOptions(marginals=False, scale_states=(kind != "gm") if scale_states is None else scale_states)
-    problem = GS.GraphProblem(fl, flight_config(fl), opts, estimator="batch", init=init)
-    est = GS.solve_batch(problem, {})
-    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    for k in range(problem.K):                  # the graph as solve_batch built it, at the solution
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        for f in fs:
-            graph.add(f)
-        problem.values_at(k, est, extra, into=values)
-    Px, Pv = keyframe_blocks(problem, graph, values)
+    opts = GS.GraphOptions(marginals=False, causal_zupt=False, robust=robust,
+                           scale_states=(kind != "gm") if scale_states is None else scale_states)
+    return fl, GS.GraphProblem(fl, flight_config(fl), opts, estimator=estimator, init=init)
+
+
+def _graph_nees(fl, problem, est, Px, Pv, duration, stride):
+    """NEES per block at the keyframes on the ``stride`` grid of keyframe estimates ``est``
+    against pose / velocity covariances ``Px`` (K,6,6), ``Pv`` (K,3,3) in GTSAM's tangent
+    coordinates: ``R = R_hat Exp(dtheta)``, ``p = p_hat + R_hat dt`` (body frame), velocity
+    in ECEF (the 3x3 NEES is frame invariant: equal to the NED one of :func:`run_one`)."""
     sow0 = fl.meta["sow0"]
     grid = sow0 + stride * np.arange(1, int(np.floor(duration / stride + 1e-9)) + 1)
     kt_all = np.asarray(problem.kf_t)
@@ -223,7 +217,50 @@ def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", du
     dv = tm["v_e"][kt] - est.v_e[j]
     blocks = ((dt, Px[j][:, 3:, 3:]), (dv, Pv[j]), (dth, Px[j][:, :3, :3]))
     nees = np.array([np.einsum("ni,ni->n", e, np.linalg.solve(P, e[..., None])[..., 0]) for e, P in blocks])
-    return dict(t=grid - sow0, nees=nees, seed=seed, n_keyframes=problem.K)
+    return dict(t=grid - sow0, nees=nees, n_keyframes=problem.K)
+
+
+def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
+                  outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0, scale_states: bool | None = None,
+                  robust: str | None = "huber", **_) -> dict:
+    """The same drive, IMU and initial error as :func:`run_one` (:func:`_graph_problem`),
+    through the batch factor graph (:func:`fusion.graph.smoother.solve_batch`). NEES at the
+    keyframes on the ``stride`` grid against the keyframe marginals
+    (:func:`fusion.graph.marginals.keyframe_blocks`, :func:`_graph_nees`). Returns the dict
+    of :func:`run_one` (``nees``, ``t``, ``seed``, ...)."""
+    from fusion.graph import smoother as GS
+    from fusion.graph.marginals import keyframe_blocks
+    import gtsam
+    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "batch", robust)
+    est = GS.solve_batch(problem, {})
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k in range(problem.K):                  # the graph as solve_batch built it, at the solution
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
+        for f in fs:
+            graph.add(f)
+        problem.values_at(k, est, extra, into=values)
+    Px, Pv = keyframe_blocks(problem, graph, values)
+    return dict(_graph_nees(fl, problem, est, Px, Pv, duration, stride), seed=seed)
+
+
+def run_fixed_lag_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
+                      outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0,
+                      scale_states: bool | None = None, robust: str | None = "huber", **_) -> dict:
+    """The same drive through the incremental fixed-lag smoother (default 10 s lag), scored
+    on its causal output -- each keyframe's estimate right after its own update, what
+    ``fusion online`` writes -- against the marginal covariance it had then
+    (:class:`fusion.graph.online.OnlineEstimator` with ``record_covariance``). ``resets``:
+    the monitor's re-anchorings (none expected)."""
+    from fusion.graph.online import OnlineEstimator
+    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "fixed_lag", robust)
+    stats: dict = {}
+    oe = OnlineEstimator(problem, True, stats, record_covariance=True)
+    oe.run()
+    Px, Pv = oe.causal_cov
+    out = _graph_nees(fl, problem, oe.causal, Px, Pv, duration, stride)
+    if not np.all(np.isfinite(out["nees"])):
+        raise RuntimeError(f"seed {seed}: keyframes without a marginal covariance")
+    return dict(out, seed=seed, resets=stats["resets"])
 
 
 def _ned_nees(res, fl, grid, P):
@@ -333,6 +370,10 @@ def plot(s: dict, path: Path, outages=(), name: str = "Reference EKF"):
     plt.close(fig)
 
 
+RUNNERS = dict(ekf=run_one, batch=run_graph_one, fixed_lag=run_fixed_lag_one)
+NAMES = dict(ekf="Reference EKF", batch="Batch factor graph", fixed_lag="Fixed-lag smoother (causal)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=20)
@@ -345,19 +386,24 @@ def main(argv=None):
     ap.add_argument("--outages", default="200:260,420:450", help="start:end,... [s from the start] ('' for none)")
     ap.add_argument("--zupt", action="store_true", help="ZUPT / ZARU at the standstills (filter defaults)")
     ap.add_argument("--check-ned", action="store_true", help="also compute the NEES from fusion.metrics.nav_errors")
+    ap.add_argument("--robust", choices=("huber", "none"), default="huber",
+                    help="factor graph: the GNSS factors' M-estimator (default Huber as shipped; none = Gaussian)")
     ap.add_argument("--out", type=Path, default=None, help="folder for nees_vs_time.png")
-    ap.add_argument("--estimator", choices=("ekf", "batch"), default="ekf",
-                    help="the reference EKF (forward filter) or the batch factor graph (run_graph_one)")
+    ap.add_argument("--estimator", choices=tuple(RUNNERS), default="ekf",
+                    help="the reference EKF (forward filter), the batch factor graph (run_graph_one) or the "
+                         "fixed-lag smoother's causal output (run_fixed_lag_one)")
     a = ap.parse_args(argv)
     outages = tuple(tuple(float(x) for x in w.split(":")) for w in a.outages.split(",") if w.strip())
     opts = EkfOptions() if a.zupt else no_zupt()
     t0 = time.perf_counter()
-    name = "EKF" if a.estimator == "ekf" else "batch factor graph"
+    name = NAMES[a.estimator]
     print(f"fusion {name} NEES Monte Carlo: car {a.duration:g} s, {a.grade} ({a.model}), GNSS 1 Hz, "
-          f"outages {outages}, ZUPT/ZARU {'on' if a.zupt else 'off'}")
+          f"outages {outages}, ZUPT/ZARU {'on' if a.zupt else 'off'}"
+          + ("" if a.estimator == "ekf" else f", GNSS M-estimator {a.robust}"))
+    graph_kw = {} if a.estimator == "ekf" else dict(robust=None if a.robust == "none" else a.robust)
     s = study(a.runs, a.seed0, decor=a.decor, verbose=True, grade=a.grade, kind=a.model, duration=a.duration,
-              outages=outages, tau=a.tau, options=opts, check_ned=a.check_ned and a.estimator == "ekf",
-              runner=run_one if a.estimator == "ekf" else run_graph_one)
+              outages=outages, **graph_kw, tau=a.tau, options=opts, check_ned=a.check_ned and a.estimator == "ekf",
+              runner=RUNNERS[a.estimator])
     print(format_table(s))
     if a.check_ned and a.estimator == "ekf":
         ned = np.stack([r["nees_ned"] for r in s["runs"]], 1).mean((1, 2))
@@ -366,7 +412,7 @@ def main(argv=None):
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
         png = a.out / ("nees_vs_time.png" if a.estimator == "ekf" else f"nees_vs_time_{a.estimator}.png")
-        plot(s, png, outages, "Reference EKF" if a.estimator == "ekf" else "Batch factor graph")
+        plot(s, png, outages, NAMES[a.estimator])
         print(f"plot -> {png}")
     print(f"total {time.perf_counter() - t0:.1f} s")
     return s

@@ -43,15 +43,23 @@ class OnlineEstimator:
         steps (:meth:`grow` after :meth:`GraphProblem.extend`).
     fixed_lag : the incremental fixed-lag smoother (window ``options.lag``) instead of iSAM2.
     stats : dict the run's statistics go to (timings, resets, recoveries, update times).
+    record_covariance : keep each keyframe's marginal covariance right after its own update
+        (:meth:`covariance`, from the marginal cache the monitor and the hold share) in
+        ``causal_cov``; off by default (one Bayes-tree query per keyframe otherwise skipped
+        by iSAM2 and, once the hold is released, by the fixed lag).
 
     Attributes
     ----------
     k : the next keyframe to step; est : the current keyframe estimates
         (:class:`~fusion.graph.smoother.KeyframeStates`); causal : each keyframe's estimate
-        right after its own update; t_update : per-update wall times [s].
+        right after its own update; t_update : per-update wall times [s];
+    causal_cov : with ``record_covariance``, ``(P_pose, P_vel)`` of the causal estimate:
+        (K, 6, 6) in GTSAM's ``Pose3`` tangent (rotation, then position, body axes) and
+        (K, 3, 3) ECEF velocity, NaN where GTSAM gave none; else None.
     """
 
-    def __init__(self, problem: GraphProblem, fixed_lag: bool, stats: dict | None = None):
+    def __init__(self, problem: GraphProblem, fixed_lag: bool, stats: dict | None = None,
+                 record_covariance: bool = False):
         self.problem, self.fixed_lag = problem, bool(fixed_lag)
         self.stats = {} if stats is None else stats
         opt = problem.options
@@ -63,6 +71,8 @@ class OnlineEstimator:
             est.bias[0] = problem.effective_bias(0, problem.bias0, problem.scale0)
         self.est = est
         self.causal = KeyframeStates.empty(problem.kf_t, scale=sc)
+        self.causal_cov = (np.full((problem.K, 6, 6), np.nan), np.full((problem.K, 3, 3), np.nan)) \
+            if record_covariance else None
         self.params = _isam2_params(opt, self.fixed_lag, problem.relinearize_threshold())
         self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag)
         #: the smoother's marginals since its last update (the monitor, the hold and the live
@@ -84,6 +94,10 @@ class OnlineEstimator:
         """Make room for the keyframes the problem gained (after ``problem.extend``)."""
         from fusion.graph.growth import append_rows
         K = self.problem.K
+        if self.causal_cov is not None and K > len(self.causal_cov[0]):
+            n = K - len(self.causal_cov[0])
+            self.causal_cov = tuple(np.concatenate([c, np.full((n,) + c.shape[1:], np.nan)])
+                                    for c in self.causal_cov)
         for st in (self.est, self.causal):
             n = len(st.t)
             if K > n:
@@ -137,6 +151,10 @@ class OnlineEstimator:
             self.window.append(k)
         self._read([k])
         causal.copy_from(est, k)
+        if self.causal_cov is not None:
+            cov = self.covariance(k)
+            if cov is not None:
+                self.causal_cov[0][k], self.causal_cov[1][k] = cov
         if self.fixed_lag:
             self.hold.observe(self.marginals, k, est)
         self.k = k + 1
