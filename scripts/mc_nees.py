@@ -59,10 +59,18 @@ Result (tactical, ``constant``, seeds 1-20, 600 s; ~40 s): 1 Hz averages 2.940 /
 3.057 / 2.968 in [2.765, 3.245]. Seeds 1001-1100: 3.054 / 3.044 / 2.920 at 1 Hz (s.e. 0.03 /
 0.03 / 0.06). ``gm`` (seeds 1001-1060): 2.936 / 2.941 / 2.856 (s.e. 0.03 / 0.04 / 0.09).
 
+Factor graph (``--estimator batch`` / ``fixed_lag``, :func:`run_graph_one` /
+:func:`run_fixed_lag_one`; seeds 1-20, 30 s epochs, figures in docs/benchmarks.md): the fixed
+lag's causal output with Gaussian GNSS factors (``--robust none``) 3.005 / 3.055 / 2.966, the
+EKF's to three digits; with the default Huber loss 2.739 / 2.934 / 2.909 (the loss
+down-weights most fixes: conservative position). Batch: 2.826 / 2.908 / 2.682 (Huber),
+2.958 / 2.952 / 2.670 (none): its attitude is conservative for a reason not found (low yaw).
+
 Usage::
 
     python scripts/mc_nees.py [--runs 20] [--duration 600] [--grade tactical] [--decor 30]
                               [--model constant|gm|preset] [--zupt] [--out DIR]
+                              [--estimator ekf|batch|fixed_lag] [--robust huber|none]
 """
 from __future__ import annotations
 
