@@ -64,7 +64,8 @@ Factor graph (``--estimator batch`` / ``fixed_lag``, :func:`run_graph_one` /
 lag's causal output with Gaussian GNSS factors (``--robust none``) 3.005 / 3.055 / 2.966, the
 EKF's to three digits; with the default Huber loss 2.739 / 2.934 / 2.909 (the loss
 down-weights most fixes: conservative position). Batch: 2.826 / 2.908 / 2.682 (Huber),
-2.958 / 2.952 / 2.670 (none): its attitude is conservative for a reason not found (low yaw).
+2.958 / 2.952 / 2.670 (none): its attitude is conservative (low yaw), as is the EKF's RTS
+smoother's on the same drives (per-axis attitude z^2 0.96 / 0.93 / 0.82 both).
 
 Usage::
 
