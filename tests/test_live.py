@@ -183,11 +183,12 @@ def test_sender_restart_and_sigint(gap_stream, tmp_path):
     replay(fl, f"udp://127.0.0.1:{port}", speed=0, faults=gap)     # restarted from the beginning
     n_ref = len(_records(ref["ndjson"]))
     t0 = time.time()
-    while len(_records(out["ndjson"])) < n_ref - 1 and time.time() - t0 < 60:   # the last waits for the end
+    # hang guards only (a loaded machine processes the stream slower; nothing is timed)
+    while len(_records(out["ndjson"])) < n_ref - 1 and time.time() - t0 < 300:   # the last waits for the end
         time.sleep(0.2)
     time.sleep(0.5)
     p.send_signal(signal.SIGINT)
-    assert p.wait(timeout=60) == 0, out["err"].read_text()
+    assert p.wait(timeout=180) == 0, out["err"].read_text()
     assert "(interrupted)" in out["err"].read_text()
     a, b = read_nav(out["nav"]), read_nav(ref["nav"])
     assert len(a.t) == len(b.t) and a.t[-1] > 300119.9
