@@ -16,24 +16,15 @@ of the independent runs (a t interval) instead.
 """
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from mc_study import load_mc_nees
 from scipy import stats
-
-_PATH = Path(__file__).resolve().parents[1] / "scripts" / "mc_nees.py"
 
 
 @pytest.fixture(scope="module")
 def mc():
-    spec = importlib.util.spec_from_file_location("mc_nees", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("mc_nees", mod)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_mc_nees()
 
 
 def _check(s, confidence=0.95):
