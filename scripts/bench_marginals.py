@@ -25,7 +25,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")      # as fusion.cli: idle BL
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
 
 from fusion.graph import marginals as M  # noqa: E402
@@ -62,12 +61,8 @@ def accuracy(path: Path) -> dict:
     problem = S.GraphProblem(flight, cfg, go, estimator="batch", init=init)
     stats = {}
     est = S.solve_batch(problem, stats)
-    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    for k in range(problem.K):
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        for f in fs:
-            graph.add(f)
-        problem.values_at(k, est, extra, into=values)
+    from fusion.graph.marginals import graph_at_solution
+    graph, values = graph_at_solution(problem, est)
 
     def fresh():
         e = S.KeyframeStates.empty(problem.kf_t)

@@ -52,18 +52,13 @@ def ekf_axes(seed: int, duration: float = 600.0):
 
 def batch_axes(seed: int, duration: float = 600.0):
     """(6,) per-axis mean z^2 of the batch graph (``robust=None``) at its 1 Hz keyframes."""
-    import gtsam
     from fusion.graph import smoother as GS
     from fusion.graph.marginals import keyframe_blocks
     fl, problem = m._graph_problem(seed, "tactical", "constant", duration, m.DEFAULT_OUTAGES, 3600.0, None,
                                    "batch", None)
     est = GS.solve_batch(problem, {})
-    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    for k in range(problem.K):
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        for f in fs:
-            graph.add(f)
-        problem.values_at(k, est, extra, into=values)
+    from fusion.graph.marginals import graph_at_solution
+    graph, values = graph_at_solution(problem, est)
     Px, _ = keyframe_blocks(problem, graph, values)
     grid = fl.meta["sow0"] + np.arange(1, int(duration) + 1.0)
     j = np.searchsorted(np.asarray(problem.kf_t), grid - 1e-4)

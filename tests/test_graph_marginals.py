@@ -33,12 +33,8 @@ def _solved_graph(path):
     go = dataclasses.replace(cfg.graph or S.GraphOptions(), marginals=False)
     problem = S.GraphProblem(flight, cfg, go, estimator="batch", init=init)
     est = S.solve_batch(problem, {})
-    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    for k in range(problem.K):
-        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
-        for f in fs:
-            graph.add(f)
-        problem.values_at(k, est, extra, into=values)
+    from fusion.graph.marginals import graph_at_solution
+    graph, values = graph_at_solution(problem, est)
     return problem, est, graph, values
 
 

@@ -242,6 +242,19 @@ def gtsam_std(problem, graph, values, est, stats):
     return est
 
 
+def graph_at_solution(problem, est):
+    """The batch graph rebuilt at the keyframe estimates ``est`` (each keyframe's factors with
+    its attitude and the bias of the segment before it) and its Values: the graph whose
+    marginals describe a solved problem (benchmarks and tests compare methods on it)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k in range(problem.K):
+        fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
+        for f in fs:
+            graph.add(f)
+        problem.values_at(k, est, extra, into=values)
+    return graph, values
+
+
 def batch_std(problem, graph, values, est, stats, required: bool = False):
     """Keyframe NED sigmas of the batch solution ``values`` on ``est``: :func:`chain_std`, or
     :func:`gtsam_std` when the graph is not a chain (``stats["marginals_method"]`` says which,
