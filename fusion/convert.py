@@ -41,10 +41,10 @@ SPLIT_ABOVE = 1.4
 def set_up(path, grade, overrides, quiet):
     """The one adapter to fusion's set-up from a log: ``(flight, config, ekf option dict)``
     with the flight's GNSS already prepared (delays, latency, noise)."""
-    from fusion.logsetup import SETUP_DEFAULTS, setup_from_log
+    from fusion.logsetup import setup_from_log
+    from fusion.pipeline import EKF_LOG_DEFAULTS
     flight, cfg = setup_from_log(path, grade, overrides, quiet=quiet)
-    ekf = dict(standstill_acc_std=SETUP_DEFAULTS["standstill_acc_std"],
-               standstill_gyro_std=SETUP_DEFAULTS["standstill_gyro_std"], zupt_dvmax=0.3)
+    ekf = dict(EKF_LOG_DEFAULTS)
     ekf.update(cfg.extra.get("sections", {}).get("ekf", {}))
     return flight, cfg, ekf
 

@@ -26,30 +26,33 @@ _digest = None
 _USES_NUMBA = re.compile(rb"^\s*(from numba[ .]|import numba|from fusion.jitcache import)", re.M)
 
 
-def kernel_sources():
-    """The fusion modules that use numba (their content enters every kernel's cache stamp)."""
-    out = []
+def _kernel_files():
+    """``(path, content)`` of the fusion modules that use numba, in a stable order."""
     for folder, dirs, files in os.walk(_PKG):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")
         for f in sorted(files):
             if f.endswith(".py"):
                 path = os.path.join(folder, f)
                 with open(path, "rb") as fh:
-                    if _USES_NUMBA.search(fh.read()):
-                        out.append(path)
-    return out
+                    text = fh.read()
+                if _USES_NUMBA.search(text):
+                    yield path, text
+
+
+def kernel_sources():
+    """The fusion modules that use numba (their content enters every kernel's cache stamp)."""
+    return [path for path, _ in _kernel_files()]
 
 
 def sources_digest() -> str:
     """SHA-256 over the paths (relative to the package) and contents of :func:`kernel_sources`,
-    computed once per process."""
+    computed once per process (each file read once)."""
     global _digest
     if _digest is None:
         h = hashlib.sha256()
-        for path in kernel_sources():
+        for path, text in _kernel_files():
             h.update(os.path.relpath(path, _PKG).encode())
-            with open(path, "rb") as fh:
-                h.update(hashlib.sha256(fh.read()).digest())
+            h.update(hashlib.sha256(text).digest())
         _digest = h.hexdigest()
     return _digest
 
