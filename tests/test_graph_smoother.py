@@ -9,6 +9,7 @@ from gtsam.symbol_shorthand import V, X
 
 from fusion import earth
 from fusion.graph import smoother as S
+from fusion.graph.online import update_isam2
 from fusion.graph.smoother import GraphOptions, GraphProblem, solve_graph
 from fusion.simulate import simulate
 from fusion.simulate.dataset import flight_config
@@ -125,7 +126,7 @@ def test_isam2_recovers_from_an_indeterminant_system():
     v.insert(X(0), gtsam.Pose3())
     v.insert(V(3), np.ones(3))
     stats = {}
-    S._update_isam2(isam, g, v, P, stats)
+    update_isam2(isam, g, v, P, stats)
     assert stats["recoveries"] == ["v3"]
     np.testing.assert_allclose(isam.calculateEstimate().atVector(V(3)), [0.0, 1.0, 0.0], atol=1e-5)
     # and the smoother goes on
@@ -133,7 +134,7 @@ def test_isam2_recovers_from_an_indeterminant_system():
     g2.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1)))
     v2 = gtsam.Values()
     v2.insert(X(1), gtsam.Pose3())
-    S._update_isam2(isam, g2, v2, P, stats)
+    update_isam2(isam, g2, v2, P, stats)
     assert isam.calculateEstimate().size() == 3
 
 

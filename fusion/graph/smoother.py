@@ -833,24 +833,6 @@ def _isam2_params(opt: GraphOptions, fixed_lag: bool = False, threshold=None) ->
     return p
 
 
-# --- online: the stepping estimator lives in fusion.graph.online ---------------------------
-def _online(problem: GraphProblem, stats: dict, fixed_lag: bool) -> KeyframeStates:
-    """Every keyframe of ``problem`` through :class:`fusion.graph.online.OnlineEstimator`."""
-    from fusion.graph.online import run_online
-    return run_online(problem, stats, fixed_lag)
-
-
-def _update_isam2(isam, graph, values, problem, stats):
-    """:func:`fusion.graph.online.update_isam2` (one iSAM2 update with the weak-prior recovery)."""
-    from fusion.graph.online import update_isam2
-    return update_isam2(isam, graph, values, problem, stats)
-
-
-def _smoothed_output(problem: GraphProblem, est: KeyframeStates) -> Trajectory:
-    from fusion.graph.online import smoothed_output
-    return smoothed_output(problem, est)
-
-
 # --- entry point -----------------------------------------------------------------------
 def release_heap():
     """Hand freed C++ heap back to the OS (glibc ``malloc_trim``; no-op elsewhere).
@@ -902,7 +884,8 @@ def solve_graph(flight, config, options: GraphOptions | None = None, estimator: 
     if estimator == "batch":
         est = solve_batch(problem, stats)
     else:
-        est = _online(problem, stats, fixed_lag=(estimator == "fixed_lag"))
+        from fusion.graph.online import run_online
+        est = run_online(problem, stats, fixed_lag=(estimator == "fixed_lag"))
     release_heap()
     causal = stats.pop("causal", None)
     if causal is not None and problem.options.output == "causal":
@@ -913,6 +896,7 @@ def solve_graph(flight, config, options: GraphOptions | None = None, estimator: 
     if causal is not None:
         traj.meta["causal" if problem.options.output != "causal" else "final"] = causal
     if estimator == "fixed_lag":
-        traj.meta["smoothed"] = _smoothed_output(problem, est if problem.options.output != "causal" else causal)
+        from fusion.graph.online import smoothed_output
+        traj.meta["smoothed"] = smoothed_output(problem, est if problem.options.output != "causal" else causal)
     stats["t_total"] = time.perf_counter() - t_all
     return traj
