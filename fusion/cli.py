@@ -247,9 +247,7 @@ def _cmd_validate(args):
              overrides=_overrides(args.set), lag=args.lag, quiet=args.quiet)
 
 
-def _add_validate(sub):
-    from fusion.validate import DEFAULT_ESTIMATORS, DEFAULT_OUTAGES, ESTIMATORS
-    dflt = ", ".join(f"{g} {L:g} s every {P:g} s from {T0:g} s" for g, (T0, L, P) in DEFAULT_OUTAGES.items())
+def _add_validate(sub, full=True):
     v = sub.add_parser("validate", help="score estimators on GNSS withheld in outages (real flights: no truth)",
                        description="Withhold GNSS (position and velocity) in outages (OB_GINS rule: fixes at "
                                    "T0+kP <= t < T0+kP+LEN, T0 from the start of the data), run the estimators and "
@@ -257,6 +255,10 @@ def _add_validate(sub):
                                    "horizontal distance and the one at its last fix, mean / max over the outages, "
                                    "and the RMS residual on the fixes it saw. The GNSS latency is calibrated once "
                                    "on the seen fixes. Writes validate.md, validate.json and validate.png into OUT.")
+    if not full:
+        return
+    from fusion.validate import DEFAULT_ESTIMATORS, DEFAULT_OUTAGES, ESTIMATORS
+    dflt = ", ".join(f"{g} {L:g} s every {P:g} s from {T0:g} s" for g, (T0, L, P) in DEFAULT_OUTAGES.items())
     _input_args(v)
     v.add_argument("--out", required=True, metavar="DIR", help="output folder")
     v.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
@@ -275,12 +277,14 @@ def _cmd_export(args):
         print(f"export: {n} epochs as {args.format} -> {args.out}")
 
 
-def _add_export(sub):
-    from fusion.io.export import FORMATS
+def _add_export(sub, full=True):
     e = sub.add_parser("export", help="a .nav result as CSV, KML, GPX or GeoJSON",
                        description="Write a .nav trajectory for other tools: CSV with a header naming every "
                                    "column and unit, a KML 2.2 or GPX 1.1 track (Google Earth, QGIS), or a GeoJSON "
                                    "LineString (lon, lat, h) with properties. Heights are ellipsoidal.")
+    if not full:
+        return
+    from fusion.io.export import FORMATS
     e.add_argument("result", metavar="RESULT.nav", help="a .nav trajectory (11 columns)")
     e.add_argument("--format", required=True, choices=FORMATS)
     e.add_argument("--out", required=True, help="output file")
@@ -345,8 +349,7 @@ def _cmd_fleet(args):
               quiet=args.quiet)
 
 
-def _add_fleet(sub):
-    from fusion.fleet import ESTIMATORS
+def _add_fleet(sub, full=True):
     fl = sub.add_parser("fleet", help="run an estimator on many flights in parallel (Dask)",
                         description="Run smooth, filter, online or validate on every flight of a folder (searched "
                                     "recursively for the logs and configs the readers recognise) or a manifest "
@@ -354,6 +357,9 @@ def _add_fleet(sub):
                                     "each exactly as the subcommand run alone. Outputs in OUT/<flight>/; summary "
                                     "OUT/fleet.md, fleet.json, fleet.csv, fleet.png. Flights whose inputs and "
                                     "options are unchanged since the last run are not run again.")
+    if not full:
+        return
+    from fusion.fleet import ESTIMATORS
     fl.add_argument("source", metavar="DIR_OR_MANIFEST", help="folder of flights, or a .csv / .yaml manifest")
     fl.add_argument("--estimator", required=True, choices=list(ESTIMATORS), help="the subcommand run per flight")
     fl.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -373,8 +379,22 @@ def _add_fleet(sub):
     fl.set_defaults(func=_cmd_fleet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: subcommands whose options come from their own (heavier) module
+_MODULE_OPTIONS = ("report", "validate", "export", "fleet")
+
+
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The ``fusion`` parser. With ``argv`` naming a subcommand, the subcommands whose
+    options are defined in their own module (:data:`_MODULE_OPTIONS`) other than that one
+    get their name and help only, so their modules are not imported (``fusion smooth``
+    does not import ``fusion.report``, ``fusion.validate``, ``fusion.io.export`` or
+    ``fusion.fleet``); without ``argv`` (or without a subcommand in it) every subcommand
+    is complete."""
     from fusion import __version__
+    command = next((a for a in (argv or ()) if not a.startswith("-")), None)
+
+    def full(name):
+        return command is None or command == name or command not in _MODULE_OPTIONS + _LIGHT_COMMANDS
     p = argparse.ArgumentParser(prog="fusion", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--version", action="version", version=f"fusion {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -444,11 +464,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description="PNG figures (track, height, N/E/D position, velocity and attitude errors with "
                                    "+-3 sigma, bias/scale estimates against truth, outage windows shaded) and a "
                                    "summary table (RMS, max, outage errors) as Markdown and JSON.")
-    from fusion.report import add_arguments
-    add_arguments(r)
-    r.add_argument("--html", action="store_true",                                              # eco
-                   help="also write OUT/report.html: one self-contained interactive page (map, zoomable plots)")
-    r.set_defaults(func=_cmd_report)
+    if full("report"):
+        from fusion.report import add_arguments
+        add_arguments(r)
+        r.add_argument("--html", action="store_true",                                          # eco
+                       help="also write OUT/report.html: one self-contained interactive page (map, zoomable plots)")
+        r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
                        description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "
@@ -464,13 +485,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "(0, -0.8, 0.35) m; fusion.simulate.odometer)")
     s.set_defaults(func=_cmd_simulate)
     _add_replay(sub)
-    _add_validate(sub)
-    _add_export(sub)                                                    # eco
+    _add_validate(sub, full("validate"))
+    _add_export(sub, full("export"))                                    # eco
     _add_allan(sub)                                                     # eco
     _add_convert(sub)                                                   # eco
-    _add_fleet(sub)
+    _add_fleet(sub, full("fleet"))
     return p
 
+
+#: subcommands whose options are all defined here
+_LIGHT_COMMANDS = ("navigate", "filter", "smooth", "online", "simulate", "replay", "allan", "convert")
 
 #: commands whose --out is one file (the others write a folder, or either)
 FILE_OUTPUT_COMMANDS = ("navigate", "filter", "smooth", "online")
@@ -480,7 +504,8 @@ def main(argv=None) -> int:
     """Run one command: 0 on success, 2 on a bad input or option (one line naming the file,
     line or key, no traceback), 130 on Ctrl-C (one line; a result is written completely
     or not at all, :func:`fusion.io.navfile.write_result`)."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
     _setup_logging(args)
     try:
         if getattr(args, "out", None) is not None:        # before any work: exit 2 on an unusable --out

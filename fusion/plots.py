@@ -413,20 +413,47 @@ def sensor_figure(kind: str, series: list, truth: Optional[dict], windows, t0: f
     return fig
 
 
+def png_bytes(rgba, dpi: float = DPI) -> bytes:
+    """A PNG file (PNG 1.2: IHDR, pHYs, tEXt, one IDAT, IEND) of an (H, W, 4) uint8 RGBA image.
+
+    Rows are stored unfiltered (filter type 0) and deflated at zlib level 1: the decoded
+    pixels are exactly ``rgba``; Pillow's encoder (what ``savefig`` uses) tries every row
+    filter and took ~2.4x longer for a file ~5 % larger on these line plots."""
+    import struct
+    import zlib
+
+    import matplotlib
+    a = np.ascontiguousarray(rgba, dtype=np.uint8)
+    h, w, _ = a.shape
+    raw = np.empty((h, 4 * w + 1), np.uint8)
+    raw[:, 0] = 0
+    raw[:, 1:] = a.reshape(h, 4 * w)
+
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+    ppm = int(round(dpi / 0.0254))
+    return b"".join([b"\x89PNG\r\n\x1a\n",
+                     chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0)),
+                     chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)),
+                     chunk(b"tEXt", f"Software\0Matplotlib version{matplotlib.__version__}, "
+                                    "https://matplotlib.org/".encode("latin-1")),
+                     chunk(b"IDAT", zlib.compress(raw.tobytes(), 1)),
+                     chunk(b"IEND", b"")])
+
+
 def save(fig: Figure, path) -> None:
-    """Write ``fig`` as a PNG at :data:`DPI`, atomically (a temporary file in the same
-    folder, then renamed: an existing figure is never left half-written)."""
-    import os
-    from pathlib import Path
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        # zlib level 1: ~20 % larger files, a fifth of the encoding time of the default 6
-        fig.savefig(tmp, dpi=DPI, format="png", pil_kwargs=dict(compress_level=1))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write ``fig`` as a PNG at :data:`DPI` (the Agg canvas, :func:`png_bytes`), atomically
+    (:func:`fusion.io.textparse.atomic_write`: an existing figure is never left
+    half-written)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from fusion.io.textparse import atomic_write
+    fig.set_dpi(DPI)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    data = png_bytes(np.asarray(canvas.buffer_rgba()), DPI)
+    with atomic_write(path) as f:
+        f.write(data)
 
 
 def gnss_residual_figure(series: list, windows=(), t0: float = 0.0, max_points: int = MAX_POINTS) -> Figure:
