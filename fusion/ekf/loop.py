@@ -111,8 +111,10 @@ _Cov = namedtuple("_Cov", "C C2 C_seg w f p0 seg_th seg_dv F Qc Phi M1 M2 rows c
 _Upd = namedtuple("_Upd", "z H R dx dx_tot work C Rne w Pm std consec")
 
 
-@njit(**_JIT)
 def _work(n, nx, ncov):
+    """The work arrays of :func:`_filter_loop`, allocated here in Python (allocating them
+    inside the kernel compiled ``np.empty`` / ``np.zeros`` / ``np.eye`` and the named
+    tuples' construction into it: ~3 s of the first run)."""
     m = ncov + 1
     st = _Step(np.empty(m), np.empty((m, 3)), np.empty((m, 3)), np.empty(m, np.int64), np.empty(m, np.int64),
                np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 4)), np.zeros(3), np.zeros(3), np.zeros(3),
@@ -127,8 +129,15 @@ def _work(n, nx, ncov):
     return st, cv, up
 
 
-@njit(**_JIT)
 def filter_loop(smp, ep, t_start, x, prm, out, nodes):
+    """Run the filter over all samples ending after ``t_start`` (:func:`_filter_loop`, with
+    its work arrays); returns ``(number of covariance steps, number of nodes)``."""
+    odo = smp.odo if (prm.odo_use or prm.nhc) else None
+    return _filter_loop(smp, ep, t_start, x, prm, out, nodes, _work(smp.t.shape[0], x.P.shape[0], prm.ncov), odo)
+
+
+@njit(**_JIT)
+def _filter_loop(smp, ep, t_start, x, prm, out, nodes, wk, odo):
     """Run the filter over all samples ending after ``t_start``; see the module docstring.
 
     ``smp`` :class:`Samples`, ``ep`` :class:`Epochs`, ``x`` :class:`Nominal` (updated in
@@ -143,7 +152,7 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
     n, M, tol = smp.t.shape[0], ep.t.shape[0], prm.tol
     t, dt, dth, dvl, static, te = smp.t, smp.dt, smp.dth, smp.dvl, smp.static, ep.t
     p, v, q, xs, lever, P = x.p, x.v, x.q, x.xs, x.lever, x.P
-    st, cv, up = _work(n, P.shape[0], prm.ncov)
+    st, cv, up = wk
     s_dt, s_th, s_dv, s_idx, s_src, s_p, s_v, s_q, raw, w_step, f_step, dthp, dvlp, v0, cdv, cumdv, cumth = st
     C, C2, C_seg, w_lin, f_lin, p0, seg_th, seg_dv, F, Qc, Phi, M1, M2, rows, cols, vals, Pacc = cv
     Pm, dx_tot, Rne, std = up.Pm, up.dx_tot, up.Rne, up.std
@@ -199,20 +208,21 @@ def filter_loop(smp, ep, t_start, x, prm, out, nodes):
         for s in range(3 * (ie_end - ie) + 3):
             kind, e = _due(s, ie, ie_end)
             if kind == K_ODO:
-                if not (prm.odo_use or prm.nhc) or t_cur - t_odo < prm.odo_dt - tol:
+                if odo is None:          # no odometer / NHC: pruned when compiled, its models never compile
+                    continue
+                if t_cur - t_odo < prm.odo_dt - tol:
                     continue
                 t_odo = t_cur
-                e = s_src[nb - 1]        # the sample the step ends in: its odometer reading
-            if kind == K_ZARU:
-                # the standstill test sees the state the GNSS updates left
-                still = prm.zupt and static[k - 1] and _at_standstill(k - 1, t_cur, t_zupt, smp, st, x, prm, up.C)
-                if still:
-                    t_zupt = t_cur
-            if (kind == K_ZUPT or kind == K_ZARU) and not still:
-                continue
-            if kind == K_ODO:
-                m = _odometer(x, w_step, smp.odo[e], prm, up)
+                m = _odometer(x, w_step, odo[s_src[nb - 1]], prm, up)   # the sample the step ends in
             else:
+                if kind == K_ZARU:
+                    # the standstill test sees the state the GNSS updates left
+                    still = prm.zupt and static[k - 1] and _at_standstill(k - 1, t_cur, t_zupt, smp, st, x, prm,
+                                                                          up.C)
+                    if still:
+                        t_zupt = t_cur
+                if (kind == K_ZUPT or kind == K_ZARU) and not still:
+                    continue
                 m = _measurement(kind, e, ep, x, lat, lon, hh, st, hstep, prm, up)
             if m == 0:
                 continue
