@@ -94,3 +94,18 @@ def test_png_bytes_decode_to_the_pixels():
     assert im.size == (53, 37) and im.mode == "RGBA"
     assert np.array_equal(np.asarray(im), rgba)
     assert abs(im.info["dpi"][0] - 150) < 0.05     # stored as whole pixels per metre
+
+
+def test_parse_table_careful_fields_after_fast_rows():
+    """A file whose first rows take the fast path and a later one needs the careful path
+    (word, 22 digits, huge exponent): the block is parsed again with it, rows and line
+    numbers as if parsed once; a bad field after them is still reported with its line."""
+    from fusion.io.textparse import parse_table
+    text = b"# header\n1.5 -2 3e2\n\n4 NaN -inf\n1234567890123456789012 1e-320 7\n"
+    r = parse_table(io.BytesIO(text), 3)
+    want = [[1.5, -2.0, 300.0], [4.0, float("nan"), float("-inf")], [1234567890123456789012.0, 1e-320, 7.0]]
+    assert np.array_equal(r.values, np.array(want), equal_nan=True)
+    assert r.lines.tolist() == [2, 4, 5] and r.ncols.tolist() == [3, 3, 3] and r.bad_line == 0
+    bad = parse_table(io.BytesIO(text + b"8 9x 1\n"), 3)
+    assert (bad.bad_line, bad.bad_field, len(bad)) == (6, 2, 3)
+    assert "'9x'" in bad.problem

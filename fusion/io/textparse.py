@@ -333,7 +333,13 @@ def _fast_number(buf, i, n, p_hi, p_lo):
 def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, w_infinity):
     """Parse the lines of ``buf`` from index i into rows ``row``... of out/ncol/lineno,
     ``line`` lines being before ``buf``. Returns (rows, lines, bad line, bad field, bad
-    index); bad line 0 if every field was a number."""
+    index); bad line 0 if every field was a number.
+
+    With ``w_nan`` None (the first call of :func:`parse_table`) a field that
+    :func:`_fast_number` does not take stops the parse with bad field -1: numba prunes the
+    careful path :func:`_parse_number` from that specialisation, so it compiles only for a
+    file that needs it (nan / inf words, more than 18 digits, extreme exponents, or a field
+    that is not a number), which ``parse_table`` then parses again with the word arrays."""
     n = len(buf)
     maxcols = out.shape[1]
     while i < n:
@@ -355,6 +361,8 @@ def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, 
         while True:
             v, j, ok = _fast_number(buf, i, n, p_hi, p_lo)
             if not ok:
+                if w_nan is None:   # pruned when compiled: this specialisation has no careful path
+                    return row, line, line, -1, i
                 v, j, ok = _parse_number(buf, i, n, p_hi, p_lo, w_nan, w_inf, w_infinity)
                 if not ok:
                     return row, line, line, k + 1, i
@@ -517,8 +525,13 @@ def parse_table(path, maxcols: int, header: bool = False) -> ParsedTable:
             first = False
             chunk = buf[:cut]
             rows.reserve(row + _count_rows(chunk[i0:]))
+            row0, line0 = row, line
             row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, rows.out, rows.ncol, rows.lineno, row, line,
-                                                              POW10_HI, POW10_LO, _W_NAN, _W_INF, _W_INFINITY)
+                                                              POW10_HI, POW10_LO, None, None, None)
+            if bad_field == -1:     # a field the fast path does not take: the block again, careful path on
+                row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, rows.out, rows.ncol, rows.lineno, row0,
+                                                                  line0, POW10_HI, POW10_LO, _W_NAN, _W_INF,
+                                                                  _W_INFINITY)
             if bad_line:
                 stop = pos
                 while stop < cut and stop - pos <= QUOTE_CHARS and chunk[stop] not in b" \t\r\n,":
