@@ -68,8 +68,8 @@ class _Problems:
             raise InputError(message, self.path, line)
 
 
-def _table(path, allowed: tuple[int, ...], what: str):
-    """Parse ``path``; check numbers, column count, finiteness and increasing time.
+def _table(path, allowed: tuple[int, ...], what: str, finite: bool = True):
+    """Parse ``path``; check numbers, column count and (if ``finite``) finiteness.
 
     Returns (values (R, C) with C the file's column count, line numbers (R,), problems).
     """
@@ -99,13 +99,48 @@ def _table(path, allowed: tuple[int, ...], what: str):
             cut = " (truncated last line?)" if i == len(ncols) - 1 else ""
             probs.add(lines[i], f"expected {ncol} columns like line {lines[0]}, got {ncols[i]}{cut}", 0)
     vals = tab.values[:, :ncol]
+    if finite:
+        _check_finite(vals, lines, probs)
+    return vals, lines, probs
+
+
+def _check_finite(vals, lines, probs):
+    """Problem at the first row holding a NaN or infinite field."""
     finite = np.isfinite(vals)
     bad = np.flatnonzero(~finite.all(axis=1))
     if len(bad):
         i = bad[0]
         f = int(np.argmin(finite[i]))
         probs.add(lines[i], f"field {f + 1} is not finite ({vals[i, f]})")
-    return vals, lines, probs
+
+
+_ROWS = 1 << 16   #: rows per block of :func:`_within`
+
+
+def _within(vals, bound) -> bool:
+    """True if every field is finite and ``|vals[:, j]| <= bound[j]``: one vectorised pass
+    over the table, ``_ROWS`` rows at a time into one reused buffer (NaN fails the test)."""
+    bound = np.asarray(bound, float)
+    buf = np.empty((min(_ROWS, len(vals)), vals.shape[1]))
+    ok = np.empty(buf.shape, bool)
+    for a in range(0, len(vals), _ROWS):
+        blk = vals[a:a + _ROWS]
+        m = len(blk)
+        np.abs(blk, out=buf[:m])
+        np.less_equal(buf[:m], bound, out=ok[:m])
+        if not ok[:m].all():
+            return False
+    return True
+
+
+def _imu_bound(ncol, nominal):
+    """Per-column bound on |field| under which no IMU sample is non-finite or beyond
+    :data:`MAX_RATE_DEG_S` / :data:`MAX_ACCEL` over ``nominal`` seconds, with a 1e-12
+    margin so that a sample at the limit itself goes to the exact check."""
+    big = np.finfo(float).max
+    rate = MAX_RATE_DEG_S * nominal * np.pi / 180 * (1 - 1e-12)
+    accel = MAX_ACCEL * nominal * (1 - 1e-12)
+    return np.array([big, rate, rate, rate, accel, accel, accel, big][:ncol])
 
 
 def _check_increasing(t, lines, probs, what="epoch"):
@@ -180,19 +215,24 @@ def read_imu(path, columns: Optional[int] = None, rate: Optional[float] = None, 
     """
     if columns is not None and columns not in (7, 8):
         raise ValueError(f"IMU column count must be 7 or 8, got {columns}")
-    vals, lines, probs = _table(path, (columns,) if columns else (7, 8), "IMU")
+    if rate is not None and not rate > 0:
+        raise ValueError(f"IMU rate must be positive, got {rate}")
+    vals, lines, probs = _table(path, (columns,) if columns else (7, 8), "IMU", finite=False)
     t = vals[:, 0]
     dt = _check_increasing(t, lines, probs, "IMU epoch")
+    med = float(np.median(dt)) if len(dt) else np.nan
+    nominal = 1.0 / rate if rate else med
+    # one vectorised pass: a table within the bounds has no non-finite field and no impossible
+    # sample; any other goes through the exact checks, and the earliest problem wins
+    clean = not probs.found and nominal > 0 and _within(vals, _imu_bound(vals.shape[1], nominal))
+    if not clean:
+        _check_finite(vals, lines, probs)
+        if nominal > 0:
+            _check_imu_physical(vals, nominal, lines, probs)
     probs.raise_first()
     if len(t) < 2 and rate is None:
         raise InputError("a single IMU sample and no rate: cannot tell its interval", path)
-    if rate is not None and not rate > 0:
-        raise ValueError(f"IMU rate must be positive, got {rate}")
-    nominal = 1.0 / rate if rate else float(np.median(dt))
-    _check_imu_physical(vals, nominal, lines, probs)
-    probs.raise_first()
     if len(dt):
-        med = float(np.median(dt))
         if abs(med / nominal - 1.0) > 0.1:
             raise InputError(f"median IMU interval {med:.6g} s ({1 / med:.6g} Hz) does not match "
                              f"the rate {rate:g} Hz", path)

@@ -230,31 +230,6 @@ def _parse_number(buf, i, n, p_hi, p_lo, w_nan, w_inf, w_infinity):
     return -v if neg else v, i, True
 
 
-@njit(cache=True)
-def _count_lines(buf):
-    k = 1
-    for c in buf:
-        if c == 10:
-            k += 1
-    return k
-
-
-@njit(cache=True)
-def _count_rows(buf):
-    """Upper bound of the data rows in ``buf``: lines whose first non-separator byte is
-    neither a line end nor ``#``/``%``."""
-    k = 0
-    start = True
-    for c in buf:
-        if c == 10:
-            start = True
-        elif start and not _is_sep(c):
-            start = False
-            if c != 35 and c != 37:
-                k += 1
-    return k
-
-
 @njit(cache=True, inline="always")
 def _is_end(c):
     return c == 32 or c == 10 or c == 9 or c == 13 or c == 44 or c == 35
@@ -333,9 +308,11 @@ def _fast_number(buf, i, n, p_hi, p_lo):
 def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, w_infinity):
     """Parse the lines of ``buf`` from index i into rows ``row``... of out/ncol/lineno,
     ``line`` lines being before ``buf``. Returns (rows, lines, bad line, bad field, bad
-    index); bad line 0 if every field was a number."""
+    index); bad line 0 if every field was a number, -1 if ``out`` is full before the data
+    line starting at the returned index (grow the table and call again from there)."""
     n = len(buf)
     maxcols = out.shape[1]
+    cap = out.shape[0]
     while i < n:
         line += 1
         while i < n and _is_sep(buf[i]):
@@ -351,6 +328,8 @@ def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, 
                 i += 1
             i += 1
             continue
+        if row >= cap:
+            return row, line - 1, -1, 0, i
         k = 0
         while True:
             v, j, ok = _fast_number(buf, i, n, p_hi, p_lo)
@@ -424,9 +403,6 @@ class ParsedTable:
         return len(self.lines)
 
 
-_READ = BLOCK   # old name
-
-
 def _fill(f, buf, start):
     """Read into buf[start:] until it is full or the file ends; returns the end index."""
     view = memoryview(buf)
@@ -447,12 +423,9 @@ class _Rows:
         self.ncol = np.empty(1024, np.int32)
         self.lineno = np.empty(1024, np.int64)
 
-    def reserve(self, n):
-        cap = len(self.lineno)
-        if n <= cap:
-            return
-        while cap < n:
-            cap *= 2
+    def grow(self):
+        """Double the capacity, keeping the rows."""
+        cap = 2 * len(self.lineno)
         for name in ("out", "ncol", "lineno"):
             a = getattr(self, name)
             b = np.empty((cap,) + a.shape[1:], a.dtype)
@@ -516,9 +489,13 @@ def parse_table(path, maxcols: int, header: bool = False) -> ParsedTable:
                 line = 1
             first = False
             chunk = buf[:cut]
-            rows.reserve(row + _count_rows(chunk[i0:]))
-            row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, rows.out, rows.ncol, rows.lineno, row, line,
-                                                              POW10_HI, POW10_LO, _W_NAN, _W_INF, _W_INFINITY)
+            pos = i0
+            while True:   # the kernel stops when the table is full: grow it, go on from there
+                row, line, bad_line, bad_field, pos = _parse_into(chunk, pos, rows.out, rows.ncol, rows.lineno, row,
+                                                                  line, POW10_HI, POW10_LO, _W_NAN, _W_INF, _W_INFINITY)
+                if bad_line != -1:
+                    break
+                rows.grow()
             if bad_line:
                 stop = pos
                 while stop < cut and stop - pos <= QUOTE_CHARS and chunk[stop] not in b" \t\r\n,":
