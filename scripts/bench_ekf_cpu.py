@@ -45,7 +45,8 @@ F.run_ekf = timed(F.run_ekf, "EKF")
 if hasattr(R, "run_ekf"):
     R.run_ekf = F.run_ekf
 L.filter_loop = timed(L.filter_loop, "LOOP")
-R.run_filter(cfg, out, smooth=False, quiet=True)
+import fusion.pipeline as P
+(P if hasattr(P, "run_filter") else R).run_filter(cfg, out, smooth=False, quiet=True)   # its home moved
 print("EKF", T["EKF"], "LOOP", T["LOOP"])
 """
 
