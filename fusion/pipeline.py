@@ -4,7 +4,7 @@ Stages (each a module of its own)::
 
     read      fusion.io.kfgins_yaml + fusion.io.i2nav (a config), fusion.io.detect (a log)
     GNSS      fusion.gnssprep      delays, velocity noise, latency, baro heights, outages
-    rest      fusion.standstill    standstill intervals -> Flight.zupt
+    rest      fusion.standstill    standstill intervals -> Flight.zupt (GNSS-confirmed), Flight.still (IMU only)
     align     fusion.alignment     leveling / gyrocompass / heading fit -> InitialState (logs)
     estimate  navigate | filter | filter_rts | smooth | isam2 | fixed_lag  -> Trajectory
     write     fusion.io.navfile    the .nav and its _std.txt, together
@@ -226,7 +226,10 @@ def _load_config(path, overrides, allow_unknown_keys):
         imu, cfg.noise, gnss, cfg.standstill, t_start=cfg.start_time, t_end=t1,
         lat=float(np.asarray(cfg.init_pos, float)[0]),
         gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
+    # the IMU-only rest candidates at the EKF's detector settings, over the EKF's window: its
+    # zero-velocity / zero-rate updates (in-loop gates), the online graph's gated factors
+    flight.still = standstill.imu_still_intervals(imu, cfg.noise, standstill.detector_options(cfg.ekf),
+                                                  t_start=cfg.start_time, t_end=t1)
     return flight, InitialState.from_config(cfg), cfg
 
 
@@ -319,8 +322,7 @@ def setup_log(flight: Flight, path, grade: str = "consumer", overrides: dict | N
         _log_baro(flight, cfg, knobs, info)
     info["t_init"] = cfg.start_time
     # at-rest detector: the bench noise, not the operating floor (vibration is not rest)
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, noise if knobs["operating_noise"]
-                                                                    else cfg.noise)
+    flight.still = standstill.imu_still_intervals(imu, noise if knobs["operating_noise"] else cfg.noise)
     init = InitialState.from_config(cfg)
     if flight.gnss is not None and cfg.use_outage:
         flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,

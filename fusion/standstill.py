@@ -8,9 +8,12 @@ stages is always a (K, 2) array of intervals [t_start, t_end] (``Flight.zupt``).
 Detectors built from these pieces:
 
 * :func:`standstill_intervals` (configs; the graph's rule): IMU variance with thresholds
-  from the noise model, trimmed, confirmed by GNSS.
+  from the noise model, trimmed, confirmed by GNSS (``Flight.zupt``).
 * :func:`imu_gnss_intervals` (recorded logs): IMU variance at fixed thresholds and a slow
-  GNSS speed (no trimming), runs of at least 1 s.
+  GNSS speed (no trimming), runs of at least 1 s (``Flight.zupt``).
+* :func:`imu_still_intervals` (every flight; a config's EKF and the online graph): IMU
+  variance alone, no GNSS test, no trimming (``Flight.still``): candidates that an
+  estimator with a navigation state gates itself, inside GNSS outages too.
 
 The detector flags sample ``k`` when the trailing ``window`` of rates is quiet, so a run of
 flags ``k_a .. k_b`` means the IMU was at rest from the start of sample ``k_a - w + 1`` to the
@@ -48,9 +51,15 @@ log set-up ``--set``       ``static_vmax``               ``standstill_vmax``
 Unchanged: ``graph:`` (already ``standstill_*``); the EKF's measurement and gate keys
 ``zupt``, ``zaru``, ``zupt_std``, ``zaru_std``, ``zupt_dt``, ``zupt_vmax`` (navigation
 speed gate), ``zupt_dvmax``, ``zupt_rot_prob``; the log's leveling knobs ``static_min``,
-``static_search`` (static alignment, not detection). The three detectors keep their own
-rules (:func:`standstill_intervals` for a config's graph, the EKF's in-loop detector on a
-config, :func:`imu_gnss_intervals` on a log): the same names, different defaults.
+``static_search`` (static alignment, not detection). The detectors keep their own rules
+(:func:`standstill_intervals` for a config's graph, :func:`imu_still_intervals` at the
+``ekf:`` detector settings for a config's EKF, :func:`imu_gnss_intervals` on a log): the same
+names, different defaults.
+
+Why a config's EKF takes the IMU-only intervals and not ``Flight.zupt``: the GNSS
+confirmation drops every standstill inside a GNSS outage (no GNSS epoch near it), exactly
+where a zero-velocity update helps most; the EKF instead gates each update with its own
+navigation speed, velocity change and Earth-rate test (measured: docs/ekf_notes.md).
 """
 from __future__ import annotations
 
@@ -127,12 +136,14 @@ def noise_thresholds(arw, vrw, rate: float, factor: float = 3.0, acc_std=None, g
 
 
 def flags_from_intervals(t, iv) -> np.ndarray:
-    """Per-sample flags at times ``t``: inside any interval ``[a, b]`` of ``iv`` (K, 2)."""
+    """Per-sample flags at times ``t`` (increasing): inside any interval ``[a, b]`` of ``iv``
+    (K, 2), ends included; overlapping intervals are fine. O(N + K log N)."""
     t = np.asarray(t, float)
-    st = np.zeros(len(t), bool)
-    for a, b in (iv if iv is not None else np.zeros((0, 2))):
-        st |= (t >= a) & (t <= b)
-    return st
+    iv = np.zeros((0, 2)) if iv is None else np.asarray(iv, float).reshape(-1, 2)
+    depth = np.zeros(len(t) + 1, np.int64)
+    np.add.at(depth, np.searchsorted(t, iv[:, 0], side="left"), 1)
+    np.add.at(depth, np.searchsorted(t, iv[:, 1], side="right"), -1)
+    return np.cumsum(depth[:-1]) > 0
 
 
 def runs_to_intervals(flags, t, min_len: float = 0.0) -> np.ndarray:
@@ -145,15 +156,31 @@ def runs_to_intervals(flags, t, min_len: float = 0.0) -> np.ndarray:
     return np.asarray(out, float).reshape(-1, 2)
 
 
-def imu_still_intervals(imu: ImuData, noise, options: "StandstillOptions | None" = None) -> np.ndarray:
+def imu_still_intervals(imu: ImuData, noise, options: "StandstillOptions | None" = None,
+                        t_start: float = -np.inf, t_end: float = np.inf) -> np.ndarray:
     """Intervals (of sample end times) in which the IMU alone looks at rest: the trailing-window
-    detector at the thresholds of ``noise`` (:func:`thresholds`), no GNSS test, no trimming.
-    The online graph's candidates for gated zero-velocity factors inside GNSS outages."""
+    detector at the thresholds of ``noise`` (:func:`thresholds`), no GNSS test, no trimming,
+    over the samples ending in ``(t_start, t_end]`` (the detector starts afresh there).
+
+    The candidates of the estimators that gate a standstill with their own navigation state,
+    ``Flight.still``: the EKF's zero-velocity / zero-rate updates on a config (its in-loop
+    speed, velocity-change and Earth-rate gates, ``fusion.ekf.loop._at_standstill``) and the
+    online graph's gated zero-velocity factors inside GNSS outages. No GNSS test: an
+    interval inside an outage stays (the gates decide), which the GNSS-confirmed
+    :func:`standstill_intervals` cannot keep."""
     o = options or StandstillOptions()
-    if len(imu.t) < 2:
+    sel = _window(imu, t_start, t_end) if np.isfinite(t_start) or np.isfinite(t_end) else imu
+    if len(sel.t) < 2:
         return np.zeros((0, 2))
-    acc, gyr = thresholds(noise, imu.rate, o)
-    return runs_to_intervals(detect_standstill(imu, o.standstill_window, acc, gyr), np.asarray(imu.t, float))
+    acc, gyr = thresholds(noise, sel.rate, o)
+    return runs_to_intervals(detect_standstill(sel, o.standstill_window, acc, gyr), np.asarray(sel.t, float))
+
+
+def detector_options(opts) -> "StandstillOptions":
+    """The :class:`StandstillOptions` of the detector settings (``standstill_window``,
+    ``standstill_acc_std``, ``standstill_gyro_std``, ``standstill_factor``) of ``opts``,
+    e.g. an :class:`fusion.ekf.filter.EkfOptions`."""
+    return StandstillOptions(**{n: getattr(opts, n) for n in DETECTOR_FIELDS})
 
 
 def imu_gnss_flags(imu: ImuData, gnss, acc_std: float, gyro_std: float, vmax: float,
@@ -210,6 +237,8 @@ class StandstillOptions:
         return {f.name for f in fields(cls)}
 
 
+#: the settings of the moving-variance detector itself (:func:`detect_standstill`, :func:`thresholds`)
+DETECTOR_FIELDS = ("standstill_window", "standstill_acc_std", "standstill_gyro_std", "standstill_factor")
 #: the log set-up's detector thresholds (:func:`imu_gnss_intervals`; set-up knobs of these
 #: names in ``fusion.overrides.SETUP_DEFAULTS``): a still IMU at fixed thresholds, slow GNSS
 SETUP_STANDSTILL = dict(standstill_acc_std=0.15,   # [m/s^2], moving variance over 1 s

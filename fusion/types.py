@@ -127,7 +127,11 @@ class Flight:
 
     ``zupt`` is an optional (K, 2) array of standstill intervals [t_start, t_end] (the one
     form standstills take between stages: :mod:`fusion.standstill` finds them, every
-    estimator uses them); ``heights`` optional height measurements ``(t, h, std)`` [s, m, m]
+    estimator uses them), confirmed by a slow GNSS; ``still`` the (K, 2) intervals in which
+    the IMU alone looks at rest, GNSS outages included
+    (:func:`fusion.standstill.imu_still_intervals`): the candidates of estimators that gate a
+    standstill with their own navigation state (the EKF on a config, the online graph's
+    factors in outages); ``heights`` optional height measurements ``(t, h, std)`` [s, m, m]
     (a barometer offset to GNSS, :func:`fusion.gnssprep.baro_heights`); ``meta`` holds the
     source, lever arm ``antlever`` (body, m) and anything a reader knows (sensor grade,
     time system, ``gps_week``).
@@ -138,6 +142,7 @@ class Flight:
     zupt: Optional[np.ndarray] = None
     meta: dict = field(default_factory=dict)
     heights: Optional[tuple] = None
+    still: Optional[np.ndarray] = None
 
 
 def _vec3(x) -> np.ndarray:

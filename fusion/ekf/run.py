@@ -54,13 +54,18 @@ def estimate(flight, init, config, smooth: bool = False):
     """The EKF (and RTS with ``smooth``) on a prepared flight: the
     :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
 
-    Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
-    config's by the EKF's own detector rule (``ekf: standstill_*``, :mod:`fusion.standstill`)."""
+    Standstills come from the flight's intervals, as per-sample flags: a log's
+    ``flight.zupt`` (the set-up's detector: still IMU and slow GNSS), a config's
+    ``flight.still`` (the IMU-only detector at the ``ekf: standstill_*`` settings, outages
+    included: the filter's own gates decide, :mod:`fusion.standstill`). A flight without
+    them (built by hand) gets the same detector inside :func:`run_ekf`."""
     opts = config.ekf if config.ekf is not None else EkfOptions(gravity_model=config.gravity_model,
                                                                 earth_model=config.earth_model)
     static = None
     if opts.zupt and flight.meta.get("input") == "log":
         static = flags_from_intervals(flight.imu.t, flight.zupt)
+    elif opts.zupt and flight.still is not None:
+        static = flags_from_intervals(flight.imu.t, flight.still)
     res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
                   options=opts, t_end=config.end_time, store_nodes=smooth, static=static,
                   odometer=getattr(config, "odometer", None))

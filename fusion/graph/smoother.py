@@ -486,7 +486,7 @@ class GraphProblem:
         if len(imu.t) < 2:
             return np.zeros(self.K, bool)
         # the IMU-only rest intervals of the standstill stage (fusion.pipeline.load), or found here
-        still = self.flight.meta.get("still_intervals")
+        still = self.flight.still
         if still is None:
             still = imu_still_intervals(imu, self.config.noise)
         t = np.asarray(imu.t, float)
