@@ -61,8 +61,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion import gnssprep, standstill, strapdown
+from fusion import earth, gnssprep, standstill, strapdown
 from fusion.alignment import align_log
+from fusion.attitude import euler_to_dcm, quat_to_dcm
 from fusion.config import Config, build_options, canonical_keys, option_aliases, suggest
 from fusion.ekf.filter import EkfOptions
 from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
@@ -71,7 +72,9 @@ from fusion.gnss_screen import screen_gnss
 from fusion.io import navfile
 from fusion.io.detect import read_log
 from fusion.io.inputs import read_gnss_file, read_imu_file
+from fusion.io import obgins_yaml
 from fusion.io.kfgins_yaml import load_config
+from fusion.odometer import calibrate
 from fusion.operating_noise import floored, operating_noise
 from fusion.overrides import SETUP_DEFAULTS, _finite, apply_overrides, override_names, split_overrides  # noqa: F401
 from fusion.sensors import GRADE_DATASHEETS, preset
@@ -204,7 +207,6 @@ def load(path, grade: str | None = None, overrides: dict | None = None, allow_un
 
 
 def _load_config(path, overrides, allow_unknown_keys):
-    from fusion.io import obgins_yaml
     reader = obgins_yaml.load_config if obgins_yaml.looks_like_obgins(path) else load_config
     cfg = reader(path, unknown="warn" if allow_unknown_keys else "error")
     fields, sections, _ = split_overrides(overrides, log=False)
@@ -241,8 +243,6 @@ def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> No
     ``"align"`` (no ``initatt``): :func:`fusion.alignment.align_log` on the data (leveling
     at the first standstill, heading by GNSS-velocity fit), with the config's noise.
     """
-    from fusion import earth
-    from fusion.attitude import euler_to_dcm
     how = (cfg.extra or {}).get("init_from_data")
     if how is None:
         return
@@ -444,8 +444,6 @@ def calibrate_odometer(flight: Flight, init: InitialState, config: Config):
     without the odometer, then :func:`fusion.odometer.calibrate` on its states within 1 s of
     a GNSS fix the run sees (mounting pitch and yaw, scale error); the config unchanged
     (``None``) when the data do not allow it (no odometer, fewer than 50 straight samples)."""
-    from fusion.attitude import quat_to_dcm
-    from fusion.odometer import calibrate
     odo = config.odometer
     imu, g = flight.imu, flight.gnss
     if imu.odometer is None or g is None or not len(g):

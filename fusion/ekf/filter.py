@@ -18,6 +18,7 @@ import numpy as np
 
 from fusion import earth
 from fusion.config import ImuNoise, build_options
+from fusion.gnssprep import outage_mask
 from fusion.ekf import loop as _L
 from fusion.ekf.model import IL, NL, NX
 from fusion import strapdown as _sd
@@ -192,7 +193,6 @@ def chi2_quantile(prob: float, dof: int) -> float:
 def outage_keep(t, t0: float, length: float, period: float) -> np.ndarray:
     """The GNSS epochs kept under OB_GINS's outage rule (complement of
     :func:`fusion.gnssprep.outage_mask`: epochs T0+kP ... T0+kP+L-1 are dropped)."""
-    from fusion.gnssprep import outage_mask
     return ~outage_mask(t, t0, length, period)
 
 

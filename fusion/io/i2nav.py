@@ -31,6 +31,7 @@ from typing import Optional
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io.navfile import read_nav, write_nav  # noqa: F401 (re-exported: the .nav format's home is navfile)
 from fusion.io.textparse import parse_table, write_columns
 from fusion.types import GnssData, ImuData
 
@@ -296,12 +297,3 @@ def write_gnss(path, gnss: GnssData) -> None:
     std_fmt = " %.6e" * 3 if any(np.any(s < 1e-3) for s in stds) else " %.6f" * 3
     fmt = _GNSS_POS_FMT + std_fmt + ("" if gnss.vel_n is None else " %.6f" * 3 + std_fmt)
     write_columns(path, cols, fmt)
-
-
-# --- .nav trajectory: fusion.io.navfile owns the format (reader and writer) -------------
-def __getattr__(name):
-    """``read_nav`` / ``write_nav`` re-exported from :mod:`fusion.io.navfile` (their home)."""
-    if name in ("read_nav", "write_nav"):
-        from fusion.io import navfile
-        return getattr(navfile, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
