@@ -38,11 +38,8 @@ receivers' heights wander by tens of metres). Standstills (still IMU and slow GN
 
 Graph options of every log (:data:`GRAPH_DEFAULTS`, under the ``graph`` overrides):
 ``scale_noise`` -- without scale-factor states (off for logs) the grade's scale sigmas count
-as IMU noise per keyframe segment. With the consumer preset's datasheet ARW / VRW alone the
-IMU factors were far stiffer than these sensors are (PX4 fixed-wing log: the batch left the
-GNSS fixes by up to 11 m in turns, 5.6 m RMS; with it 1.1 m RMS). Scale states stay off for
-logs: on the PX4 log (fixed lag 10 s) they left the fixes by 1.67 m RMS, with
-``scale_noise`` as well 1.26 / 4.5 m against 1.31 / 5.2 m without, at 5 x the update p99.
+as IMU noise per keyframe segment; scale states stay off for logs (the measurements behind
+both: docs/pipeline.md, "Graph options of a log").
 
 Where a log lacks something an estimator needs (no GNSS velocity, no standstill, a low IMU
 rate, no GNSS at all) one message each goes to ``flight.meta["warnings"]`` and to the
