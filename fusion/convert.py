@@ -88,7 +88,7 @@ def convert(path, out_dir, to: str = "i2nav", grade: str = "consumer", overrides
     import dataclasses
     from fusion.io.i2nav import write_gnss, write_imu
     from fusion.io.kfgins_yaml import write_config
-    from fusion.io._textparse import atomic_write
+    from fusion.io.textparse import atomic_write
     if to not in TARGETS:
         raise InputError(f"unknown target {to!r}; choose one of {', '.join(TARGETS)}")
     flight, cfg, ekf = set_up(path, grade, overrides, quiet)

@@ -187,7 +187,7 @@ def plot(res, path):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=1)
     fig.suptitle(f"overlapping Allan deviation, {res['duration']:.1f} s at rest, {res['rate']:.0f} Hz")
-    from fusion.io._textparse import atomic_write
+    from fusion.io.textparse import atomic_write
     with atomic_write(path) as fh:
         fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
@@ -207,7 +207,7 @@ def _read_static(path):
 def run_allan(path, out_dir, grade: str = "consumer", t_start=None, t_end=None, quiet: bool = False) -> dict:
     """``fusion allan``: read the static record (a log, an i2Nav IMU file, or a config's IMU
     file), identify the noise terms (:func:`identify`) and write DIR's four files."""
-    from fusion.io._textparse import atomic_write, write_columns
+    from fusion.io.textparse import atomic_write, write_columns
     res = identify(_read_static(path), grade, t_start, t_end)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

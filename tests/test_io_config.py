@@ -12,7 +12,7 @@ import pytest
 
 from fusion.config import Config
 from fusion.errors import InputError
-from fusion.io import _textparse as tp
+from fusion.io import textparse as tp
 from fusion.io.kfgins_yaml import load_config, write_config
 
 DATA = Path(__file__).parent / "data" / "io"

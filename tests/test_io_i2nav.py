@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fusion.errors import InputError
-from fusion.io import _textparse as tp
+from fusion.io import textparse as tp
 from fusion.io import i2nav
 from fusion.types import GnssData, ImuData, Trajectory
 

@@ -65,7 +65,7 @@ def _units(units, path):
 def read_csv_imu(path, units=None, columns=None, samples: str = "point"):
     """Read a rate CSV (module docstring) into :class:`~fusion.types.ImuData` (increments)."""
     from fusion.io._logutil import rates_to_imu
-    from fusion.io._textparse import parse_table
+    from fusion.io.textparse import parse_table
     if not Path(path).is_file():
         raise InputError("no such file", path)
     if samples not in ("point", "mean"):

@@ -22,7 +22,7 @@
     span, and per-vertex ``t_gps_sow`` (and ``coordTimes`` in UTC when the week is known,
     the convention of Mapbox's togeojson).
 
-Every file is written atomically (:func:`fusion.io._textparse.atomic_write`).
+Every file is written atomically (:func:`fusion.io.textparse.atomic_write`).
 """
 from __future__ import annotations
 
@@ -87,12 +87,12 @@ def to_dataframe(traj):
 
 def write_csv(path, traj):
     """Comma-separated values, one header line ``name[unit],...`` (see :func:`trajectory_columns`)."""
-    from fusion.io._textparse import _format_chunks, atomic_write
+    from fusion.io.textparse import atomic_write, format_chunks
     cols = trajectory_columns(traj)
     fmt = " ".join(["%d", "%.6f", "%.11f", "%.11f", "%.4f"] + ["%.6e"] * (len(cols) - 5))
     with atomic_write(path) as f:
         f.write((",".join(cols) + "\n").encode())
-        for chunk in _format_chunks(list(cols.values()), fmt):
+        for chunk in format_chunks(list(cols.values()), fmt):
             f.write(bytes(chunk).replace(b" ", b","))
 
 

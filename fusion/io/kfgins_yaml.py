@@ -26,7 +26,7 @@ import yaml
 from fusion.config import Config, ImuNoise
 from fusion.earth import GRAVITY_MODELS
 from fusion.errors import InputError
-from fusion.io._textparse import atomic_write
+from fusion.io.textparse import atomic_write
 
 DEG = np.pi / 180.0              #: deg -> rad
 DEG_PER_H = DEG / 3600.0         #: deg/h -> rad/s

@@ -458,7 +458,7 @@ def replay(flight: Flight, to: str, speed: float = 1.0, faults: Faults | None = 
     finally:
         conn.close()
     if log is not None:
-        from fusion.io._textparse import atomic_write
+        from fusion.io.textparse import atomic_write
         with atomic_write(tlog) as fh:
             fh.write(b"".join(log))
     return dict(packets=len(packets), imu=len(flight.imu), gnss=n_gnss, seconds=time.perf_counter() - w0)

@@ -32,7 +32,7 @@ import numpy as np
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError, NonFiniteOutputError
 from fusion.io.outpath import check_output_path
-from fusion.io.textparse import _CHUNK, _format_chunks, atomic_write, write_blocks
+from fusion.io.textparse import CHUNK, atomic_write, format_chunks, write_blocks
 from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
 DEG = np.pi / 180.0
@@ -83,7 +83,7 @@ def _refuse_non_finite(path, t, lat, lon, h, vel, euler, offset):
 
 def write_nav(path, traj: Trajectory) -> None:
     """Write ``traj`` as a KF-GINS ``.nav`` file (atomically); times past the week end roll
-    the week over. The columns are computed and formatted ``_CHUNK`` rows at a time. A
+    the week over. The columns are computed and formatted ``CHUNK`` rows at a time. A
     non-finite value anywhere raises :class:`~fusion.errors.NonFiniteOutputError` and
     leaves ``path`` as it was.
 
@@ -96,8 +96,8 @@ def write_nav(path, traj: Trajectory) -> None:
     vel_all = _col3(traj.vel_n, n, "vel_n")
 
     def blocks():
-        for a in range(0, n, _CHUNK):
-            s = slice(a, a + _CHUNK)
+        for a in range(0, n, CHUNK):
+            s = slice(a, a + CHUNK)
             _refuse_non_finite(path, t[s], lat[s], lon[s], h[s], vel_all[s], euler_all[s], a)
             ts = t[s]
             dweek = np.floor(ts / SECONDS_PER_WEEK)
@@ -136,7 +136,7 @@ def write_std(path, t, std, x, accepted, rejected):
     # pandas.read_csv(path, sep=r"\s+", comment="#") reads it; the counts are comments
     with atomic_write(path) as fh:
         fh.write((" ".join(names) + "\n").encode())
-        for chunk in _format_chunks(cols, fmt):
+        for chunk in format_chunks(cols, fmt):
             fh.write(chunk)
         fh.write(("# accepted " + " ".join(f"{k}={v}" for k, v in accepted.items()) + "\n").encode())
         fh.write(("# rejected " + " ".join(f"{k}={v}" for k, v in rejected.items()) + "\n").encode())

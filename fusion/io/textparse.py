@@ -6,11 +6,13 @@ Public API
     Parse a numeric text file in blocks; memory is the table of data rows found plus one
     block buffer, whatever the file's size or number of blank lines.
 :func:`format_table` (data, fmt) -> bytes
-    ``printf``-identical text of the rows of ``data``.
+    ``printf``-identical text of the rows of ``data``; :func:`format_chunks` (columns, fmt)
+    the same text as a stream of blocks.
 :func:`write_columns`, :func:`write_table`, :func:`write_blocks`
     Format and write a table atomically (``CHUNK`` rows at a time).
 :func:`atomic_write` (path)
-    A binary file handle whose content replaces ``path`` only if the ``with`` block succeeds.
+    A binary file handle whose content replaces ``path`` only if the ``with`` block succeeds;
+    :func:`atomic_write_text` (path, text) writes a string that way.
 :func:`quote` (text)
     A bad field as error messages show it: ``repr`` of at most ``QUOTE_CHARS`` characters.
 ``CHUNK``
@@ -59,8 +61,8 @@ from fusion.jitcache import njit
 
 from fusion.errors import InputError
 
-__all__ = ["ParsedTable", "parse_table", "format_table", "write_columns", "write_table", "write_blocks",
-           "atomic_write", "quote", "CHUNK", "BLOCK", "MAX_LINE", "QUOTE_CHARS"]
+__all__ = ["ParsedTable", "parse_table", "format_table", "format_chunks", "write_columns", "write_table",
+           "write_blocks", "atomic_write", "atomic_write_text", "quote", "CHUNK", "BLOCK", "MAX_LINE", "QUOTE_CHARS"]
 
 # --- double-double powers of ten, 10^k = HI[k + _P0] + LO[k + _P0] ----------------------
 _P0 = 350
@@ -694,7 +696,7 @@ def format_table(data, fmt: str) -> bytes:
 
     Identical to ``"".join(fmt % tuple(row) + "\\n" for row in data)``.
     """
-    return b"".join(bytes(c) for c in _format_chunks(np.asarray(data, float).T, fmt))
+    return b"".join(bytes(c) for c in format_chunks(np.asarray(data, float).T, fmt))
 
 
 def _column_blocks(columns):
@@ -720,9 +722,10 @@ def _column_blocks(columns):
     return arr.shape[0], (arr[:, a:a + _CHUNK] for a in range(0, arr.shape[1], _CHUNK))
 
 
-def _format_chunks(columns, fmt):
+def format_chunks(columns, fmt):
     """Yield the text (bytes-like, valid until the next item) of the rows of ``columns``
-    (C, N, or a sequence of C 1-D arrays)."""
+    (C, N, or a sequence of C 1-D arrays), ``CHUNK`` rows at a time: the streaming form of
+    :func:`format_table` for writers that add their own lines (``navfile``, ``export``)."""
     ncols, blocks = _column_blocks(columns)
     yield from _format_blocks(blocks, fmt, ncols)
 
@@ -784,13 +787,16 @@ def write_columns(path, columns, fmt: str, header: str | None = None) -> None:
     ``fmt`` has one ``%d``, ``%.Nf`` or ``%.Ne`` per column; ``header`` lines get a
     ``# `` prefix. Rows are formatted and written ``_CHUNK`` at a time.
     """
-    _write_chunks(path, _format_chunks(columns, fmt), header)
+    _write_chunks(path, format_chunks(columns, fmt), header)
 
 
 def write_blocks(path, blocks, fmt: str, ncols: int, header: str | None = None) -> None:
     """Like :func:`write_columns` for an iterable of (C, m) row blocks (e.g. computed
     block by block by a writer, so no full-length temporaries exist)."""
     _write_chunks(path, _format_blocks(blocks, fmt, ncols), header)
+
+
+_format_chunks = format_chunks   # old private name
 
 
 def _write_chunks(path, chunks, header):

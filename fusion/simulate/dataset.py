@@ -179,7 +179,7 @@ def write_dataset(out, profile="flight", grade: str = "tactical", seed: int = 1,
     -------
     dict of the written paths, plus ``"flight"``: the simulated :class:`Flight`.
     """
-    from fusion.io._textparse import write_table
+    from fusion.io.textparse import write_table
     from fusion.io.i2nav import write_gnss, write_imu, write_nav
     from fusion.io.kfgins_yaml import write_config
 
