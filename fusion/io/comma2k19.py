@@ -23,8 +23,11 @@ Conventions established from the data
 * The IMU axes are already forward-right-down: mean specific force (-0.57, -0.13, -9.66).
 * ``bearing`` of live_gnss_ublox is degrees from north (2.14 deg vs 2.12 deg velocity course);
   ``altitude`` is ellipsoidal (31.6 m pose height vs 33.4 m; the geoid is -32 m there).
-* GNSS epochs are the logged (receive) times ``t``: the UTC stamps are 0.20 s earlier and agree
-  worse with the pose (2.1 m vs 1.5 m horizontal RMS).
+* GNSS epochs: the logged (receive) times ``t`` are 0.20 s after the UTC stamps, with 0.18-0.24 s
+  of jitter; the UTC stamps alone agree worse with the pose (2.1 m vs 1.5 m horizontal RMS), so
+  the epochs are the UTC stamps plus the median receive latency (:func:`_fix_epochs`): the receive
+  times' time base without their jitter (pose residual about its mean 0.23 m instead of 0.28 m;
+  the along-track jitter spoiled the velocity-matching yaw of a moving start).
 
 Conversions
 -----------
@@ -91,6 +94,29 @@ def _series(seg, rel, width):
     return t[keep], v[keep]
 
 
+#: largest spread [s] of (receive time - UTC stamp) about its median for the UTC stamps to be used
+_MAX_JITTER = 0.5
+
+
+def _fix_epochs(t_recv, utc):
+    """GNSS epochs [boot s]: the receiver's UTC stamps (an exact 0.1 s grid) plus the median
+    of ``receive time - UTC stamp`` (the logging latency, 0.205 s on the example), so the
+    epochs keep the receive times' mean (the pose agrees best with it) without their jitter
+    (0.18-0.24 s on the example: 0.3-1 m along track at 20 m/s). The receive times when the
+    stamps are not increasing or the spread exceeds :data:`_MAX_JITTER`.
+
+    Returns ``(t, note)``.
+    """
+    d = t_recv - utc
+    ok = np.all(np.isfinite(utc)) and np.all(np.diff(utc) > 0)
+    if ok and len(d):
+        lat = float(np.median(d))
+        if np.max(np.abs(d - lat)) <= _MAX_JITTER:
+            return utc + lat, (f"GNSS epochs: UTC stamps + the median logging latency (receive times "
+                               f"jitter {np.std(d) * 1e3:.0f} ms RMS about it)")
+    return t_recv, "GNSS epochs: receive times (UTC stamps unusable)"
+
+
 def read_comma2k19(path, *, gyro: str = "calibrated", gps_time: bool = True) -> Flight:
     """Read a comma2k19 segment into a :class:`~fusion.types.Flight` (see the module docstring)."""
     if gyro not in ("calibrated", "uncalibrated"):
@@ -129,6 +155,8 @@ def read_comma2k19(path, *, gyro: str = "calibrated", gps_time: bool = True) -> 
     gnss, gmeta = None, {}
     if (seg / "processed_log/GNSS/live_gnss_ublox/t").is_file():
         tg, g = _series(seg, "processed_log/GNSS/live_gnss_ublox", 6)
+        tg, tnote = _fix_epochs(tg, g[:, 3] / 1000.0)
+        notes.append(tnote)
         n = len(tg)
         gnss = GnssData(tg + offset, np.radians(g[:, 0]), np.radians(g[:, 1]), g[:, 4].copy(),
                         np.tile([U.DEFAULT_POS_STD_H, U.DEFAULT_POS_STD_H, U.DEFAULT_POS_STD_V], (n, 1)))
