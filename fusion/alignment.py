@@ -28,12 +28,13 @@ fig. 4; "Rotating spherical Earth"; appendix A).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
 from fusion import earth
-from fusion.attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+from fusion.attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew
 from fusion.types import GnssData, ImuData, InitialState
 
 DEG = np.pi / 180.0
@@ -192,7 +193,7 @@ def heading_fit(imu: ImuData, gnss: GnssData, t0, R0_level, gyro_bias, t_a, t_b,
 
 
 def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: float, grade: str, knobs: dict,
-              noise, init_std: dict, gnss_rate: float = 5.0, warn=lambda text: None):
+              noise, init_std: dict, gnss_rate: float = 5.0, warn=lambda text: None, lever=(0.0, 0.0, 0.0)):
     """The initial state of a recorded log from the log alone (never its onboard reference).
 
     Parameters
@@ -240,12 +241,6 @@ def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: flo
         roll, pitch = coarse_level(f_b)
         t_init = s0
         w_b = None
-        # a start in motion: roll / pitch from GNSS velocity-increment matching
-        vm = velocity_matching_attitude(imu, g, s0, s0 + MOVING_ALIGN_WINDOW) if g is not None else None
-        if vm is not None:
-            roll, pitch = vm[:2]
-            info["tilt"] = dict(method="GNSS velocity-increment matching", window=MOVING_ALIGN_WINDOW,
-                                attitude=vm[:3], excitation=vm[3])
 
     # initial GNSS epoch: the first fix at or after the start
     fix = None
@@ -260,6 +255,31 @@ def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: flo
     yaw_std = 30 * DEG
     heading = None
     gyro_bias = np.zeros(3)
+    rp_std = 5 * DEG if "static_start" not in info else 2 * DEG
+    rp_std = np.array([rp_std, rp_std])
+    if "static_start" not in info and fix is not None:
+        # a start in motion: the attitude from GNSS / specific-force matching (moving_alignment)
+        ms = _moving_start(imu, g, t_init, t_end, knobs, np.asarray(init_std["accel_bias"], float),
+                           np.asarray(init_std["gyro_bias"], float), lever)
+        if ms is not None:
+            first, ma = ms
+            # tilt from the first window when gravity fixed it there (less gyro drift), else the last
+            tilt = first if max(first.att_std[:2]) <= MOVING_YAW_MAX_STD else ma
+            roll, pitch = float(tilt.euler[0]), float(tilt.euler[1])
+            rp_std = np.maximum(tilt.att_std[:2], MIN_ATT_STD)
+            info["tilt"] = dict(method="GNSS velocity-increment matching", window=tilt.window,
+                                domain=tilt.domain, attitude=tuple(map(float, tilt.euler)),
+                                att_std=tuple(map(float, tilt.att_std)), excitation=tilt.excitation)
+            if ma.att_std[2] <= MOVING_YAW_MAX_STD or (ma.window >= knobs["heading_window"] - 1e-9
+                                                      and ma.att_std[2] <= MOVING_YAW_FALLBACK_STD):
+                heading, yaw_std = float(ma.euler[2]), float(min(max(ma.att_std[2], MIN_ATT_STD), np.pi))
+                info["heading"] = f"GNSS velocity-increment matching ({ma.window:g} s)"
+                info["yaw_alignment"] = dict(window=ma.window, yaw=heading, yaw_std=yaw_std, n=ma.n,
+                                             residual=ma.residual, excitation=ma.excitation)
+                # the GNSS span the alignment used, under the name fusion.validate reads (its
+                # outages must not overlap it: it shortens heading_window when they would)
+                info["heading_fit"] = dict(t_move=float(t_init), window=(float(t_init), float(t_init + ma.window)),
+                                           excitation=ma.excitation, yaw=heading)
     if w_b is not None:
         T = float(info["static_start"][1] - info["static_start"][0])
         if grade in GYROCOMPASS_GRADES:
@@ -333,7 +353,6 @@ def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: flo
     else:
         pos, pos_std = np.zeros(3), np.full(3, 1e3)
         vel, vel_std = np.zeros(3), np.full(3, 1.0)
-    rp_std = 5 * DEG if "static_start" not in info else 2 * DEG
     gb_std = np.asarray(init_std["gyro_bias"], float)
     if "static_start" in info:
         # the static mean measures the turn-on bias: left are drift, noise over T, Earth rate
@@ -341,79 +360,223 @@ def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: flo
         earth_left = 0.0 if info.get("heading") == "gyrocompass" else earth.OMEGA_E
         gb_std = np.sqrt(noise.gb_std ** 2 + noise.arw ** 2 / T + earth_left ** 2)
     init = InitialState(float(t_init), float(pos[0]), float(pos[1]), float(pos[2]), vel,
-                        np.array([roll, pitch, heading]), pos_std, vel_std, np.array([rp_std, rp_std, yaw_std]),
+                        np.array([roll, pitch, heading]), pos_std, vel_std, np.r_[rp_std, yaw_std],
                         gb_std, np.asarray(init_std["accel_bias"], float), np.asarray(init_std["gyro_scale"], float),
                         np.asarray(init_std["accel_scale"], float), gyro_bias, np.zeros(3), np.zeros(3), np.zeros(3))
     return init, info
 # --- in-motion alignment: velocity-increment matching ---------------------------------------
-#: seconds of motion at the start that :func:`velocity_matching_attitude` uses in the log set-up
+#: seconds of motion at the start that :func:`moving_alignment` first uses in the log set-up
 MOVING_ALIGN_WINDOW = 3.0
+#: the set-up takes the moving alignment's yaw once its sigma is below this (else it widens
+#: the window, up to ``heading_window``): the EKF's linearization holds and the fixed lag's
+#: marginalization hold (2 deg) is released within seconds
+MOVING_YAW_MAX_STD = 5.0 * DEG
+#: ... or, over the whole ``heading_window``, below this (the GNSS course's 30 deg sigma:
+#: beyond it the set-up's older fallbacks, the 2-D heading fit and the course, take over)
+MOVING_YAW_FALLBACK_STD = 30.0 * DEG
+#: factor by which the moving alignment's window grows until yaw is observable (the shortest
+#: window that makes it so, within 50 %: the set-up stays as causal as the data allow)
+MOVING_WINDOW_GROWTH = 1.5
+#: floor of the alignment's attitude sigmas (camera / IMU mounting, unmodelled errors)
+MIN_ATT_STD = 0.2 * DEG
 
 
-def _gnss_velocity_at(gnss: GnssData, t, half: float = 0.5):
-    """NED velocity [m/s] at times ``t``: the receiver's, interpolated, or without one the
-    slope of a quadratic fit to the positions within ``half`` [s] (differencing 10 Hz
-    positions would multiply their noise by ~14)."""
-    t = np.atleast_1d(np.asarray(t, float))
-    if gnss.vel_n is not None:
-        return np.stack([np.interp(t, gnss.t, gnss.vel_n[:, i]) for i in range(3)], -1)
-    p = earth.geodetic_to_ecef(gnss.lat, gnss.lon, gnss.h)
-    R_ne = earth.rot_ne(gnss.lat[0], gnss.lon[0])
-    out = np.full((len(t), 3), np.nan)
-    for n, tk in enumerate(t):
-        m = np.abs(gnss.t - tk) <= half
-        if m.sum() < 3:
-            continue
-        A = np.column_stack([np.ones(m.sum()), gnss.t[m] - tk, (gnss.t[m] - tk) ** 2])
-        out[n] = R_ne @ np.linalg.lstsq(A, p[m], rcond=None)[0][1]
-    return out
+def _moving_start(imu, g, t0, t_end, knobs, accel_bias_std, gyro_bias_std, lever):
+    """:func:`moving_alignment` from ``t0`` over :data:`MOVING_ALIGN_WINDOW` s, the window
+    grown by :data:`MOVING_WINDOW_GROWTH` while the yaw sigma exceeds :data:`MOVING_YAW_MAX_STD`, up to the set-up's
+    ``heading_window`` (the strictly causal ``heading_window=3`` keeps the first, yaw sigma
+    and all). The sigmas include the drift of the gyro-only attitude through an unknown gyro
+    bias, ``gyro_bias_std * T / 2`` (its mean over the window). Returns ``(first, last)``:
+    the first window's result and the one whose yaw is used, each with ``window`` [s] set;
+    None when the first has too few fixes."""
+    T, first, best = MOVING_ALIGN_WINDOW, None, None
+    t_last = min(float(imu.t[-1]), t_end)
+    T_max = max(MOVING_ALIGN_WINDOW, float(knobs["heading_window"]))
+    while True:
+        T = min(T, T_max)
+        ma = moving_alignment(imu, g, t0, min(t0 + T, t_last), accel_bias_std=accel_bias_std, lever=lever)
+        if ma is not None:
+            drift = np.asarray(gyro_bias_std, float) * T / 2
+            ma.cov = ma.cov + np.diag(drift ** 2)
+            ma.att_std = np.sqrt(np.diag(ma.cov))
+            ma.window, best = T, ma
+            first = first or ma
+            if ma.att_std[2] <= MOVING_YAW_MAX_STD:
+                break
+        elif first is None:
+            return None
+        if T >= T_max - 1e-9 or t0 + T >= t_last:
+            break
+        T *= MOVING_WINDOW_GROWTH
+    return first, best
 
 
-def velocity_matching_attitude(imu: ImuData, gnss: GnssData, t0: float, t1: float, gyro_bias=(0.0, 0.0, 0.0),
-                               window: float = 1.0, step: float = 0.25):
-    """Attitude ``R_nb`` at ``t0`` of a vehicle in motion, from ``[t0, t1]`` alone (causal).
+@dataclass
+class MovingAlignment:
+    """The result of :func:`moving_alignment`.
 
-    Over windows ``[a, a + window]`` the GNSS velocity increments equal the specific force
-    integrated in the nav frame plus gravity (memo eq. 4, Earth and transport rates dropped:
-    MEMS level): ``dv_n - g_n window = R_nb(t0) u``, ``u = sum M(t) dv_b`` with ``M`` the
-    gyro-only attitude relative to the body at ``t0``. ``R_nb(t0)`` is the rotation that best
-    maps the ``u`` onto the ``w = dv_n - g_n window`` -- Wahba's problem, solved by the SVD of
-    ``sum u w'`` (Markley 1988). Gravity fixes roll and pitch whatever the vehicle's
-    acceleration (leveling a moving vehicle takes its acceleration for a tilt: 10 deg of
-    pitch on the comma2k19 highway start); the horizontal increments give the yaw, as well
-    as the manoeuvres allow (``excitation``).
-
-    Returns ``(roll, pitch, yaw, excitation)`` [rad, rad, rad, m/s]: excitation the summed
-    horizontal |dv| of the windows; None when fewer than two windows fit.
+    ``R_nb`` the attitude at ``t0``; ``euler`` its roll, pitch, yaw [rad]; ``cov`` (3, 3) the
+    covariance of the nav-frame rotation error (north, east, down: roll, pitch, yaw when
+    level) with the accelerometer bias marginalized; ``att_std`` its square-root diagonal;
+    ``accel_bias`` the bias estimate [m/s^2] (prior-dominated over a few seconds);
+    ``domain`` ``"velocity"`` (receiver velocities) or ``"position"``; ``window`` [s] the
+    span the log set-up used (:func:`_moving_start`); ``n`` the GNSS
+    epochs used; ``residual`` the RMS fit residual per axis [m/s or m]; ``excitation`` the
+    RMS of the detrended horizontal GNSS side [m/s or m]: the horizontal signal left once
+    the unknown initial velocity (and position) is profiled out, what yaw is fitted to.
     """
-    from fusion.attitude import dcm_to_euler, rotvec_to_dcm
-    sub = imu.slice(t0, t1)
-    if len(sub.t) < 2 or gnss is None or len(gnss) < 3:
+    R_nb: np.ndarray
+    euler: np.ndarray
+    cov: np.ndarray
+    att_std: np.ndarray
+    accel_bias: np.ndarray
+    domain: str
+    n: int
+    residual: float
+    excitation: float
+    window: float = 0.0
+
+
+def _body_integrals(sub: ImuData, gyro_bias):
+    """Gyro-only attitude ``M`` (body at the slice's start to body) at the IMU epochs and the
+    specific-force integrals in the start body frame: ``V = int M f dt``, ``S = int V dt``,
+    with ``BV = int M dt``, ``BS = int BV dt`` (what a constant accelerometer bias adds).
+    Each increment is rotated by the attitude at its start with the first-order rotation
+    term ``dv + dtheta x dv / 2``. Returns epochs (N+1,) and the arrays at them."""
+    dth = sub.dtheta - np.outer(sub.dt, np.asarray(gyro_bias, float))
+    steps = rotvec_to_dcm(dth)
+    M = np.empty((len(steps) + 1, 3, 3))
+    M[0] = np.eye(3)
+    for j in range(len(steps)):          # a product of rotations: sequential (N ~ 300 for 3 s)
+        M[j + 1] = M[j] @ steps[j]
+    dv = sub.dvel + 0.5 * np.cross(dth, sub.dvel)
+    Mp = M[:-1]
+    u = np.einsum("nij,nj->ni", Mp, dv)
+    dt = sub.dt
+    V = np.vstack([np.zeros(3), np.cumsum(u, 0)])
+    BV = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(Mp * dt[:, None, None], 0)])
+    S = np.vstack([np.zeros(3), np.cumsum(0.5 * (V[1:] + V[:-1]) * dt[:, None], 0)])
+    BS = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(0.5 * (BV[1:] + BV[:-1]) * dt[:, None, None], 0)])
+    return np.r_[sub.t0, sub.t], M, V, S, BV, BS, dth / np.maximum(dt, 1e-9)[:, None]
+
+
+def _interp_rows(t, tc, a):
+    """Linear interpolation of the rows of ``a`` (N, ...) at epochs ``tc`` to times ``t``."""
+    flat = a.reshape(len(a), -1)
+    return np.stack([np.interp(t, tc, flat[:, i]) for i in range(flat.shape[1])], -1).reshape((len(t),) + a.shape[1:])
+
+
+def _detrend(tau, x, degree):
+    """``x`` (K, ...) minus its least-squares polynomial of ``degree`` in ``tau``: profiling out
+    the unknown initial velocity (degree 0) or position and velocity (degree 1)."""
+    A = np.vander(tau, degree + 1)
+    flat = x.reshape(len(x), -1)
+    coef = np.linalg.lstsq(A, flat, rcond=None)[0]
+    return (flat - A @ coef).reshape(x.shape)
+
+
+def _wahba(s, q):
+    """``R`` minimizing ``sum |R s_k - q_k|^2`` (Wahba's problem; SVD solution, Markley 1988)."""
+    U, _, Vt = np.linalg.svd(q.T @ s)
+    d = np.sign(np.linalg.det(U @ Vt))
+    return U @ np.diag([1.0, 1.0, d]) @ Vt
+
+
+def moving_alignment(imu: ImuData, gnss: GnssData, t0: float, t1: float, gyro_bias=(0.0, 0.0, 0.0),
+                     lever=(0.0, 0.0, 0.0), accel_bias_std=0.196, corr_time: float = 1.0,
+                     iterations: int = 3) -> Optional[MovingAlignment]:
+    """Attitude ``R_nb(t0)`` of a vehicle in motion from ``[t0, t1]`` alone (causal), by
+    matching the GNSS to the integrated specific force (the velocity / position integration
+    formulas of optimization-based in-motion alignment, Wu & Pan 2013).
+
+    In the local-level frame ``n0`` at ``t0`` (Earth-fixed), ``R_n0b(t) = (I - [w_ie x] tau)
+    R M(t)`` with ``M`` the gyro-only attitude and ``R = R_nb(t0)``; the navigation equation
+    ``p'' = R_n0b f + g - 2 w_ie x p'`` integrated once and twice gives (first order in
+    ``w_ie``, the transport rate absent in an Earth-fixed frame)::
+
+        R (V_k + M_k (w_k x l)) = v_k - v_0 - g tau_k + 2 w_ie x (p_k - p_0) - w_ie x g tau_k^2 / 2
+        R (S_k + M_k l)         = p_k - p_0 - v_0 tau_k - g tau_k^2 / 2
+                                  + 2 w_ie x int (p - p_0) dtau - w_ie x g tau_k^3 / 6
+
+    (``V``, ``S`` the single and double integrals of ``M f``; ``l`` the antenna lever arm).
+    The receiver velocities are used when present (``domain="velocity"``), else the
+    positions, never differenced. The unknown ``v_0`` (and ``p_0``) enter linearly and are
+    profiled out by detrending both sides; what remains is Wahba's problem
+    ``min sum |R s_k - q_k|^2`` (SVD). Gravity fixes roll and pitch; yaw comes from the
+    *changes* of the horizontal acceleration (a constant acceleration leaves the rotation
+    about the specific force free: yaw = -g / a x roll error on a straight road), and the
+    covariance says so. Then a few Gauss-Newton steps with an accelerometer bias ``b`` (body
+    frame, prior ``accel_bias_std``): residual ``R (s_k - B_k b) - q_k``. The covariance of
+    the rotation error is that of the normal equations with the residual variance
+    estimated from the fit and one independent sample per ``corr_time`` seconds (GNSS
+    errors are correlated over about a second), the bias marginalized.
+
+    Returns a :class:`MovingAlignment`, or None with fewer than 5 GNSS epochs in the window.
+    """
+    if gnss is None or len(gnss) < 5:
         return None
-    steps = rotvec_to_dcm(sub.dtheta - np.outer(sub.dt, np.asarray(gyro_bias, float)))
-    M = np.empty_like(steps)
-    cur = np.eye(3)
-    for j in range(len(steps)):          # gyro-only attitude (a product: sequential)
-        cur = cur @ steps[j]
-        M[j] = cur
-    cum = np.vstack([np.zeros(3), np.cumsum(np.einsum("nij,nj->ni", M, sub.dvel), 0)])
-    tc = np.r_[t0, sub.t]
-    lo, hi = max(t0, float(gnss.t[0])), min(t1, float(gnss.t[-1]))
-    a = np.arange(lo, hi - window + 1e-9, step)
-    if len(a) < 2:
+    try:
+        sub = imu.slice(t0, t1)
+    except ValueError:
         return None
-    b = a + window
-    u = np.stack([np.interp(b, tc, cum[:, i]) - np.interp(a, tc, cum[:, i]) for i in range(3)], -1)
-    j = int(np.searchsorted(gnss.t, t0))
-    g_n = np.array([0.0, 0.0, float(earth.normal_gravity(gnss.lat[min(j, len(gnss) - 1)],
-                                                          gnss.h[min(j, len(gnss) - 1)]))])
-    dv = _gnss_velocity_at(gnss, b) - _gnss_velocity_at(gnss, a)
-    ok = np.all(np.isfinite(dv), axis=1)
-    if ok.sum() < 2:
+    tc, M, V, S, BV, BS, rate = _body_integrals(sub, gyro_bias)
+    k = np.flatnonzero((gnss.t >= tc[0]) & (gnss.t <= tc[-1]))
+    if len(k) < 5:
         return None
-    w = dv[ok] - g_n * window
-    Us, _, Vt = np.linalg.svd(u[ok].T @ w)
-    d = np.sign(np.linalg.det(Vt.T @ Us.T))
-    R_nb = Vt.T @ np.diag([1.0, 1.0, d]) @ Us.T
-    roll, pitch, yaw = dcm_to_euler(R_nb)
-    return float(roll), float(pitch), float(yaw), float(np.sum(np.hypot(dv[ok, 0], dv[ok, 1])))
+    tk = gnss.t[k]
+    tau = tk - tk[0]
+    lat0, lon0, h0 = float(gnss.lat[k[0]]), float(gnss.lon[k[0]]), float(gnss.h[k[0]])
+    g_n = np.array([0.0, 0.0, float(earth.normal_gravity(lat0, h0))])
+    w_ie = earth.earth_rate_n(lat0)
+    p_e = earth.geodetic_to_ecef(gnss.lat[k], gnss.lon[k], gnss.h[k])
+    p = (p_e - p_e[0]) @ earth.rot_ne(lat0, lon0).T
+    l_b = np.asarray(lever, float)
+    Mk = _interp_rows(tk, tc, M)
+    if gnss.vel_n is not None:
+        domain, degree = "velocity", 0
+        w_k = _interp_rows(tk, tc[1:], rate)              # rate at the fix (nearest interval, interpolated)
+        s = _interp_rows(tk, tc, V) + np.einsum("nij,nj->ni", Mk, np.cross(w_k, l_b))
+        B = _interp_rows(tk, tc, BV)
+        q = (np.asarray(gnss.vel_n[k], float) - np.outer(tau, g_n) + 2 * np.cross(w_ie, p)
+             - np.outer(tau ** 2 / 2, np.cross(w_ie, g_n)))
+    else:
+        domain, degree = "position", 1
+        s = _interp_rows(tk, tc, S) + np.einsum("nij,j->ni", Mk, l_b)
+        B = _interp_rows(tk, tc, BS)
+        ip = np.vstack([np.zeros(3), np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(tau)[:, None], 0)])
+        q = (p - np.outer(tau ** 2 / 2, g_n) + 2 * np.cross(w_ie, ip)
+             - np.outer(tau ** 3 / 6, np.cross(w_ie, g_n)))
+    s, q, B = _detrend(tau, s, degree), _detrend(tau, q, degree), _detrend(tau, B, degree)
+    R = _wahba(s, q)
+    n = len(k)
+    dof = max(1, 3 * n - 3 * (degree + 1) - 3)
+    sig2 = max(float(np.sum((s @ R.T - q) ** 2)) / dof, 1e-12)
+    # one independent sample per corr_time: the information of n correlated epochs shrinks
+    thin = max(1.0, (n - 1) / max(tau[-1], 1e-9) * corr_time)
+    prior = np.diag(np.r_[np.zeros(3), np.full(3, 1.0) / np.broadcast_to(np.asarray(accel_bias_std, float), 3) ** 2])
+    b = np.zeros(3)
+    for _ in range(iterations):
+        sb = s - np.einsum("nij,j->ni", B, b)
+        Rs = sb @ R.T
+        r = (Rs - q).reshape(-1)
+        J = np.concatenate([-skew(Rs), -np.einsum("ij,njk->nik", R, B)], axis=2).reshape(-1, 6)
+        H = J.T @ J / (sig2 * thin) + prior
+        gvec = J.T @ r / (sig2 * thin) + prior @ np.r_[np.zeros(3), b]
+        dx = -np.linalg.solve(H, gvec)
+        R = rotvec_to_dcm(dx[:3]) @ R
+        b = b + dx[3:]
+    cov = np.linalg.inv(H)[:3, :3]
+    res = float(np.sqrt(np.mean(((s - np.einsum("nij,j->ni", B, b)) @ R.T - q) ** 2)))
+    exc = float(np.sqrt(np.mean(np.sum(q[:, :2] ** 2, 1))))
+    return MovingAlignment(R, np.array(dcm_to_euler(R), float), cov, np.sqrt(np.diag(cov)), b, domain, n,
+                           res, exc)
+
+
+def velocity_matching_attitude(imu: ImuData, gnss: GnssData, t0: float, t1: float, gyro_bias=(0.0, 0.0, 0.0)):
+    """Roll, pitch, yaw [rad] at ``t0`` and the excitation of :func:`moving_alignment` over
+    ``[t0, t1]`` (a start in motion: leveling there takes the acceleration for a tilt,
+    10 deg of pitch on the comma2k19 highway start); None when it has too few fixes."""
+    ma = moving_alignment(imu, gnss, t0, t1, gyro_bias=gyro_bias)
+    if ma is None:
+        return None
+    return float(ma.euler[0]), float(ma.euler[1]), float(ma.euler[2]), ma.excitation

@@ -18,10 +18,16 @@ largest horizontal distance between the withheld fixes and the estimate at the a
 (IMU position plus ``R_nb @ lever``, interpolated at the fix times); mean and max over the
 outages; and the RMS horizontal residual on the fixes the estimator saw.
 
+``--attitude`` (logs with a post-processed pose, comma2k19): instead, every estimator on the
+log with all its GNSS, its roll / pitch / yaw error against the pose 3 s after the start
+and the RMS over the log [deg] (the pose is the reference for attitude on that log, not for
+position). ``--setup KEY=VALUE`` passes set-up knobs (e.g. ``--setup heading_window=3``).
+
 Usage::
 
     python scripts/online_real.py [--logs px4,f450,...] [--est ekf,isam2,lag,lagS,batch]
-        [--lag 10] [--pattern issue|30] [--set graph.KEY=VALUE ...]
+        [--lag 10] [--pattern issue|30] [--set graph.KEY=VALUE ...] [--setup KEY=VALUE ...]
+        [--attitude]
 """
 from __future__ import annotations
 
@@ -125,6 +131,44 @@ def run_graph(fl, cfg, estimator, lag, extra):
     return solve_graph(f2, cfg, options_from_dict(gopt)[0], estimator=estimator)
 
 
+def attitude_errors(traj, truth, t_start, at=3.0):
+    """Roll / pitch / yaw error [deg] of ``traj`` against ``truth`` ``at`` s after ``t_start``
+    and the RMS over the common span (yaw wrapped to +-180 deg)."""
+    t = truth.t[(truth.t >= max(t_start, traj.t[0])) & (truth.t <= traj.t[-1])]
+    est = np.stack([np.interp(t, traj.t, np.unwrap(traj.euler[:, i])) for i in range(3)], -1)
+    ref = np.stack([np.interp(t, truth.t, np.unwrap(truth.euler[:, i])) for i in range(3)], -1)
+    err = np.degrees((est - ref + np.pi) % (2 * np.pi) - np.pi)
+    at_err = np.array([np.interp(t_start + at, t, err[:, i]) for i in range(3)])
+    return at_err, np.sqrt(np.mean(err ** 2, 0))
+
+
+def run_attitude(names, ests, lag, extra, setup):
+    from fusion.logsetup import run_ekf_on_log, setup_from_log
+    print(f"attitude against the post-processed pose [deg]; set-up {setup or '-'}, graph {extra or '-'}")
+    print(f"{'log':9s} {'estimator':7s} {'roll+3s':>8s} {'pitch+3s':>8s} {'yaw+3s':>8s} "
+          f"{'rollRMS':>8s} {'pitchRMS':>8s} {'yawRMS':>8s}")
+    for name in names:
+        path, ov, _, _ = LOGS[name]
+        flight, cfg = setup_from_log(path, "consumer", {**ov, **setup}, quiet=True)
+        if flight.truth is None:
+            print(f"{name:9s} (no reference attitude)")
+            continue
+        st = flight.meta["setup"]
+        print(f"{name:9s} set-up: heading {st.get('heading')}, initial attitude "
+              f"{np.round(np.degrees(cfg.init_att), 2)} deg, sigma {np.round(np.degrees(cfg.init_att_std), 2)} deg")
+        lag_run = None
+        for e in ests:
+            if e == "ekf":
+                traj = run_ekf_on_log(flight, cfg)[1]
+            elif e in ("lag", "lagS"):
+                lag_run = lag_run or run_graph(flight, cfg, "fixed_lag", lag, extra)
+                traj = lag_run if e == "lag" else lag_run.meta.get("smoothed")
+            else:
+                traj = run_graph(flight, cfg, e, lag, extra)
+            a3, rms = attitude_errors(traj, flight.truth, cfg.start_time)
+            print(f"{name:9s} {e:7s} " + " ".join(f"{x:8.2f}" for x in np.r_[a3, rms]), flush=True)
+
+
 def _value(s):
     for f in (int, float):
         try:
@@ -142,20 +186,27 @@ def main(argv=None):
     ap.add_argument("--pattern", default="issue", help="issue (the issue's outages) or 30 (30 s outages)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="graph option for the graph runs, e.g. --set scale_states=true")
+    ap.add_argument("--setup", action="append", default=[], metavar="KEY=VALUE",
+                    help="set-up knob for every run, e.g. --setup heading_window=3")
     ap.add_argument("--per", action="store_true", help="also print the per-outage errors")
+    ap.add_argument("--attitude", action="store_true",
+                    help="attitude errors against the log's post-processed pose (comma2k19) instead")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     extra = {}
     for s in a.set:
         k, v = s.split("=", 1)
         extra[k.removeprefix("graph.")] = _value(v)
+    setup = {k: _value(v) for k, v in (s.split("=", 1) for s in a.setup)}
+    if a.attitude:
+        return run_attitude(a.logs.split(","), a.est.split(","), a.lag, extra, setup)
     from fusion.logsetup import run_ekf_on_log, setup_from_log
     ests = a.est.split(",")
     print(f"pattern {a.pattern}, lag {a.lag:g} s, graph overrides {extra or '-'}")
     print(f"{'log':9s} {'estimator':7s} {'n':>3s} {'mean':>8s} {'max':>8s} {'rms_seen':>9s} {'wall':>6s}")
     for name in a.logs.split(","):
         path, ov, tref, pats = LOGS[name]
-        flight, cfg = setup_from_log(path, "consumer", dict(ov), quiet=True)
+        flight, cfg = setup_from_log(path, "consumer", {**ov, **setup}, quiet=True)
         t_ref = float(flight.imu.t0) if tref == "start" else float(tref)
         t0, L, P = pats[a.pattern]
         fl, out, wins, k = withhold(flight, cfg, (t_ref + t0, L, P))
