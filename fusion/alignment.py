@@ -15,8 +15,15 @@ fig. 4; "Rotating spherical Earth"; appendix A).
   ``atan2(v_E, v_N)`` is its heading once the speed is well above the velocity noise.
 * **Transfer alignment** (memo appendix A, velocity matching): the filter run with the
   velocity of a reference navigator as its only measurement.
+* **Moving start** (:func:`moving_alignment`): the GNSS velocities (or positions) matched
+  to the specific force integrated through the gyro-only attitude (velocity / position
+  integration formulas, Wahba's problem, a Gauss-Newton refinement with an accelerometer
+  bias prior): the whole attitude of a device mounted askew, roll / pitch through gravity
+  whatever the acceleration, yaw as far as the acceleration *changes*, with a covariance
+  that says how far (docs/online_real.md, "Moving start: yaw from the data").
 * **A recorded log's initial state** (:func:`align_log`): leveling over the static stretch
-  at the start (or the first second in motion), heading by gyrocompassing (navigation /
+  at the start (at a start in motion: :func:`moving_alignment` over the shortest window,
+  from 3 s growing by 1.5, that gives a yaw sigma below 5 deg), heading by gyrocompassing (navigation /
   tactical grades at a static start) or from GNSS: the horizontal velocity increments of
   the GNSS (``dv_n``) matched to the specific force integrated through a gyro-only
   attitude (``R_nb(t) = Rz(psi0) M(t)``, ``M`` from the levelled start with zero yaw), a
