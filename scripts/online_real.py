@@ -144,7 +144,7 @@ def attitude_errors(traj, truth, t_start, at=3.0):
 
 def run_attitude(names, ests, lag, extra, setup):
     from fusion.logsetup import run_ekf_on_log, setup_from_log
-    print(f"attitude against the post-processed pose [deg]; set-up {setup or '-'}, graph {extra or '-'}")
+    print(f"attitude against the log's reference [deg]; set-up {setup or '-'}, graph {extra or '-'}")
     print(f"{'log':9s} {'estimator':7s} {'roll+3s':>8s} {'pitch+3s':>8s} {'yaw+3s':>8s} "
           f"{'rollRMS':>8s} {'pitchRMS':>8s} {'yawRMS':>8s}")
     for name in names:
@@ -154,6 +154,7 @@ def run_attitude(names, ests, lag, extra, setup):
             print(f"{name:9s} (no reference attitude)")
             continue
         st = flight.meta["setup"]
+        print(f"{name:9s} reference: {flight.truth.meta.get('kind', 'the log reference (onboard: not truth)')}")
         print(f"{name:9s} set-up: heading {st.get('heading')}, initial attitude "
               f"{np.round(np.degrees(cfg.init_att), 2)} deg, sigma {np.round(np.degrees(cfg.init_att_std), 2)} deg")
         lag_run = None
