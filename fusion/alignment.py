@@ -267,7 +267,7 @@ def align_log(imu: ImuData, g: GnssData | None, zupt, t_start: float, t_end: flo
     if "static_start" not in info and fix is not None:
         # a start in motion: the attitude from GNSS / specific-force matching (moving_alignment)
         ms = _moving_start(imu, g, t_init, t_end, knobs, np.asarray(init_std["accel_bias"], float),
-                           np.asarray(init_std["gyro_bias"], float), lever)
+                           np.asarray(init_std["gyro_bias"], float), lever, np.asarray(init_std["gyro_scale"], float))
         if ms is not None:
             first, ma = ms
             # tilt from the first window when gravity fixed it there (less gyro drift), else the last
@@ -388,12 +388,14 @@ MOVING_WINDOW_GROWTH = 1.5
 MIN_ATT_STD = 0.2 * DEG
 
 
-def _moving_start(imu, g, t0, t_end, knobs, accel_bias_std, gyro_bias_std, lever):
+def _moving_start(imu, g, t0, t_end, knobs, accel_bias_std, gyro_bias_std, lever, gyro_scale_std=0.0):
     """:func:`moving_alignment` from ``t0`` over :data:`MOVING_ALIGN_WINDOW` s, the window
     grown by :data:`MOVING_WINDOW_GROWTH` while the yaw sigma exceeds :data:`MOVING_YAW_MAX_STD`, up to the set-up's
     ``heading_window`` (the strictly causal ``heading_window=3`` keeps the first, yaw sigma
     and all). The sigmas include the drift of the gyro-only attitude through an unknown gyro
-    bias, ``gyro_bias_std * T / 2`` (its mean over the window). Returns ``(first, last)``:
+    bias, ``gyro_bias_std * T / 2`` (its mean over the window), and through a gyro scale
+    error, ``gyro_scale_std * A / 2`` about each body axis with ``A`` the summed ``|dtheta|``
+    of the window (1 % of a multirotor's 300 deg of spin is 3 deg). Returns ``(first, last)``:
     the first window's result and the one whose yaw is used, each with ``window`` [s] set;
     None when the first has too few fixes."""
     T, first, best = MOVING_ALIGN_WINDOW, None, None
@@ -404,7 +406,9 @@ def _moving_start(imu, g, t0, t_end, knobs, accel_bias_std, gyro_bias_std, lever
         ma = moving_alignment(imu, g, t0, min(t0 + T, t_last), accel_bias_std=accel_bias_std, lever=lever)
         if ma is not None:
             drift = np.asarray(gyro_bias_std, float) * T / 2
-            ma.cov = ma.cov + np.diag(drift ** 2)
+            turned = np.sum(np.abs(imu.slice(t0, min(t0 + T, t_last)).dtheta), axis=0)
+            scale = np.asarray(gyro_scale_std, float) * turned / 2
+            ma.cov = ma.cov + np.diag(drift ** 2) + ma.R_nb @ np.diag(scale ** 2) @ ma.R_nb.T
             ma.att_std = np.sqrt(np.diag(ma.cov))
             ma.window, best = T, ma
             first = first or ma
