@@ -47,8 +47,9 @@ def test_tilt_of_a_moving_start_from_three_seconds(comma):
 
 
 def test_ekf_attitude_three_seconds_after_a_moving_start(comma):
-    # the log set-up's tilt from velocity matching (its yaw from the GNSS velocity-increment
-    # fit): the EKF forward is within 3 deg of the post-processed attitude 3 s after the start
+    # the log set-up's attitude from velocity matching (the yaw over the shortest window that
+    # makes it observable, 15 s here): the EKF forward is within 3 deg of the post-processed
+    # attitude 3 s after the start
     from fusion.logsetup import run_ekf_on_log, setup_from_log
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
