@@ -536,7 +536,12 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         wall = None if shared else time.perf_counter() - t
         s = score(traj, fl.gnss, held, plan, cfg.antlever)
         label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
+        sm_meta = traj.meta.get("smoother") if name == "rts" else None
+        if sm_meta and sm_meta.get("iterations"):
+            label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
         row = dict(name=name, label=label, wall_s=wall, **s)
+        if sm_meta:
+            row["smoother"] = {k: v for k, v in sm_meta.items() if k != "history"}
         if name == "batch" or (i == 0 and "batch" not in estimators):
             plan["residual_shift"] = dict(estimator=name, value=residual_shift(traj, fl.gnss, cfg.antlever))
         rows.append(row)

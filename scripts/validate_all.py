@@ -13,11 +13,14 @@ returns, or its largest in-outage error is more than 3 x the EKF forward's).
 Usage::
 
     python scripts/validate_all.py [--logs px4 f450 quad106 testlog2 comma] [--lengths 20 30]
-        [--out out/validate_all] [--table-only] [--set KEY=VALUE ...]
+        [--out out/validate_all] [--table-only] [--set KEY=VALUE ...] [--smooth-iterations N]
 
 Each run writes ``OUT/<log>_<L>s/validate.{md,json,png}``; ``--table-only`` prints the
 table from those files without running anything; ``--set`` adds overrides (``fusion validate --set`` names,
-values as JSON or text) to every run. Outages (T0 from the start of the data):
+values as JSON or text) to every run; ``--smooth-iterations N``
+replaces the EKF + RTS row's RTS by the iterated smoother (``ekf.smoother_iterations=N``,
+:mod:`fusion.ekf.ieks`; the column is then headed "EKF + IEKS" and the smoother's CPU time
+printed). Outages (T0 from the start of the data):
 PX4 fixed wing, quad106: from 30 s; F450 (before its GNSS glitch: ``end_time`` 117 s): the
 issue's 15 s every 35 s from 30 s, and the 20 s / 30 s outages from 75 s (its heading fit
 needs motion, which begins at 65 s: earlier outages would be skipped and a 20 s outage from
@@ -93,8 +96,8 @@ def check(rows):
 
 
 def table(out, keys, lengths):
-    lines = ["| log, outages | n | " + " | ".join(HEAD[c] for c in COLS) + " |", "|---|---|" + "---|" * len(COLS)]
-    fails = []
+    lines = ["", "|---|---|" + "---|" * len(COLS)]
+    fails, iterated = [], []
     for key in keys:
         for T0, L, P in settings(key, lengths):
             js = run_dir(out, key, L) / "validate.json"
@@ -104,6 +107,9 @@ def table(out, keys, lengths):
                 continue
             s = json.loads(js.read_text())
             R = {r["name"]: r for r in s["results"]}
+            sm = R.get("rts", {}).get("smoother") or {}
+            if sm.get("iterations"):
+                iterated.append((f"{key} {L:g} s", sm["iterations"], sm.get("cpu_s", float("nan"))))
             n = max(r["outages"] for r in s["results"])
             sk = len(s["outages"]["skipped"])
             cells = []
@@ -120,6 +126,12 @@ def table(out, keys, lengths):
             for name, ok, fig in check(s["results"]):
                 if not ok:
                     fails.append(f"{LOGS[key]['label']} {L:g} s: {name} FAILS ({fig})")
+    head = dict(HEAD, rts="EKF + IEKS") if iterated else HEAD
+    lines[0] = "| log, outages | n | " + " | ".join(head[c] for c in COLS) + " |"
+    if iterated:
+        lines += ["", "EKF + IEKS: the iterated smoother (fusion.ekf.ieks) in place of the RTS; iterations run and "
+                  "its CPU time [s] (beyond the forward pass and its RTS): "
+                  + ", ".join(f"{k} {n} / {c:.2f}" for k, n, c in iterated)]
     return "\n".join(lines), fails
 
 
@@ -130,6 +142,9 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "out" / "validate_all"))
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--smooth-iterations", type=int, default=0, metavar="N",
+                    help="the EKF + RTS row with the iterated smoother (fusion.ekf.ieks), at most N "
+                         "re-linearizations (ekf.smoother_iterations; 0: the RTS)")
     a = ap.parse_args()
     out = Path(a.out)
     if not a.table_only:
@@ -141,6 +156,8 @@ def main():
                 extra[k] = json.loads(v)
             except ValueError:
                 extra[k] = v
+        if a.smooth_iterations:
+            extra["ekf.smoother_iterations"] = a.smooth_iterations
         for key in a.logs:
             d = LOGS[key]
             for T0, L, P in settings(key, a.lengths):

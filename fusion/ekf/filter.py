@@ -68,6 +68,11 @@ class EkfOptions:
         ``lever_rw`` [m/sqrt(s)] (0: random constant). The estimate and its std are the
         extra columns 12:15 of ``cov_x`` and 21:24 of ``cov_std`` (:attr:`EkfResult.lever`).
         Off (the default), the filter has its 21 states and is unchanged.
+    smoother_iterations : the smoothed output (``store_nodes``, ``fusion filter --smooth``):
+        0 the RTS pass (:mod:`fusion.ekf.rts`); N > 0 then at most N re-linearizations of
+        the iterated smoother (:mod:`fusion.ekf.ieks`, Gauss-Newton on the model's MAP).
+        smoother_robust_k : its Huber threshold on the GNSS residuals [sigmas] (None: the
+        forward pass's chi-square gate). The forward filter ignores both.
     """
     cov_dt: float = 0.1
     cov_every: Optional[int] = None
@@ -96,6 +101,8 @@ class EkfOptions:
     estimate_lever: bool = False
     lever_std: Union[float, Sequence[float]] = 0.1
     lever_rw: float = 0.0
+    smoother_iterations: int = 0
+    smoother_robust_k: Optional[float] = 3.0
 
     #: old names of the detector settings -> their names (:mod:`fusion.standstill`)
     ALIASES = EKF_ALIASES

@@ -117,6 +117,7 @@ class SmoothedResult:
     def __init__(self, t, p_e, v_e, q_eb, node_t, node_x, node_std, mech, week=0):
         self.t, self.p_e, self.v_e, self.q_eb = t, p_e, v_e, q_eb
         self.node_t, self.node_x, self.node_std, self.mech, self.week = node_t, node_x, node_std, mech, week
+        self.meta = dict(smoother="RTS")
 
     @property
     def lever(self):
@@ -135,12 +136,13 @@ class SmoothedResult:
     def trajectory(self, with_std: bool = True) -> Trajectory:
         lat, lon, h, v_n, eul = self.nav()
         if not with_std:
-            return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, meta=dict(source="ekf-rts"))
+            return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, meta=dict(source="ekf-rts",
+                                                                                      smoother=self.meta))
         i = np.clip(np.searchsorted(self.node_t, self.t - 1e-9), 0, len(self.node_t) - 1)
         s, x = self.node_std[i], self.node_x[i]
         return Trajectory(self.t, lat, lon, h, v_n, eul, week=self.week, pos_std=s[:, 0:3], vel_std=s[:, 3:6],
                           att_std=s[:, 6:9], gyro_bias=x[:, 0:3], accel_bias=x[:, 3:6], gyro_scale=x[:, 6:9],
-                          accel_scale=x[:, 9:12], meta=dict(source="ekf-rts"))
+                          accel_scale=x[:, 9:12], meta=dict(source="ekf-rts", smoother=self.meta))
 
 
 def rts_smooth(result) -> SmoothedResult:

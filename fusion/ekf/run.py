@@ -51,7 +51,8 @@ def ekf_measurements(flight, config):
 
 
 def estimate(flight, init, config, smooth: bool = False):
-    """The EKF (and RTS with ``smooth``) on a prepared flight: the
+    """The EKF (and RTS with ``smooth``; the iterated smoother of :mod:`fusion.ekf.ieks`
+    with ``ekf: smoother_iterations`` > 0) on a prepared flight: the
     :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
 
     Standstills: a log's ``flight.zupt`` (the set-up's detector) as per-sample flags; a
@@ -61,10 +62,16 @@ def estimate(flight, init, config, smooth: bool = False):
     static = None
     if opts.zupt and flight.meta.get("input") == "log":
         static = flags_from_intervals(flight.imu.t, flight.zupt)
-    res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
+    meas = ekf_measurements(flight, config)
+    res = run_ekf(flight.imu, init, config.noise, meas, lever=config.antlever,
                   options=opts, t_end=config.end_time, store_nodes=smooth, static=static,
                   odometer=getattr(config, "odometer", None))
     res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
     res.smoothed = rts_smooth(res) if smooth else None
+    if smooth and opts.smoother_iterations:
+        from fusion.ekf.ieks import ieks_smooth
+        res.smoothed = ieks_smooth(res, flight.imu, init, config.noise, meas, lever=config.antlever, options=opts,
+                                   static=static, t_end=config.end_time, iterations=int(opts.smoother_iterations),
+                                   odometer=getattr(config, "odometer", None), robust_k=opts.smoother_robust_k)
     return res
 
