@@ -267,10 +267,11 @@ def linear_smoother(phi, Q, d, m0, P0, row_node, row_kind, row_m, row_z, row_H, 
                 accepted[r] = False
                 r += 1
                 continue
-            H = row_H[r, :nr]
+            H = np.ascontiguousarray(row_H[r, :nr])
+            Rr = np.ascontiguousarray(row_R[r, :nr, :nr])
             y = row_z[r, :nr] - H @ m
             PHt = P @ H.T
-            S = H @ PHt + row_R[r, :nr, :nr]
+            S = H @ PHt + Rr
             Si = np.linalg.inv(S)
             d2 = y @ Si @ y
             g = gates[nr - 1] if row_gated[r] else 0.0
@@ -290,7 +291,7 @@ def linear_smoother(phi, Q, d, m0, P0, row_node, row_kind, row_m, row_z, row_H, 
             Kg = PHt @ Si
             m = m + Kg @ y
             A = np.eye(nx) - Kg @ H
-            P = A @ P @ A.T + Kg @ row_R[r, :nr, :nr] @ Kg.T
+            P = A @ P @ A.T + Kg @ Rr @ Kg.T
             r += 1
         mf[i] = m
         Pf[i] = P
@@ -460,8 +461,8 @@ def _interp_reference(sm, node_t):
 
 
 def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=None, static=None,
-                t_end=np.inf, iterations: int = 5, odometer=None, robust_k: float | None = 1.345,
-                tol_pos: float = 1e-3, tol_att: float = 1e-6):
+                t_end=np.inf, iterations: int = 5, odometer=None, robust_k: float | None = 3.0,
+                tol_pos: float = 1e-3, tol_att: float = 1e-6, start: str = "rts"):
     """Iterate the smoother (module docstring) from the EKF + RTS of ``result`` (a forward
     :class:`~fusion.ekf.filter.EkfResult` run with ``store_nodes=True`` and ``.smoothed``
     set) on the inputs of that run (``imu, init, noise, meas, lever, options, static,
@@ -472,7 +473,8 @@ def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=N
     [m] and ``tol_att`` [rad]. ``robust_k``: GNSS position and velocity weighted by
     Huber's loss with this threshold [sigmas] on the current reference's residuals
     (:func:`huber_weights`; the batch graph's loss) in place of the filter's hard gate;
-    None: the gate. Returns a :class:`~fusion.ekf.rts.SmoothedResult` with
+    None: the gate. ``start``: the first reference, ``"rts"`` (the EKF + RTS) or
+    ``"forward"`` (the forward filter's corrected nominal). Returns a :class:`~fusion.ekf.rts.SmoothedResult` with
     ``meta`` (iterations run, the last correction, CPU seconds)."""
     import time
     from fusion.errors import OptionError
@@ -549,6 +551,12 @@ def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=N
           (meas.pos_e, meas.pos_std, meas.vel_n, meas.vel_std, meas.hgt, meas.hgt_std)]
     ep_n = np.ascontiguousarray(ep_node[ep_sel])
 
+    if start == "forward":
+        from types import SimpleNamespace
+        sm = SimpleNamespace(t=result.t, p_e=result.p_e, v_e=result.v_e, q_eb=result.q_eb, node_t=result.nodes["t"],
+                             node_x=result.nodes["x"])
+    elif start != "rts":
+        raise ValueError(f"start: 'rts' or 'forward', got {start!r}")
     ref_p, ref_v, ref_q, ref_x = _interp_reference(sm, node_t)
     nx = NX
     pred_p, pred_v, pred_q = np.zeros((M, 3)), np.zeros((M, 3)), np.zeros((M, 4))
