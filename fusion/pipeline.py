@@ -417,7 +417,8 @@ def _estimate_latency(flight, init, cfg):
         return None
     f2 = dataclasses.replace(flight, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
     try:
-        tr = estimate("filter_rts", f2, init, cfg)
+        from fusion.ekf.run import rts_config
+        tr = estimate("filter_rts", f2, init, rts_config(cfg))   # the RTS whatever the smoother option
     except Exception:                                    # noqa: BLE001 - a helper estimate only
         return None
     return gnssprep.latency_from_velocity(g, tr)

@@ -366,7 +366,8 @@ def calibrate_latency(flight, init, cfg, lags=LATENCY_GRID, min_speed: float = 3
     for it in range(iterations):
         f2 = copy.copy(flight)
         f2.gnss = dataclasses.replace(_shift(g, tau), vel_n=None, vel_std=None)
-        tr = _run_estimator("rts", f2, init, cfg)
+        from fusion.ekf.run import rts_config
+        tr = _run_estimator("rts", f2, init, rts_config(cfg))      # the RTS whatever the smoother option
         tv = tv0 - tau
         i0 = np.arange(len(tv) - n)
         i1 = i0 + n

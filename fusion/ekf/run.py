@@ -50,6 +50,17 @@ def ekf_measurements(flight, config):
     return Measurements.build(g, heights=heights)
 
 
+def rts_config(config):
+    """``config`` with the plain RTS smoother (``ekf: smoother_iterations`` 0), for helper
+    estimates (GNSS latency calibration) that must not change with the smoother option."""
+    import copy
+    if config.ekf is None or not config.ekf.smoother_iterations:
+        return config
+    c = copy.copy(config)
+    c.ekf = dataclasses.replace(config.ekf, smoother_iterations=0)
+    return c
+
+
 def estimate(flight, init, config, smooth: bool = False):
     """The EKF (and RTS with ``smooth``; the iterated smoother of :mod:`fusion.ekf.ieks`
     with ``ekf: smoother_iterations`` > 0) on a prepared flight: the
