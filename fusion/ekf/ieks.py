@@ -19,8 +19,9 @@ pass's smoother nodes and every measurement epoch); the state ``x_i = (p, v, q_e
 with ``Phi_i``, ``Q_i`` the composite transition and process noise of the filter's
 covariance steps mechanized from ``xbar_i`` (``F`` at the reference), and the defect
 ``d_i = xbar_{i+1} - f(xbar_i)`` (``f``: the strapdown over the interval with the sensor
-errors of ``xbar_i``; attitude part ``log(R_f R_xbar^T)``; sensor part ``s_{i+1} - a s_i``,
-``a`` the Gauss-Markov decay). A linear Kalman filter and RTS smoother on this linear
+errors of ``xbar_i``; attitude part ``log(R_f R_xbar^T)``; sensor part ``s_{i+1} - s_i``:
+as in the filter, the nominal sensor errors are held between updates and only their error
+decays, by the Gauss-Markov factor in ``Phi_i``). A linear Kalman filter and RTS smoother on this linear
 model (:func:`linear_smoother`) give the smoothed errors ``m_i``; the new reference is
 ``xbar_i`` with ``m_i`` removed (the filter's feedback, ``model.apply_correction``), and
 the step repeats until the correction is below ``tol`` or after ``iterations`` passes. The
@@ -376,8 +377,8 @@ def _row(r, i, kind, m, z, H, R, row_node, row_kind, row_m, row_z, row_H, row_R)
 
 @njit(**_JIT)
 def defects(ref_p, ref_v, ref_q, ref_x, pred_p, pred_v, pred_q, phi, d):
-    """``d[i + 1] = xbar_{i+1} - f(xbar_i)`` (:func:`ominus`; sensor part with the decay of
-    ``phi[i + 1]``)."""
+    """``d[i + 1] = xbar_{i+1} - f(xbar_i)`` (:func:`ominus`; sensor part ``s_{i+1} - s_i``,
+    the filter's held nominal)."""
     decay = np.ones(12)
     out = np.zeros(d.shape[1])
     for i in range(ref_p.shape[0] - 1):
@@ -403,7 +404,6 @@ def spread(t, node_t, d, out_p, out_v, out_q):
     node's defect added (``w`` the time fraction of the interval), in place."""
     b = 0
     nn = node_t.shape[0]
-    dx = np.empty(d.shape[1])
     for j in range(t.shape[0]):
         while b < nn - 2 and node_t[b + 1] < t[j] - 1e-7:
             b += 1
