@@ -550,6 +550,9 @@ def _filter(flight, init, config, smooth, std_rate):
     traj.meta.update(accepted=res.accepted, rejected=res.rejected, std_table=table, ekf_result=res)
     acc = ", ".join(f"{k} {v}" for k, v in res.accepted.items() if v)
     traj.meta["summary"] = f"{len(res.t)} IMU samples; updates: {acc or 'none'}; rejected: {res.n_rejected}"
+    it = (getattr(res.smoothed, "meta", None) or {}).get("iterations") if smooth else None
+    if it:
+        traj.meta["summary"] += f"; smoothed by the iterated smoother (IEKS, {it} iterations)"
     return traj
 
 
