@@ -416,7 +416,8 @@ def _estimate_latency(flight, init, cfg):
         return None
     f2 = dataclasses.replace(flight, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
     try:
-        tr = estimate("filter_rts", f2, init, cfg)
+        from fusion.ekf.run import rts_config
+        tr = estimate("filter_rts", f2, init, rts_config(cfg))   # the RTS whatever the smoother option
     except Exception:                                    # noqa: BLE001 - a helper estimate only
         return None
     return gnssprep.latency_from_velocity(g, tr)
@@ -546,6 +547,9 @@ def _filter(flight, init, config, smooth, std_rate):
     traj.meta.update(accepted=res.accepted, rejected=res.rejected, std_table=table, ekf_result=res)
     acc = ", ".join(f"{k} {v}" for k, v in res.accepted.items() if v)
     traj.meta["summary"] = f"{len(res.t)} IMU samples; updates: {acc or 'none'}; rejected: {res.n_rejected}"
+    it = (getattr(res.smoothed, "meta", None) or {}).get("iterations") if smooth else None
+    if it:
+        traj.meta["summary"] += f"; smoothed by the iterated smoother (IEKS, {it} iterations)"
     return traj
 
 

@@ -366,7 +366,8 @@ def calibrate_latency(flight, init, cfg, lags=LATENCY_GRID, min_speed: float = 3
     for it in range(iterations):
         f2 = copy.copy(flight)
         f2.gnss = dataclasses.replace(_shift(g, tau), vel_n=None, vel_std=None)
-        tr = _run_estimator("rts", f2, init, cfg)
+        from fusion.ekf.run import rts_config
+        tr = _run_estimator("rts", f2, init, rts_config(cfg))      # the RTS whatever the smoother option
         tv = tv0 - tau
         i0 = np.arange(len(tv) - n)
         i1 = i0 + n
@@ -536,7 +537,12 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         wall = None if shared else time.perf_counter() - t
         s = score(traj, fl.gnss, held, plan, cfg.antlever)
         label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
+        sm_meta = traj.meta.get("smoother") if name == "rts" else None
+        if sm_meta and sm_meta.get("iterations"):
+            label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
         row = dict(name=name, label=label, wall_s=wall, **s)
+        if sm_meta:
+            row["smoother"] = {k: v for k, v in sm_meta.items() if k != "history"}
         if name == "batch" or (i == 0 and "batch" not in estimators):
             plan["residual_shift"] = dict(estimator=name, value=residual_shift(traj, fl.gnss, cfg.antlever))
         rows.append(row)

@@ -25,6 +25,7 @@ Optional ``ekf:`` section in the YAML: any :class:`~fusion.ekf.filter.EkfOptions
 from __future__ import annotations
 
 import dataclasses
+import copy
 
 import numpy as np
 
@@ -50,8 +51,19 @@ def ekf_measurements(flight, config):
     return Measurements.build(g, heights=heights)
 
 
+def rts_config(config):
+    """``config`` with the plain RTS smoother (``ekf: smoother_iterations`` 0), for helper
+    estimates (GNSS latency calibration) that must not change with the smoother option."""
+    if config.ekf is None or not config.ekf.smoother_iterations:
+        return config
+    c = copy.copy(config)
+    c.ekf = dataclasses.replace(config.ekf, smoother_iterations=0)
+    return c
+
+
 def estimate(flight, init, config, smooth: bool = False):
-    """The EKF (and RTS with ``smooth``) on a prepared flight: the
+    """The EKF (and RTS with ``smooth``; the iterated smoother of :mod:`fusion.ekf.ieks`
+    with ``ekf: smoother_iterations`` > 0) on a prepared flight: the
     :class:`~fusion.ekf.filter.EkfResult` (``.smoothed`` set with ``smooth``).
 
     Standstills come from the flight's intervals, as per-sample flags: a log's
@@ -66,10 +78,16 @@ def estimate(flight, init, config, smooth: bool = False):
         static = flags_from_intervals(flight.imu.t, flight.zupt)
     elif opts.zupt and flight.still is not None:
         static = flags_from_intervals(flight.imu.t, flight.still)
-    res = run_ekf(flight.imu, init, config.noise, ekf_measurements(flight, config), lever=config.antlever,
+    meas = ekf_measurements(flight, config)
+    res = run_ekf(flight.imu, init, config.noise, meas, lever=config.antlever,
                   options=opts, t_end=config.end_time, store_nodes=smooth, static=static,
                   odometer=getattr(config, "odometer", None))
     res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
     res.smoothed = rts_smooth(res) if smooth else None
+    if smooth and opts.smoother_iterations:
+        from fusion.ekf.ieks import ieks_smooth
+        res.smoothed = ieks_smooth(res, flight.imu, init, config.noise, meas, lever=config.antlever, options=opts,
+                                   static=static, t_end=config.end_time, iterations=int(opts.smoother_iterations),
+                                   odometer=getattr(config, "odometer", None), robust_k=opts.smoother_robust_k)
     return res
 
