@@ -127,7 +127,9 @@ def zero_rate_factor(key_b, mean_gyro, R_eb, sigma: float, accel_sigma: float = 
     return gtsam.PriorFactorConstantBias(key_b, prior, gtsam.noiseModel.Diagonal.Sigmas(sig, False))
 
 
-def _skew(a):
+def cross_matrix(a):
+    """``[a x]`` of one 3-vector (scalar build: the per-call cost inside ``CustomFactor``
+    callbacks; :func:`fusion.attitude.skew` is the vectorised one)."""
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
@@ -151,7 +153,7 @@ def zero_rate_attitude_factor(key_x, key_b, mean_gyro, sigma: float):
         bg = values.atConstantBias(kb).gyroscope()
         wb = R.T @ w
         if H is not None:
-            H[0] = np.hstack([_skew(wb), zero3])
+            H[0] = np.hstack([cross_matrix(wb), zero3])
             H[1] = np.hstack([zero3, eye3])
         return bg + wb - z
 

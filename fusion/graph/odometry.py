@@ -27,12 +27,9 @@ import numpy as np
 from gtsam.symbol_shorthand import V, X
 
 from fusion import earth
+from fusion.graph.factors import cross_matrix
 
 __all__ = ["vehicle_velocity_factor", "add_vehicle_velocity_factors", "odometer_at_keyframes", "keyframe_weights"]
-
-
-def _skew(a):
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def vehicle_velocity_factor(key_x, key_v, speed, w_ib_b, lever_b, R_vb, use_odo: bool, nhc: bool,
@@ -47,7 +44,7 @@ def vehicle_velocity_factor(key_x, key_v, speed, w_ib_b, lever_b, R_vb, use_odo:
     w_ib = np.asarray(w_ib_b, float).copy()
     lev = np.asarray(lever_b, float).copy()
     Rvb = np.asarray(R_vb, float)[rows].copy()
-    Lx = _skew(lev)
+    Lx = cross_matrix(lev)
     w_ie = np.asarray(earth.W_IE_E, float).copy()
     meas = np.r_[0.0 if not np.isfinite(speed) else float(speed), 0.0, 0.0][rows]
 
@@ -59,7 +56,7 @@ def vehicle_velocity_factor(key_x, key_v, speed, w_ib_b, lever_b, R_vb, use_odo:
         wie_b = R.T @ w_ie
         r = Rvb @ (vb + np.cross(w_ib - wie_b, lev)) - meas
         if H is not None:
-            H[0] = np.hstack([Rvb @ (_skew(vb) + Lx @ _skew(wie_b)), np.zeros((len(rows), 3))])
+            H[0] = np.hstack([Rvb @ (cross_matrix(vb) + Lx @ cross_matrix(wie_b)), np.zeros((len(rows), 3))])
             H[1] = Rvb @ R.T
         return r
 
