@@ -60,6 +60,8 @@ def _cmd_online(args):
         return _cmd_online_live(args)
     if args.config is None:
         raise InputError("online needs CONFIG_OR_LOG, or --source URL for a live stream")
+    if args.setup == "causal":
+        return _cmd_online_live(args, causal_file=True)
     if args.out is None:
         raise InputError("online needs --out FILE.nav (or --source URL, whose estimates go to stdout)")
     if args.smoothed_out is not None:
@@ -68,6 +70,10 @@ def _cmd_online(args):
         from fusion.io.outpath import check_output_path
         check_output_path(args.smoothed_out)
     traj = _run(args, "isam2" if args.lag is None else "fixed_lag", lag=args.lag)
+    from fusion.pipeline import is_config
+    if not args.quiet and not is_config(args.config):
+        print("  set-up on the whole log (alignment, GNSS latency and noise, standstills): not causal; "
+              "--setup causal gives the live estimator's causal set-up")
     if args.smoothed_out is not None:
         from fusion.io.navfile import write_nav
         write_nav(args.smoothed_out, traj.meta["smoothed"])
@@ -75,29 +81,51 @@ def _cmd_online(args):
             print(f"  smoothed output (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}")
 
 
-def _cmd_online_live(args):
+def _cmd_online_live(args, causal_file: bool = False):
     """``fusion online --source URL``: the live estimator (:mod:`fusion.live`), NDJSON per
     keyframe to stdout or ``--emit``; ``--out`` the full-rate causal .nav at the end (also
-    after Ctrl-C); ``--tlog`` the datagrams received."""
+    after Ctrl-C); ``--smoothed-out`` (with ``--lag``) the fixed lag's smoothed .nav,
+    written as the keyframes leave the window (``--emit-smoothed``: their NDJSON records);
+    ``--tlog`` the datagrams received. ``causal_file``: ``fusion online LOG --setup
+    causal``, the same run on a recorded log (records in time order; NDJSON only with
+    ``--emit``)."""
     import signal
 
     import numpy as np
 
     from fusion.live import LiveEstimator
-    from fusion.live_sources import NdjsonSink, run_source, write_tlog
-    if args.config is not None:
+    from fusion.live_sources import NdjsonSink, realtime_priority, run_source, write_tlog
+    if causal_file:
+        from fusion.pipeline import is_config
+        if is_config(args.config):
+            raise InputError("--setup causal is for a recorded log: a config gives the initial state and noise "
+                             "(nothing is set up from the log)", args.config)
+        if args.out is None:
+            raise InputError("online needs --out FILE.nav")
+        args.source = args.config
+    elif args.config is not None:
         raise InputError("give either CONFIG_OR_LOG or --source, not both")
+    if args.smoothed_out is not None or args.emit_smoothed is not None:
+        if args.lag is None:
+            raise InputError("--smoothed-out / --emit-smoothed need --lag (the fixed-lag smoother's second output)")
     if args.smoothed_out is not None:
-        raise InputError("--smoothed-out is not available with --source")
-    sink = NdjsonSink(args.emit)
+        from fusion.io.outpath import check_output_path
+        check_output_path(args.smoothed_out)
+    if args.rt_priority is not None:
+        realtime_priority(args.rt_priority)
+    sink = NdjsonSink(args.emit) if (args.emit or not causal_file) else None
+    smoothed_sink = None
+    if args.emit_smoothed is not None:
+        smoothed_sink = NdjsonSink(None if args.emit_smoothed == "-" else args.emit_smoothed)
     live = LiveEstimator(args.source, grade=args.grade, overrides=_overrides(args.set), lag=args.lag,
-                         setup_seconds=args.setup_seconds, emit=sink, sigmas=not args.no_sigmas)
+                         setup_seconds=args.setup_seconds, emit=sink if sink is not None else (lambda rec: None),
+                         sigmas=not args.no_sigmas, emit_smoothed=smoothed_sink, smoothed_nav=args.smoothed_out)
     received: list | None = [] if args.tlog else None
     interrupted = False
     decoder = None
 
     def ready():
-        if not args.quiet:
+        if not args.quiet and not causal_file:
             print(f"online --source: listening on {args.source}", file=sys.stderr, flush=True)
     try:
         decoder = run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received, ready=ready,
@@ -115,20 +143,27 @@ def _cmd_online_live(args):
             write_result(args.out, traj)
     finally:
         signal.signal(signal.SIGINT, old)
-        sink.close()
+        for sk in (sink, smoothed_sink):
+            if sk is not None:
+                sk.close()
     if not args.quiet:
         n = 0 if live.problem is None else live.online.k
         t_kf = live.problem.kf_t[:n] if n else np.zeros(0)
         lat = 1e3 * np.asarray(live.latencies, float)[t_kf > live.t_setup + 1.0] if n else np.zeros(0)
-        msg = f"online --source: {n} keyframes"
+        msg = f"online {'--setup causal' if causal_file else '--source'}: {n} keyframes"
         if len(lat):
             msg += (f"; arrival to estimate p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
                     f" max {lat.max():.2f} ms (after the set-up catch-up)")
-        if decoder is not None:
+        if decoder is not None and not causal_file:
             c = decoder.counts
             msg += f"; stream: {c.imu} IMU, {c.gnss} GNSS records, {c.duplicates} duplicates, {c.late} late"
         if traj is not None and args.out:
             msg += f"; {len(traj.t)} epochs -> {args.out}"
+        if traj is not None and args.smoothed_out:
+            msg += f"; smoothed (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}"
+        if live.problem is not None:
+            msg += (f"; causal set-up on the first {live.t_setup - live.imu_t0:.1f} s: t_init "
+                    f"{live.config.start_time:.3f}, GNSS latency {live.latency:.3f} s")
         print(msg + (" (interrupted)" if interrupted else ""), file=sys.stderr)
     if traj is None:
         raise InputError("the stream ended before the set-up had data", args.source)
@@ -422,7 +457,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="use the fixed-lag smoother with this window [s] (bounded time and memory per update)")
     o.add_argument("--smoothed-out", default=None, metavar="FILE.nav",
                    help="with --lag: also write the fixed lag's smoothed output (each state as it leaves the "
-                        "window, LAG seconds late)")
+                        "window, LAG seconds late; with --source or --setup causal written as they leave)")
+    o.add_argument("--setup", choices=["whole-log", "causal"], default="whole-log",
+                   help="a recorded log's set-up: whole-log (default: alignment, GNSS latency and noise, "
+                        "standstills estimated on the whole log, so the run is not causal) or causal (the "
+                        "live estimator's: estimated on the first --setup-seconds, then frozen; the run is "
+                        "what a live stream of the log would give, = --source LOG)")
     lv = o.add_argument_group("live input (instead of CONFIG_OR_LOG; docs/live.md)")
     lv.add_argument("--source", default=None, metavar="URL",
                     help="udp://HOST:PORT or udpin:HOST:PORT (MAVLink), a .tlog file, - or tcp://HOST:PORT (i2Nav "
@@ -434,6 +474,13 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--idle-timeout", type=_positive_seconds, default=None, metavar="S",
                     help="end when no data came for S seconds (default: run until Ctrl-C)")
     lv.add_argument("--no-sigmas", action="store_true", help="NDJSON without the marginal sigmas (faster)")
+    lv.add_argument("--emit-smoothed", default=None, metavar="udp://HOST:PORT|-",
+                    help="with --lag: the smoothed keyframes (as they leave the window) as NDJSON lines with "
+                         "\"smoothed\": true, to UDP or - (stdout)")
+    lv.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="run under the real-time FIFO scheduling policy at priority N (1-99; needs root or "
+                         "CAP_SYS_NICE): a packet's wake-up preempts ordinary processes (a shared machine's "
+                         "latency tail)")
     lv.add_argument("--reader", choices=["direct", "process"], default="direct",
                     help="UDP: read the socket on the estimator's thread (lowest latency; the kernel buffers "
                          "~30 s of a 200 Hz link) or in a reader process that buffers any burst in memory "

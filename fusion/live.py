@@ -31,6 +31,7 @@ however they are chunked: a stream and its ``.tlog`` agree (tests/test_live.py).
 from __future__ import annotations
 
 import copy
+import gc
 import logging
 import time
 
@@ -88,14 +89,25 @@ class LiveEstimator:
     setup_seconds : data before the set-up runs [s].
     emit : callable taking each keyframe's :meth:`record` (None: kept in ``self.records``).
     sigmas : the records carry the marginal sigmas (one marginal per keyframe).
+    emit_smoothed : fixed lag: callable taking each keyframe's smoothed record
+        (:meth:`smoothed_record`) as it leaves the window, ``lag`` seconds late.
+    smoothed_nav : fixed lag: path of the full-rate smoothed ``.nav``, written as the
+        keyframes leave the window (:class:`NavAppender`: each keyframe's segment appended
+        as whole lines; complete at :meth:`close`).
     """
 
     def __init__(self, source: str = "stream", grade: str = "consumer", overrides: dict | None = None,
-                 lag: float | None = None, setup_seconds: float = SETUP_SECONDS, emit=None, sigmas: bool = True):
+                 lag: float | None = None, setup_seconds: float = SETUP_SECONDS, emit=None, sigmas: bool = True,
+                 emit_smoothed=None, smoothed_nav=None):
         self.source, self.grade, self.overrides = source, grade, overrides
         self.lag, self.setup_seconds = lag, float(setup_seconds)
         self.emit = emit
         self.sigmas = bool(sigmas)
+        if (emit_smoothed is not None or smoothed_nav is not None) and lag is None:
+            raise InputError("the smoothed output is the fixed lag's: it needs a lag (--lag)", source)
+        self.emit_smoothed = emit_smoothed
+        self.smoothed_nav = None if smoothed_nav is None else NavAppender(smoothed_nav)
+        self._seg_done = 0              # smoothed segments written to smoothed_nav
         self.records: list = []
         #: what a reader knew about a recorded log (lever arm, GNSS sigma source), for the set-up
         self.meta: dict = {}
@@ -139,8 +151,14 @@ class LiveEstimator:
             if self._imu.n >= 2 and self._setup_ready():
                 self._start()
             return self._step_ready() if self.problem is not None else []
-        self._grow()
-        return self._step_ready()
+        collect = gc.isenabled()
+        gc.disable()            # no collection between the packet and the estimate's line ...
+        try:
+            self._grow()
+            return self._step_ready()
+        finally:
+            if collect:         # ... it runs at a later allocation instead, after the line
+                gc.enable()
 
     def close(self):
         """End of data: append the keyframes up to the last IMU sample, step them all, finish
@@ -157,6 +175,9 @@ class LiveEstimator:
         self._step_ready(final=True)
         stats = self.online.stats
         self.online.finish()
+        self._smoothed_out(final=True)
+        if self.smoothed_nav is not None:
+            self.smoothed_nav.close()
         causal = stats.pop("causal")
         from fusion.graph.run import latency_stats, std_table
         traj = pr.trajectory(causal, dict(estimator="fixed_lag" if self.lag else "isam2", stats=stats,
@@ -244,6 +265,11 @@ class LiveEstimator:
         #: newest record (estimator clock) when the set-up ran: the catch-up covers up to it
         self.t_setup = float(self._clock(np.array([self.t_newest]))[0])
         self.online = OnlineEstimator(pr, self.estimator == "fixed_lag")
+        # the set-up's objects (the flight, its arrays and tables) live as long as the run:
+        # out of the collector's generations, a full collection no longer walks them (one
+        # took 118 ms in the middle of a keyframe)
+        gc.collect()
+        gc.freeze()
         log.info("live: set-up on %.1f s of data: t_init %.3f, GNSS latency %.3f s; %d keyframes ready",
                  self.t_newest - rows[0, 0], cfg.start_time, self.latency, pr.K)
 
@@ -280,12 +306,12 @@ class LiveEstimator:
         t_last = float(pr.kf_t[-1])
         # the earliest time the next keyframe could be (a grid point or a GNSS epoch) and so
         # the data time needed to be sure of it: skip the schedule until then
-        nxt = (np.floor(t_last / dt) + 1.0) * dt
+        wait = (np.floor(t_last / dt) + 1.0) * dt + dt / 4           # a grid point: a quarter spacing
         g = self._g_prep
         if g is not None and len(g) > self._gnss_used:
-            nxt = min(nxt, float(g.t[self._gnss_used]))
+            wait = min(wait, float(g.t[self._gnss_used]))              # a fix: final once it is in
         t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
-        if t_gnss_known < nxt + dt / 4 + 1e-3:
+        if t_gnss_known < wait + 1e-3:
             return
         kf = self._certain(t_last)
         if len(kf):
@@ -361,7 +387,26 @@ class LiveEstimator:
                 self.emit(rec)
             else:
                 self.records.append(rec)
+            if self.lag is not None:
+                self._smoothed_out()
         return out
+
+    def _smoothed_out(self, final: bool = False):
+        """The keyframes that left the fixed-lag window: their smoothed records to
+        ``emit_smoothed``, their segments (up to the next keyframe; at the end, all) to
+        ``smoothed_nav``. Called after the causal line is out."""
+        on, pr = self.online, self.problem
+        left = on.pop_left()
+        if self.emit_smoothed is not None:
+            for j in left:
+                self.emit_smoothed(self.smoothed_record(j))
+        if self.smoothed_nav is not None and (left or final):
+            j1 = pr.K - 1 if final else min(left[-1] + 1, pr.K - 1)
+            if j1 > self._seg_done:
+                part = pr.trajectory(on.est, segments=(self._seg_done, j1))
+                part.week = int(self.flight.meta.get("gps_week", 0) or 0)
+                self.smoothed_nav.append(part)
+                self._seg_done = j1
 
     # --- output ------------------------------------------------------------------------
     def record(self, k: int) -> dict:
@@ -371,15 +416,9 @@ class LiveEstimator:
         from the smoother's marginals right after the update); ``gnss`` (a fix at this
         keyframe), ``update_ms`` (the smoother update), ``latency_ms`` (arrival of the
         packet that completed the keyframe to this record)."""
-        from fusion.attitude import dcm_to_euler
-        pr, c = self.problem, self.online.causal
-        lat, lon, h = earth.ecef_to_geodetic(c.p_e[k])
-        R_ne = earth.rot_ne(lat, lon)
-        R_nb = R_ne @ c.R_eb[k]
-        rec = dict(k=int(k), t=float(pr.kf_t[k]), lat=float(np.degrees(lat)), lon=float(np.degrees(lon)),
-                   h=float(h), vel_ned=(R_ne @ c.v_e[k]).tolist(),
-                   rpy=np.degrees(np.asarray(dcm_to_euler(R_nb), float)).tolist(),
-                   gnss=bool(pr.gnss_at[k] >= 0), update_ms=1e3 * float(self.online.t_update[-1]))
+        pr = self.problem
+        rec, R_ne, R_nb = self._state(self.online.causal, k)
+        rec["update_ms"] = 1e3 * float(self.online.t_update[-1])
         if self.sigmas:
             cov = self.online.covariance(k)
             if cov is not None:
@@ -391,3 +430,53 @@ class LiveEstimator:
         rec["latency_ms"] = 1e3 * lat_s
         self.latencies.append(lat_s)
         return rec
+
+    def smoothed_record(self, k: int) -> dict:
+        """Keyframe ``k``'s fixed-lag smoothed estimate (as it left the window) as a dict:
+        the fields of :meth:`record` without sigmas and timings, with ``smoothed: true`` and
+        ``lag`` [s]."""
+        rec = self._state(self.online.est, k)[0]
+        rec["smoothed"] = True
+        rec["lag"] = float(self.lag)
+        return rec
+
+    def _state(self, st, k: int):
+        """Keyframe ``k`` of ``st`` (:class:`~fusion.graph.smoother.KeyframeStates`): the
+        record's state fields, ``R_ne``, ``R_nb``."""
+        from fusion.attitude import dcm_to_euler
+        pr = self.problem
+        lat, lon, h = earth.ecef_to_geodetic(st.p_e[k])
+        R_ne = earth.rot_ne(lat, lon)
+        R_nb = R_ne @ st.R_eb[k]
+        rec = dict(k=int(k), t=float(pr.kf_t[k]), lat=float(np.degrees(lat)), lon=float(np.degrees(lon)),
+                   h=float(h), vel_ned=(R_ne @ st.v_e[k]).tolist(),
+                   rpy=np.degrees(np.asarray(dcm_to_euler(R_nb), float)).tolist(),
+                   gnss=bool(pr.gnss_at[k] >= 0))
+        return rec, R_ne, R_nb
+
+
+class NavAppender:
+    """A ``.nav`` written part by part (the live fixed lag's smoothed output): created (or
+    truncated) at the first part, each part appended as whole lines in one write and
+    flushed, so a reader following the file sees complete rows; :meth:`close` at the end.
+    The rows are those :func:`fusion.io.navfile.write_nav` writes for the whole."""
+
+    def __init__(self, path):
+        self.path = path
+        self.fh = None
+        self.rows = 0
+
+    def append(self, traj):
+        from fusion.io.navfile import nav_text
+        text = nav_text(traj, self.path, self.rows)
+        if self.fh is None:
+            from pathlib import Path
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            self.fh = open(self.path, "wb")
+        self.fh.write(text)
+        self.fh.flush()
+        self.rows += len(traj.t)
+
+    def close(self):
+        if self.fh is not None:
+            self.fh.close()

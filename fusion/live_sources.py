@@ -21,6 +21,7 @@ Estimates go out as NDJSON lines (:class:`NdjsonSink`: stdout, or UDP datagrams 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import struct
 import sys
@@ -33,6 +34,22 @@ from fusion.errors import InputError
 from fusion.io.mavlink import UNKNOWN_VD_STD, MavlinkDecoder
 
 RCVBUF = 4 << 20            #: receive buffer asked for the UDP socket [bytes] (kernel-capped)
+
+
+def realtime_priority(priority: int) -> None:
+    """Run this process under the real-time FIFO policy (``SCHED_FIFO``) at ``priority``
+    (1-99): a packet's wake-up then preempts the ordinary (``SCHED_OTHER``) processes at once
+    instead of waiting for a scheduler tick (4 ms at 250 Hz) behind them, which on a shared
+    machine is most of the tail from a packet to its estimate. The estimator sleeps between
+    packets (a few per cent of one core at 200 Hz), so it cannot starve the others. Needs
+    root or ``CAP_SYS_NICE``; raises :class:`~fusion.errors.InputError` otherwise."""
+    if not 1 <= int(priority) <= 99:
+        raise InputError(f"--rt-priority {priority}: expected 1..99")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError) as err:
+        raise InputError(f"--rt-priority {priority}: the real-time policy was refused ({err}); it needs root or "
+                         f"CAP_SYS_NICE") from None
 
 
 def split_tlog(data: bytes):

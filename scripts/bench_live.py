@@ -17,7 +17,7 @@ of ``--minutes`` plus the set-up; ``--log`` takes any log or config fusion reads
 
 Usage::
 
-    python scripts/bench_live.py [--minutes 10] [--log PATH] [--lag 10] [--grade consumer]
+    python scripts/bench_live.py [--minutes 10] [--log PATH] [--lag 10] [--grade consumer] [--rt-priority N]
 """
 from __future__ import annotations
 
@@ -85,11 +85,13 @@ class Sink:
         self.age.append(newest - rec["t"])
 
 
-def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
+def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct", rt_priority=None):
     """One replay into the live estimator; returns its figures."""
     from fusion.live import LiveEstimator
     from fusion.io.mavlink import MavlinkDecoder
-    from fusion.live_sources import run_udp, write_tlog
+    from fusion.live_sources import realtime_priority, run_udp, write_tlog
+    if rt_priority:
+        realtime_priority(rt_priority)
     port = _free_port()
     live = LiveEstimator(name, grade=grade, lag=lag)
     dec = MavlinkDecoder()
@@ -103,8 +105,12 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct"):
                                       str(speed), "--sent-tlog", str(out_dir / f"{name}_sent.tlog")]
                                      + (["--seconds", str(seconds)] if seconds else []),
                                      cwd=ROOT, stderr=subprocess.PIPE, text=True))
-    run_udp(f"udp://127.0.0.1:{port}", live, idle_timeout=2.0, tlog=received, decoder=dec, ready=ready,
-            reader=reader)
+    try:
+        run_udp(f"udp://127.0.0.1:{port}", live, idle_timeout=2.0, tlog=received, decoder=dec, ready=ready,
+                reader=reader)
+    finally:
+        if rt_priority:         # back to the ordinary policy for the rest (close, the next run)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     traj = live.close()
     t_end = time.perf_counter() - 2.0          # the idle wait is not work
     err = proc[0].communicate()[1]
@@ -145,8 +151,11 @@ def main(argv=None):
     ap.add_argument("--lag", type=float, default=10.0, help="fixed-lag window [s] (0: iSAM2)")
     ap.add_argument("--grade", default="consumer")
     ap.add_argument("--skip-real-pace", action="store_true")
+    ap.add_argument("--skip-speed0", action="store_true", help="no real-time factor run")
     ap.add_argument("--reader", default="direct", choices=["direct", "process"],
                     help="UDP reader at real pace (speed 0 always uses the buffering process)")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="run the receiver under SCHED_FIFO at priority N at real pace (fusion online --rt-priority)")
     ap.add_argument("--send", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--speed", type=float, default=1.0, help=argparse.SUPPRESS)
@@ -168,12 +177,15 @@ def main(argv=None):
     print(f"log {log}: IMU {fl.imu.rate:.0f} Hz, {len(fl.gnss) if fl.gnss is not None else 0} GNSS fixes, "
           f"{fl.imu.t[-1] - fl.imu.t0:.0f} s; streamed {min(seconds, fl.imu.t[-1] - fl.imu.t0):.0f} s; "
           f"{'fixed lag %g s' % lag if lag else 'iSAM2'}")
+    print(f"load average at the start {' '.join(f'{x:.1f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
     runs = [] if a.skip_real_pace else [("real pace", 1.0)]
-    runs.append(("speed 0", 0.0))
+    if not a.skip_speed0:
+        runs.append(("speed 0", 0.0))
     for label, speed in runs:
         r = receive(log, speed, seconds, lag, a.grade, tmp, label.replace(" ", "_"),
-                    a.reader if speed > 0 else "process")
-        print(f"\n[{label}{', ' + a.reader + ' reader' if speed > 0 else ', process reader'}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
+                    a.reader if speed > 0 else "process", a.rt_priority if speed > 0 else None)
+        rt = f", SCHED_FIFO {a.rt_priority}" if a.rt_priority and speed > 0 else ""
+        print(f"\n[{label}{', ' + a.reader + ' reader' + rt if speed > 0 else ', process reader'}] {r['sent']} packets sent, {r['imu']} IMU + {r['gnss']} GNSS records decoded "
               f"({r['late']} late, {r['duplicates']} duplicates); {r['keyframes']} keyframes, {r['resets']} resets")
         if speed > 0:
             print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up "
@@ -188,7 +200,7 @@ def main(argv=None):
                   f"({r['span']:.0f} s of log in {r['wall']:.1f} s)")
             print(f"  real-time factor (every packet sent, from the sender's .tlog, no network): "
                   f"{file_rtf(tmp / (label.replace(' ', '_') + '_sent.tlog'), lag, a.grade):.1f}x")
-    print(f"\n(outputs in {tmp})")
+    print(f"\n(outputs in {tmp}; load average {' '.join(f'{x:.1f}' for x in os.getloadavg())})")
 
 
 if __name__ == "__main__":

@@ -43,12 +43,26 @@ def append_rows(obj, name: str, new) -> None:
 def certain_keyframes(t_last: float, t_known: float, gnss_t, keyframe_dt: float) -> np.ndarray:
     """Keyframe times after ``t_last`` that no later data can change: the schedule of
     :func:`~fusion.graph.preintegration.keyframe_times` over ``(t_last, t_known]`` (GNSS
-    epochs ``gnss_t`` known up to ``t_known``), cut a quarter keyframe spacing (the GNSS
-    exclusion distance) plus 1 ms (the merge distance) before ``t_known``."""
+    epochs ``gnss_t`` known up to ``t_known``), up to the last one that is final.
+
+    A grid point is final a quarter keyframe spacing (the GNSS exclusion distance) plus
+    1 ms (the merge distance) before ``t_known``: a later epoch could still remove it. A
+    GNSS epoch is final 1 ms before ``t_known``: it is always a keyframe (an epoch within
+    1 ms after it is the one merged away), and no later epoch can remove a grid point
+    before it that it did not remove itself (a later epoch is farther from it). So a fix's
+    keyframe is stepped as soon as the fix is in, not a quarter spacing later.
+    """
     if not t_known > t_last:
         return np.zeros(0)
     kf = keyframe_times(t_last, t_known, gnss_t, keyframe_dt)[1:]
-    return kf[kf <= t_known - keyframe_dt / 4 - 1e-3]
+    final = kf <= t_known - keyframe_dt / 4 - 1e-3
+    if gnss_t is not None and len(kf):
+        g = np.asarray(gnss_t, float)
+        at_fix = np.isin(kf, g) & (kf <= t_known - 1e-3)
+        final |= at_fix
+    if not final.any():
+        return np.zeros(0)
+    return kf[:int(np.flatnonzero(final)[-1]) + 1]
 
 
 def concat_gnss(a: GnssData | None, b: GnssData | None) -> GnssData | None:

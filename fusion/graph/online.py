@@ -80,6 +80,9 @@ class OnlineEstimator:
         self.marginals = MarginalCache(self)
         self.monitor = ConsistencyMonitor(problem)
         self.window: list = []     # keyframes possibly still in the fixed-lag window
+        #: fixed lag: keyframes that left the window (their smoothed estimate in ``est`` is
+        #: final) and that :meth:`pop_left` has not handed out yet
+        self.left: list = []
         self.t_update: list = []
         self.t_pre = 0.0
         self.n_zupt = 0
@@ -116,7 +119,7 @@ class OnlineEstimator:
         if k >= K:
             raise IndexError(f"keyframe {k}: the problem has {K}")
         if self.fixed_lag and k > 0:
-            self.read_leaving(problem.kf_t[k] - opt.lag + 1e-6)
+            self.left.extend(self.read_leaving(problem.kf_t[k] - opt.lag + 1e-6))
         if k > 0:
             t = time.perf_counter()
             predict_next(problem, est, k)
@@ -179,10 +182,19 @@ class OnlineEstimator:
         Called at the start of the next step (the smoother has not changed since the last
         update, so this is the estimate they had when they left) and by :meth:`finish`
         (``t_cut`` infinite); the next keyframe's time is then known without waiting for it.
+        Returns the keyframes read.
         """
         kf_t = self.problem.kf_t
-        self._read([j for j in self.window if kf_t[j] <= t_cut])
+        out = [j for j in self.window if kf_t[j] <= t_cut]
+        self._read(out)
         self.window = [j for j in self.window if kf_t[j] > t_cut]
+        return out
+
+    def pop_left(self) -> list:
+        """The keyframes that left the fixed-lag window since the last call, in order (their
+        smoothed estimates ``est`` will not change again)."""
+        out, self.left = self.left, []
+        return out
 
     def covariance(self, k: int):
         """Marginal covariances of keyframe ``k`` in the smoother now: ``(P_pose, P_vel)``,
@@ -206,7 +218,7 @@ class OnlineEstimator:
         problem, stats, est, monitor = self.problem, self.stats, self.est, self.monitor
         K = self.k
         if self.fixed_lag:
-            self.read_leaving()
+            self.left.extend(self.read_leaving())
         else:
             final = self.smoother.calculateEstimate()
             est = _read_states(problem, final, est, range(monitor.first, K))

@@ -636,23 +636,33 @@ class GraphProblem:
         return vals
 
     # --- output -----------------------------------------------------------------
-    def trajectory(self, est: KeyframeStates, meta=None) -> Trajectory:
+    def trajectory(self, est: KeyframeStates, meta=None, segments=None) -> Trajectory:
         """Full-rate trajectory predicted from the keyframe estimates (one fused numba pass:
-        prediction, geodetic position, NED velocity, Euler angles)."""
+        prediction, geodetic position, NED velocity, Euler angles); ``segments=(j0, j1)``:
+        only the epochs of segments ``j0 .. j1-1`` (each predicted from its first keyframe,
+        so the parts of consecutive ranges concatenate to the whole: the fixed lag's
+        smoothed output written as its keyframes leave the window)."""
         st = self.stream
-        nseg = self.K - 1
-        grav = np.array([self.gravity_of(s) for s in range(nseg)]) if nseg else np.zeros((0, 3))
+        j0, j1 = (0, self.K - 1) if segments is None else (int(segments[0]), int(segments[1]))
+        ks = slice(j0, j1 + 1)
+        grav = np.array([self.gravity_of(s) for s in range(j0, j1)]) if j1 > j0 else np.zeros((0, 3))
         if self.scale_states and est.scale is not None:
             # each sample compensated with the bias proper and its own rate times the scale
-            scale = np.ascontiguousarray(est.scale, float)
-            bias = est.bias - self.D * scale
+            scale = np.ascontiguousarray(est.scale[ks], float)
+            bias = est.bias[ks] - self.D[ks] * scale
         else:
-            scale, bias = np.zeros_like(est.bias), est.bias
+            scale, bias = np.zeros_like(est.bias[ks]), est.bias[ks]
         lat, lon, h, v_n, eul, seg = _kernels.full_rate_output(
-            est.R_eb, est.p_e, est.v_e, np.ascontiguousarray(bias), scale, self.kf_index, grav, st.acc, st.gyr,
-            st.dt, st.is_end, earth.W_IE_E, self.earth_rotation)
+            est.R_eb[ks], est.p_e[ks], est.v_e[ks], np.ascontiguousarray(bias), scale, self.kf_index[ks], grav,
+            st.acc, st.gyr, st.dt, st.is_end, earth.W_IE_E, self.earth_rotation)
         b = bias[seg]
-        traj = Trajectory(st.t[st.is_end], lat, lon, h, v_n, eul, week=int(self.flight.meta.get("gps_week", self.flight.meta.get("week", 0)) or 0),
+        seg = seg + j0
+        if segments is None:
+            t = st.t[st.is_end]
+        else:
+            a, z = int(self.kf_index[j0]), int(self.kf_index[j1])
+            t = st.t[a:z][st.is_end[a:z]]
+        traj = Trajectory(t, lat, lon, h, v_n, eul, week=int(self.flight.meta.get("gps_week", self.flight.meta.get("week", 0)) or 0),
                           gyro_bias=b[:, 3:], accel_bias=b[:, :3], meta=dict(meta or {}))
         if self.scale_states and est.scale is not None:
             traj.gyro_scale, traj.accel_scale = est.scale[seg, 3:], est.scale[seg, :3]

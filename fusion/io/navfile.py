@@ -89,25 +89,34 @@ def write_nav(path, traj: Trajectory) -> None:
 
     Writes the ``.nav`` alone: a result goes through :func:`write_result` (with its
     ``_std.txt``)."""
+    write_blocks(path, _nav_blocks(path, traj), NAV_FMT, 11)
+
+
+def _nav_blocks(path, traj: Trajectory, offset: int = 0):
+    """The ``.nav`` columns of ``traj`` as (11, m) blocks of ``_CHUNK`` rows (``path`` and
+    ``offset``, the first row's number, for the non-finite error)."""
     n = len(traj.t)
     t = np.asarray(traj.t, float)
     lat, lon, h = np.asarray(traj.lat, float), np.asarray(traj.lon, float), np.asarray(traj.h, float)
     euler_all = _col3(traj.euler, n, "euler")
     vel_all = _col3(traj.vel_n, n, "vel_n")
+    for a in range(0, n, _CHUNK):
+        s = slice(a, a + _CHUNK)
+        _refuse_non_finite(path, t[s], lat[s], lon[s], h[s], vel_all[s], euler_all[s], offset + a)
+        ts = t[s]
+        dweek = np.floor(ts / SECONDS_PER_WEEK)
+        euler = np.degrees(euler_all[s])
+        yaw = np.mod(euler[:, 2], 360.0)
+        yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
+        yield np.array([traj.week + dweek, ts - dweek * SECONDS_PER_WEEK, np.degrees(lat[s]), np.degrees(lon[s]),
+                        h[s], *vel_all[s].T, euler[:, 0], euler[:, 1], yaw], dtype=np.float64)
 
-    def blocks():
-        for a in range(0, n, _CHUNK):
-            s = slice(a, a + _CHUNK)
-            _refuse_non_finite(path, t[s], lat[s], lon[s], h[s], vel_all[s], euler_all[s], a)
-            ts = t[s]
-            dweek = np.floor(ts / SECONDS_PER_WEEK)
-            euler = np.degrees(euler_all[s])
-            yaw = np.mod(euler[:, 2], 360.0)
-            yaw[yaw >= 360.0 - 5e-9] = 0.0          # would print as 360.00000000
-            yield [traj.week + dweek, ts - dweek * SECONDS_PER_WEEK, np.degrees(lat[s]), np.degrees(lon[s]),
-                   h[s], *vel_all[s].T, euler[:, 0], euler[:, 1], yaw]
 
-    write_blocks(path, (np.array(b, dtype=np.float64) for b in blocks()), NAV_FMT, 11)
+def nav_text(traj: Trajectory, path="<stream>", offset: int = 0) -> bytes:
+    """The ``.nav`` rows of ``traj`` as bytes, exactly as :func:`write_nav` writes them (for
+    a file written part by part, e.g. the live fixed lag's smoothed output)."""
+    from fusion.io.textparse import _format_blocks
+    return b"".join(bytes(c) for c in _format_blocks(_nav_blocks(path, traj, offset), NAV_FMT, 11))
 
 
 # --- _std.txt -------------------------------------------------------------------------
