@@ -162,8 +162,9 @@ def _cmd_online_live(args, causal_file: bool = False):
         if traj is not None and args.smoothed_out:
             msg += f"; smoothed (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}"
         if live.problem is not None:
+            lat = " -> ".join(f"{x:.3f}" for _, x in live.latency_log) or f"{live.latency:.3f}"
             msg += (f"; causal set-up on the first {live.t_setup - live.imu_t0:.1f} s: t_init "
-                    f"{live.config.start_time:.3f}, GNSS latency {live.latency:.3f} s")
+                    f"{live.config.start_time:.3f}, GNSS latency {lat} s (re-estimated over the run)")
         print(msg + (" (interrupted)" if interrupted else ""), file=sys.stderr)
     if traj is None:
         raise InputError("the stream ended before the set-up had data", args.source)

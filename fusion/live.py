@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import gc
 import logging
+import sys
 import time
 
 import numpy as np
@@ -53,6 +54,36 @@ SETUP_MOTION_SECONDS = 10.0
 SETUP_MAX = 120.0
 #: a keyframe is a zero-velocity candidate only with no GNSS fix in the last ... [s]
 ZUPT_SLACK = 1.0
+#: the GNSS latency is estimated again (the set-up's estimator on all the data received) when
+#: the data spans these many seconds ...
+LATENCY_REFIT_SPANS = (60.0, 120.0, 240.0, 480.0, 960.0)
+#: ... in a worker thread; the new value applies to the fixes that arrive once this many more
+#: seconds of data are in (a fixed point in the data, so a stream and its .tlog agree)
+LATENCY_REFIT_APPLY = 10.0
+
+
+_REFIT_THREAD = "fusion-latency-refit"
+
+
+class _DropThread(logging.Filter):
+    def filter(self, record):
+        return record.threadName != _REFIT_THREAD
+
+
+class _quiet_thread:
+    """The set-up's warnings are the first run's: a re-estimation in the worker thread logs
+    none of them again."""
+
+    def __enter__(self):
+        self.f = _DropThread()
+        for h in logging.getLogger().handlers + logging.getLogger("fusion").handlers:
+            h.addFilter(self.f)
+        logging.getLogger("fusion").addFilter(self.f)
+
+    def __exit__(self, *exc):
+        for h in logging.getLogger().handlers + logging.getLogger("fusion").handlers:
+            h.removeFilter(self.f)
+        logging.getLogger("fusion").removeFilter(self.f)
 
 
 class _Grow:
@@ -125,6 +156,20 @@ class LiveEstimator:
         self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
         self.timing: list = []
         self._t_extend = 0.0
+        self._t_feed = 0.0
+        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`) ...
+        #: off by default: on the shared logs it did not pay (docs/live.md: PX4 47.9 -> 47.7 m,
+        #: quad106 41.6 -> 45.5 m, its estimates -0.04 .. 0.06 s against the whole log's 0.21 s)
+        self.refit_latency = False
+        #: ... and with it the GNSS velocity-noise floor (the set-up's, a robust spread of the
+        #: fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 / 0.09 /
+        #: 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight)
+        self.refit_vel_floor = True
+        self.vel_floor_log: list = []
+        #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
+        self.latency_log: list = []
+        self._refit = None              # (thread, result holder, data time to apply at)
+        self._refits_done = 0
 
     # --- input -----------------------------------------------------------------------
     def feed(self, records, t_arrival: float | None = None) -> list:
@@ -134,11 +179,14 @@ class LiveEstimator:
         keyframe records emitted."""
         if not records:
             return []
+        self._t_feed = time.perf_counter()
         imu = [(r[0], *r[1], *r[2]) for s, r in records if s == "imu"]
         gps = [r for s, r in records if s == "gnss"]
         if imu:
             self._imu.append(imu)
             self._tc.append(self._clock(np.array([r[0] for r in imu], float)))
+        if self.problem is not None and self.refit_latency:
+            self._latency_refit(max(float(r[0]) for s, r in records))
         if gps:
             self._gps.append(gps)
             if self.problem is not None:
@@ -235,8 +283,10 @@ class LiveEstimator:
         fl, cfg = self.flight, self.config
         info = fl.meta.get("setup", {})
         self.latency = float((info.get("gnss_delay") or {}).get("pos", 0.0) or 0.0)
+        self.latency_log = [(float(cfg.start_time), self.latency)]
         vstd = info.get("gnss_vel_std")
         self.vel_floor = None if vstd is None else np.asarray(vstd, float)
+        self.vel_floor_log = [] if vstd is None else [(float(cfg.start_time), self.vel_floor.copy())]
         go = copy.copy(cfg.graph)
         go.output = "causal"
         if self.lag is not None:
@@ -264,6 +314,7 @@ class LiveEstimator:
         self.problem = pr
         #: newest record (estimator clock) when the set-up ran: the catch-up covers up to it
         self.t_setup = float(self._clock(np.array([self.t_newest]))[0])
+        self.t_setup_span = float(self.t_newest - rows[0, 0])
         self.online = OnlineEstimator(pr, self.estimator == "fixed_lag")
         # the set-up's objects (the flight, its arrays and tables) live as long as the run:
         # out of the collector's generations, a full collection no longer walks them (one
@@ -273,11 +324,81 @@ class LiveEstimator:
         log.info("live: set-up on %.1f s of data: t_init %.3f, GNSS latency %.3f s; %d keyframes ready",
                  self.t_newest - rows[0, 0], cfg.start_time, self.latency, pr.K)
 
+    def _flight_now(self) -> Flight:
+        """The records received so far as a :class:`~fusion.types.Flight` (copies), on the
+        estimator's clock, as the set-up takes them."""
+        from fusion.io.mavlink import flight_from_arrays
+        rows = self._imu.rows
+        fl = flight_from_arrays((rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy()), self._gps.rows.copy(),
+                                self.source)
+        fl.meta.update(self.meta)
+        fl.imu = ImuData(self._tc.rows[:, 0].copy(), fl.imu.dtheta, fl.imu.dvel, None, fl.imu.t0)
+        return fl
+
+    def _latency_refit(self, t_data: float):
+        """Re-estimate the GNSS latency over the run (the set-up's latency estimator, an
+        EKF + RTS on GNSS positions and the velocity match of :func:`fusion.gnssprep.latency_from_velocity`,
+        on all the data received) when the data span reaches each of
+        :data:`LATENCY_REFIT_SPANS`: in a worker thread, applied to the fixes that arrive
+        from :data:`LATENCY_REFIT_APPLY` s of data later on (joined then if not done). A
+        short set-up window often shows too little motion for it (PX4: none in 30 s); the
+        fixes already used keep the latency they had. ``t_data``: newest record (raw clock)."""
+        import threading
+        span = t_data - self._imu.rows[0, 0]
+        if self._refit is not None:
+            th, got, t_apply = self._refit
+            if t_data < t_apply:
+                return
+            th.join()
+            sys.setswitchinterval(self._switch)
+            self._refit = None
+            lat, vstd = got.get("latency"), got.get("vel_std")
+            if lat is not None and np.isfinite(lat):
+                self.latency = float(lat)
+                self.latency_log.append((float(self._clock(np.array([t_data]))[0]), self.latency))
+                log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f s (applied from here on)",
+                         got["span"], self.latency)
+            if self.refit_vel_floor and vstd is not None and np.all(np.isfinite(vstd)):
+                self.vel_floor = np.asarray(vstd, float)
+                self.vel_floor_log.append((float(self._clock(np.array([t_data]))[0]), self.vel_floor.copy()))
+            return
+        spans = [x for x in LATENCY_REFIT_SPANS if x > self.t_setup_span]
+        if self._refits_done >= len(spans) or span < spans[self._refits_done]:
+            return
+        self._refits_done += 1
+        fl, got = self._flight_now(), {"span": span}
+
+        def work():
+            import os
+            from fusion.pipeline import setup_log
+            try:        # the ordinary policy for this thread under --rt-priority (no starving)
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except (AttributeError, OSError):
+                pass
+            try:
+                with _quiet_thread():
+                    f2 = setup_log(fl, self.source, self.grade, self.overrides)[0]
+                info = f2.meta.get("setup", {})
+                got["latency"] = (info.get("gnss_delay") or {}).get("pos")
+                got["vel_std"] = info.get("gnss_vel_std")
+            except Exception as err:                     # noqa: BLE001 - a refinement only
+                log.debug("live: latency re-estimation failed: %s", err)
+        th = threading.Thread(target=work, name=_REFIT_THREAD, daemon=True)
+        # while it runs, the estimator thread waits at most 0.5 ms (not 5) for the GIL
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch, 5e-4))
+        th.start()
+        self._refit = (th, got, t_data + LATENCY_REFIT_APPLY)
+
     def _prepare_gnss(self, rows):
-        """New GNSS rows as the set-up prepared the first ones: the clock, the frozen latency,
-        the frozen velocity-noise floor."""
+        """New GNSS rows as the set-up prepared the first ones: the clock, the current
+        latency, the frozen velocity-noise floor. A fix that a larger new latency moves
+        before a fix or keyframe already used is dropped."""
         rows = rows.copy()
         rows[:, 0] = self._clock(rows[:, 0]) - self.latency
+        g0 = self._g_prep
+        t_used = max(float(self.problem.kf_t[-1]), float(g0.t[-1]) if g0 is not None and len(g0) else -np.inf)
+        rows = rows[rows[:, 0] > t_used]
         ok = np.all(np.isfinite(rows[:, 1:4]), axis=1)
         rows = rows[ok]
         if not len(rows):
@@ -379,8 +500,11 @@ class LiveEstimator:
             k = on.step()
             t1 = time.perf_counter()
             rec = self.record(k)
-            #: per keyframe: [extend that made it, step, record] [s]
-            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1))
+            #: per keyframe: [extend that made it, step, record, from the packet's arrival to
+            #: its feed (reading, decoding, the jitter buffer), feed to the step] [s]
+            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
+            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1, self._t_feed - t_arr,
+                                t - self._t_feed - self._t_extend))
             self._t_extend = 0.0
             out.append(rec)
             if self.emit is not None:

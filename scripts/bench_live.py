@@ -192,7 +192,9 @@ def main(argv=None):
                   f"at {r['setup']:.0f} s of data and its catch-up)")
             print(f"  smoother update [ms]           {_pct(r['update'])}")
             for j, part in enumerate(("problem extend", "keyframe step (predict, factors, update, read)",
-                                      "record (marginal sigmas, output dict)")):
+                                      "record (marginal sigmas, output dict)",
+                                      "arrival to feed (socket, decoding, jitter buffer)",
+                                      "feed to step, less the extend (records in, schedule, grow)")):
                 print(f"  {part} [ms]: {_pct(r['parts'][:, j])}")
             print(f"  estimate age in log time [s]   {_pct(r['age'])}   (newest packet received minus the keyframe: jitter buffer + keyframe finality)")
         else:

@@ -8,14 +8,16 @@ neither saw (the outage patterns and the scorer of ``scripts/online_real.py``).
 * ``live`` the live estimator (:mod:`fusion.live`) fed the log record by record with those
   fixes already missing, as a stream would deliver it: set-up on the first ``--setup``
   seconds (latency, velocity noise and relinearization threshold frozen from them), causal
-  zero-velocity candidates, standstill intervals from the set-up window only.
+  zero-velocity candidates, standstill intervals from the set-up window only; the GNSS
+  latency and velocity-noise floor re-estimated over the run with ``--refit``
+  (``fusion.live.LATENCY_REFIT_SPANS``).
 
 Per log: mean and max over the outages of the largest horizontal error at the withheld
 fixes, RMS on the fixes seen, wall time.
 
 Usage::
 
-    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30]
+    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30] [--refit]
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 
-def live_run(path, ov, t_ref, pattern, lag, setup):
+def live_run(path, ov, t_ref, pattern, lag, setup, refit=False):
     """The live estimator on the log with the outage fixes removed before it sees them."""
     from fusion import gnssprep
     from fusion.io.detect import read_log
@@ -51,9 +53,16 @@ def live_run(path, ov, t_ref, pattern, lag, setup):
         fl.imu = fl.imu.slice(-np.inf, float(ov["end_time"]))
         fl.gnss = fl.gnss.select(fl.gnss.t <= float(ov["end_time"]))
     live = LiveEstimator(str(path), lag=lag, setup_seconds=setup, emit=lambda r: None, sigmas=False)
+    live.refit_latency = live.refit_vel_floor = refit
     live.meta = log_meta(fl)
     run_flight(fl, live)
     return live.close(), live
+
+
+def _floors(live) -> str:
+    """The GNSS velocity-noise floors of a live run: set-up -> last re-estimate [m/s]."""
+    f = [np.array2string(v, precision=2) for _, v in live.vel_floor_log]
+    return " -> ".join(f[:1] + f[-1:] if len(f) > 1 else f) or "none"
 
 
 def main(argv=None):
@@ -63,6 +72,9 @@ def main(argv=None):
     ap.add_argument("--lag", type=float, default=10.0)
     ap.add_argument("--setup", type=float, default=30.0, help="live set-up window [s]")
     ap.add_argument("--pattern", default="issue")
+    ap.add_argument("--refit", action="store_true",
+                    help="live: re-estimate the GNSS latency and velocity-noise floor over the run "
+                         "(fusion.live.LATENCY_REFIT_SPANS; off by default, as in the live estimator)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     from fusion import pipeline
@@ -84,10 +96,12 @@ def main(argv=None):
               f"{time.perf_counter() - t:6.1f}  t_init {cfg.start_time:.2f}, latency "
               f"{(info.get('gnss_delay') or {}).get('pos', 0.0):.3f} s", flush=True)
         t = time.perf_counter()
-        traj, live = live_run(path, ov, t_ref, (t0, L, P), a.lag, a.setup)
+        traj, live = live_run(path, ov, t_ref, (t0, L, P), a.lag, a.setup, a.refit)
         s = R.score(traj, lever, seen, out, k)
+        lat = ", ".join(f"{x:.3f} s from {t - live.imu_t0:.0f} s" for t, x in live.latency_log)
         print(f"{name:9s} {'live':5s} {len(s['per']):3d} {s['mean']:8.2f} {s['max']:8.2f} {s['rms_seen']:9.2f} "
-              f"{time.perf_counter() - t:6.1f}  t_init {live.config.start_time:.2f}, latency {live.latency:.3f} s, "
+              f"{time.perf_counter() - t:6.1f}  t_init {live.config.start_time:.2f}, latency {lat}, vel floor "
+              f"{_floors(live)}, "
               f"resets {len(traj.meta['stats'].get('resets', []))}", flush=True)
 
 
