@@ -56,7 +56,7 @@ SETUP_MAX = 120.0
 ZUPT_SLACK = 1.0
 #: the GNSS latency is estimated again (the set-up's estimator on all the data received) when
 #: the data spans these many seconds ...
-LATENCY_REFIT_SPANS = (60.0, 120.0, 240.0, 480.0, 960.0)
+LATENCY_REFIT_SPANS = tuple(float(x) for x in range(60, 600, 30)) + (720.0, 960.0, 1440.0)
 #: ... in a worker thread; the new value applies to the fixes that arrive once this many more
 #: seconds of data are in (a fixed point in the data, so a stream and its .tlog agree)
 LATENCY_REFIT_APPLY = 10.0
@@ -157,14 +157,14 @@ class LiveEstimator:
         self.timing: list = []
         self._t_extend = 0.0
         self._t_feed = 0.0
-        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`) ...
-        #: off by default: on the shared logs it did not pay (docs/live.md: PX4 47.9 -> 47.7 m,
-        #: quad106 41.6 -> 45.5 m, its estimates -0.04 .. 0.06 s against the whole log's 0.21 s)
+        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`); off by default:
+        #: it does not hold on every shared log (docs/live.md: TestLog2 85.9 -> 57.6 m, quad106
+        #: 41.6 -> 41.2 m, PX4 47.9 -> 51.9 m)
         self.refit_latency = False
         #: ... and with it the GNSS velocity-noise floor (the set-up's, a robust spread of the
         #: fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 / 0.09 /
-        #: 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight)
-        self.refit_vel_floor = True
+        #: 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight); off by default (quad106 worse)
+        self.refit_vel_floor = False
         self.vel_floor_log: list = []
         #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
         self.latency_log: list = []
@@ -353,7 +353,7 @@ class LiveEstimator:
             sys.setswitchinterval(self._switch)
             self._refit = None
             lat, vstd = got.get("latency"), got.get("vel_std")
-            if lat is not None and np.isfinite(lat):
+            if lat is not None and np.isfinite(lat) and lat >= 0.0:     # a fix is not early
                 self.latency = float(lat)
                 self.latency_log.append((float(self._clock(np.array([t_data]))[0]), self.latency))
                 log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f s (applied from here on)",

@@ -9,15 +9,15 @@ neither saw (the outage patterns and the scorer of ``scripts/online_real.py``).
   fixes already missing, as a stream would deliver it: set-up on the first ``--setup``
   seconds (latency, velocity noise and relinearization threshold frozen from them), causal
   zero-velocity candidates, standstill intervals from the set-up window only; the GNSS
-  latency and velocity-noise floor re-estimated over the run with ``--refit``
-  (``fusion.live.LATENCY_REFIT_SPANS``).
+  latency (and velocity-noise floor) re-estimated over the run with ``--refit latency``
+  (``all``; ``fusion.live.LATENCY_REFIT_SPANS``).
 
 Per log: mean and max over the outages of the largest horizontal error at the withheld
 fixes, RMS on the fixes seen, wall time.
 
 Usage::
 
-    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30] [--refit]
+    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30] [--refit none|latency|all]
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 
-def live_run(path, ov, t_ref, pattern, lag, setup, refit=False):
+def live_run(path, ov, t_ref, pattern, lag, setup, refit="none"):
     """The live estimator on the log with the outage fixes removed before it sees them."""
     from fusion import gnssprep
     from fusion.io.detect import read_log
@@ -53,7 +53,8 @@ def live_run(path, ov, t_ref, pattern, lag, setup, refit=False):
         fl.imu = fl.imu.slice(-np.inf, float(ov["end_time"]))
         fl.gnss = fl.gnss.select(fl.gnss.t <= float(ov["end_time"]))
     live = LiveEstimator(str(path), lag=lag, setup_seconds=setup, emit=lambda r: None, sigmas=False)
-    live.refit_latency = live.refit_vel_floor = refit
+    live.refit_latency = refit in ("latency", "all")
+    live.refit_vel_floor = refit == "all"
     live.meta = log_meta(fl)
     run_flight(fl, live)
     return live.close(), live
@@ -72,9 +73,9 @@ def main(argv=None):
     ap.add_argument("--lag", type=float, default=10.0)
     ap.add_argument("--setup", type=float, default=30.0, help="live set-up window [s]")
     ap.add_argument("--pattern", default="issue")
-    ap.add_argument("--refit", action="store_true",
-                    help="live: re-estimate the GNSS latency and velocity-noise floor over the run "
-                         "(fusion.live.LATENCY_REFIT_SPANS; off by default, as in the live estimator)")
+    ap.add_argument("--refit", choices=["none", "latency", "all"], default="none",
+                    help="live: re-estimate over the run (fusion.live.LATENCY_REFIT_SPANS) the GNSS latency, or "
+                         "the latency and the velocity-noise floor (default none, as the live estimator)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     from fusion import pipeline
