@@ -20,8 +20,15 @@ graph (:class:`fusion.graph.online.OnlineEstimator`, iSAM2 or the fixed lag) on 
 3. **Output**: each stepped keyframe's causal estimate as a dict (:meth:`LiveEstimator.record`:
    time, geodetic position, NED velocity, roll / pitch / yaw, their sigmas from the
    smoother's marginals at that moment, the update time and the latency from the arrival of
-   the packet that completed it) to ``emit``; :meth:`~LiveEstimator.close` steps what is
+   the packet that completed it) to ``emit``; with the fixed lag, each keyframe's smoothed
+   estimate as it leaves the window to ``emit_smoothed`` and its segment to the
+   ``smoothed_nav`` file (written as it goes); :meth:`~LiveEstimator.close` steps what is
    left and returns the full-rate causal :class:`~fusion.types.Trajectory`.
+
+No garbage collection runs between a packet and its line (the set-up's objects are frozen
+out of the collector; a full collection once took 118 ms mid-keyframe); on a shared machine
+run it under the real-time policy (:func:`fusion.live_sources.realtime_priority`,
+``--rt-priority``).
 
 Zero-velocity candidates in outages are causal here (the trailing-window IMU detector at the
 keyframe, and no GNSS fix in the last second); standstill intervals (still IMU and slow
