@@ -20,8 +20,15 @@ graph (:class:`fusion.graph.online.OnlineEstimator`, iSAM2 or the fixed lag) on 
 3. **Output**: each stepped keyframe's causal estimate as a dict (:meth:`LiveEstimator.record`:
    time, geodetic position, NED velocity, roll / pitch / yaw, their sigmas from the
    smoother's marginals at that moment, the update time and the latency from the arrival of
-   the packet that completed it) to ``emit``; :meth:`~LiveEstimator.close` steps what is
+   the packet that completed it) to ``emit``; with the fixed lag, each keyframe's smoothed
+   estimate as it leaves the window to ``emit_smoothed`` and its segment to the
+   ``smoothed_nav`` file (written as it goes); :meth:`~LiveEstimator.close` steps what is
    left and returns the full-rate causal :class:`~fusion.types.Trajectory`.
+
+No garbage collection runs between a packet and its line (the set-up's objects are frozen
+out of the collector; a full collection once took 118 ms mid-keyframe); on a shared machine
+run it under the real-time policy (:func:`fusion.live_sources.realtime_priority`,
+``--rt-priority``).
 
 Zero-velocity candidates in outages are causal here (the trailing-window IMU detector at the
 keyframe, and no GNSS fix in the last second); standstill intervals (still IMU and slow
@@ -31,7 +38,9 @@ however they are chunked: a stream and its ``.tlog`` agree (tests/test_live.py).
 from __future__ import annotations
 
 import copy
+import gc
 import logging
+import sys
 import time
 
 import numpy as np
@@ -52,6 +61,36 @@ SETUP_MOTION_SECONDS = 10.0
 SETUP_MAX = 120.0
 #: a keyframe is a zero-velocity candidate only with no GNSS fix in the last ... [s]
 ZUPT_SLACK = 1.0
+#: the GNSS latency is estimated again (the set-up's estimator on all the data received) when
+#: the data spans these many seconds ...
+LATENCY_REFIT_SPANS = tuple(float(x) for x in range(60, 600, 30)) + (720.0, 960.0, 1440.0)
+#: ... in a worker thread; the new value applies to the fixes that arrive once this many more
+#: seconds of data are in (a fixed point in the data, so a stream and its .tlog agree)
+LATENCY_REFIT_APPLY = 10.0
+
+
+_REFIT_THREAD = "fusion-latency-refit"
+
+
+class _DropThread(logging.Filter):
+    def filter(self, record):
+        return record.threadName != _REFIT_THREAD
+
+
+class _quiet_thread:
+    """The set-up's warnings are the first run's: a re-estimation in the worker thread logs
+    none of them again."""
+
+    def __enter__(self):
+        self.f = _DropThread()
+        for h in logging.getLogger().handlers + logging.getLogger("fusion").handlers:
+            h.addFilter(self.f)
+        logging.getLogger("fusion").addFilter(self.f)
+
+    def __exit__(self, *exc):
+        for h in logging.getLogger().handlers + logging.getLogger("fusion").handlers:
+            h.removeFilter(self.f)
+        logging.getLogger("fusion").removeFilter(self.f)
 
 
 class _Grow:
@@ -88,14 +127,25 @@ class LiveEstimator:
     setup_seconds : data before the set-up runs [s].
     emit : callable taking each keyframe's :meth:`record` (None: kept in ``self.records``).
     sigmas : the records carry the marginal sigmas (one marginal per keyframe).
+    emit_smoothed : fixed lag: callable taking each keyframe's smoothed record
+        (:meth:`smoothed_record`) as it leaves the window, ``lag`` seconds late.
+    smoothed_nav : fixed lag: path of the full-rate smoothed ``.nav``, written as the
+        keyframes leave the window (:class:`NavAppender`: each keyframe's segment appended
+        as whole lines; complete at :meth:`close`).
     """
 
     def __init__(self, source: str = "stream", grade: str = "consumer", overrides: dict | None = None,
-                 lag: float | None = None, setup_seconds: float = SETUP_SECONDS, emit=None, sigmas: bool = True):
+                 lag: float | None = None, setup_seconds: float = SETUP_SECONDS, emit=None, sigmas: bool = True,
+                 emit_smoothed=None, smoothed_nav=None):
         self.source, self.grade, self.overrides = source, grade, overrides
         self.lag, self.setup_seconds = lag, float(setup_seconds)
         self.emit = emit
         self.sigmas = bool(sigmas)
+        if (emit_smoothed is not None or smoothed_nav is not None) and lag is None:
+            raise InputError("the smoothed output is the fixed lag's: it needs a lag (--lag)", source)
+        self.emit_smoothed = emit_smoothed
+        self.smoothed_nav = None if smoothed_nav is None else NavAppender(smoothed_nav)
+        self._seg_done = 0              # smoothed segments written to smoothed_nav
         self.records: list = []
         #: what a reader knew about a recorded log (lever arm, GNSS sigma source), for the set-up
         self.meta: dict = {}
@@ -113,6 +163,20 @@ class LiveEstimator:
         self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
         self.timing: list = []
         self._t_extend = 0.0
+        self._t_feed = 0.0
+        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`); off by default:
+        #: it does not hold on every shared log (docs/live.md: TestLog2 85.9 -> 57.6 m, quad106
+        #: 41.6 -> 41.2 m, PX4 47.9 -> 51.9 m)
+        self.refit_latency = False
+        #: ... and with it the GNSS velocity-noise floor (the set-up's, a robust spread of the
+        #: fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 / 0.09 /
+        #: 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight); off by default (quad106 worse)
+        self.refit_vel_floor = False
+        self.vel_floor_log: list = []
+        #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
+        self.latency_log: list = []
+        self._refit = None              # (thread, result holder, data time to apply at)
+        self._refits_done = 0
 
     # --- input -----------------------------------------------------------------------
     def feed(self, records, t_arrival: float | None = None) -> list:
@@ -122,11 +186,14 @@ class LiveEstimator:
         keyframe records emitted."""
         if not records:
             return []
+        self._t_feed = time.perf_counter()
         imu = [(r[0], *r[1], *r[2]) for s, r in records if s == "imu"]
         gps = [r for s, r in records if s == "gnss"]
         if imu:
             self._imu.append(imu)
             self._tc.append(self._clock(np.array([r[0] for r in imu], float)))
+        if self.problem is not None and self.refit_latency:
+            self._latency_refit(max(float(r[0]) for s, r in records))
         if gps:
             self._gps.append(gps)
             if self.problem is not None:
@@ -139,8 +206,14 @@ class LiveEstimator:
             if self._imu.n >= 2 and self._setup_ready():
                 self._start()
             return self._step_ready() if self.problem is not None else []
-        self._grow()
-        return self._step_ready()
+        collect = gc.isenabled()
+        gc.disable()            # no collection between the packet and the estimate's line ...
+        try:
+            self._grow()
+            return self._step_ready()
+        finally:
+            if collect:         # ... it runs at a later allocation instead, after the line
+                gc.enable()
 
     def close(self):
         """End of data: append the keyframes up to the last IMU sample, step them all, finish
@@ -157,6 +230,9 @@ class LiveEstimator:
         self._step_ready(final=True)
         stats = self.online.stats
         self.online.finish()
+        self._smoothed_out(final=True)
+        if self.smoothed_nav is not None:
+            self.smoothed_nav.close()
         causal = stats.pop("causal")
         from fusion.graph.run import latency_stats, std_table
         traj = pr.trajectory(causal, dict(estimator="fixed_lag" if self.lag else "isam2", stats=stats,
@@ -214,8 +290,10 @@ class LiveEstimator:
         fl, cfg = self.flight, self.config
         info = fl.meta.get("setup", {})
         self.latency = float((info.get("gnss_delay") or {}).get("pos", 0.0) or 0.0)
+        self.latency_log = [(float(cfg.start_time), self.latency)]
         vstd = info.get("gnss_vel_std")
         self.vel_floor = None if vstd is None else np.asarray(vstd, float)
+        self.vel_floor_log = [] if vstd is None else [(float(cfg.start_time), self.vel_floor.copy())]
         go = copy.copy(cfg.graph)
         go.output = "causal"
         if self.lag is not None:
@@ -243,15 +321,91 @@ class LiveEstimator:
         self.problem = pr
         #: newest record (estimator clock) when the set-up ran: the catch-up covers up to it
         self.t_setup = float(self._clock(np.array([self.t_newest]))[0])
+        self.t_setup_span = float(self.t_newest - rows[0, 0])
         self.online = OnlineEstimator(pr, self.estimator == "fixed_lag")
+        # the set-up's objects (the flight, its arrays and tables) live as long as the run:
+        # out of the collector's generations, a full collection no longer walks them (one
+        # took 118 ms in the middle of a keyframe)
+        gc.collect()
+        gc.freeze()
         log.info("live: set-up on %.1f s of data: t_init %.3f, GNSS latency %.3f s; %d keyframes ready",
                  self.t_newest - rows[0, 0], cfg.start_time, self.latency, pr.K)
 
+    def _flight_now(self) -> Flight:
+        """The records received so far as a :class:`~fusion.types.Flight` (copies), on the
+        estimator's clock, as the set-up takes them."""
+        from fusion.io.mavlink import flight_from_arrays
+        rows = self._imu.rows
+        fl = flight_from_arrays((rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy()), self._gps.rows.copy(),
+                                self.source)
+        fl.meta.update(self.meta)
+        fl.imu = ImuData(self._tc.rows[:, 0].copy(), fl.imu.dtheta, fl.imu.dvel, None, fl.imu.t0)
+        return fl
+
+    def _latency_refit(self, t_data: float):
+        """Re-estimate the GNSS latency over the run (the set-up's latency estimator, an
+        EKF + RTS on GNSS positions and the velocity match of :func:`fusion.gnssprep.latency_from_velocity`,
+        on all the data received) when the data span reaches each of
+        :data:`LATENCY_REFIT_SPANS`: in a worker thread, applied to the fixes that arrive
+        from :data:`LATENCY_REFIT_APPLY` s of data later on (joined then if not done). A
+        short set-up window often shows too little motion for it (PX4: none in 30 s); the
+        fixes already used keep the latency they had. ``t_data``: newest record (raw clock)."""
+        import threading
+        span = t_data - self._imu.rows[0, 0]
+        if self._refit is not None:
+            th, got, t_apply = self._refit
+            if t_data < t_apply:
+                return
+            th.join()
+            sys.setswitchinterval(self._switch)
+            self._refit = None
+            lat, vstd = got.get("latency"), got.get("vel_std")
+            if lat is not None and np.isfinite(lat) and lat >= 0.0:     # a fix is not early
+                self.latency = float(lat)
+                self.latency_log.append((float(self._clock(np.array([t_data]))[0]), self.latency))
+                log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f s (applied from here on)",
+                         got["span"], self.latency)
+            if self.refit_vel_floor and vstd is not None and np.all(np.isfinite(vstd)):
+                self.vel_floor = np.asarray(vstd, float)
+                self.vel_floor_log.append((float(self._clock(np.array([t_data]))[0]), self.vel_floor.copy()))
+            return
+        spans = [x for x in LATENCY_REFIT_SPANS if x > self.t_setup_span]
+        if self._refits_done >= len(spans) or span < spans[self._refits_done]:
+            return
+        self._refits_done += 1
+        fl, got = self._flight_now(), {"span": span}
+
+        def work():
+            import os
+            from fusion.pipeline import setup_log
+            try:        # the ordinary policy for this thread under --rt-priority (no starving)
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except (AttributeError, OSError):
+                pass
+            try:
+                with _quiet_thread():
+                    f2 = setup_log(fl, self.source, self.grade, self.overrides)[0]
+                info = f2.meta.get("setup", {})
+                got["latency"] = (info.get("gnss_delay") or {}).get("pos")
+                got["vel_std"] = info.get("gnss_vel_std")
+            except Exception as err:                     # noqa: BLE001 - a refinement only
+                log.debug("live: latency re-estimation failed: %s", err)
+        th = threading.Thread(target=work, name=_REFIT_THREAD, daemon=True)
+        # while it runs, the estimator thread waits at most 0.5 ms (not 5) for the GIL
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch, 5e-4))
+        th.start()
+        self._refit = (th, got, t_data + LATENCY_REFIT_APPLY)
+
     def _prepare_gnss(self, rows):
-        """New GNSS rows as the set-up prepared the first ones: the clock, the frozen latency,
-        the frozen velocity-noise floor."""
+        """New GNSS rows as the set-up prepared the first ones: the clock, the current
+        latency, the frozen velocity-noise floor. A fix that a larger new latency moves
+        before a fix or keyframe already used is dropped."""
         rows = rows.copy()
         rows[:, 0] = self._clock(rows[:, 0]) - self.latency
+        g0 = self._g_prep
+        t_used = max(float(self.problem.kf_t[-1]), float(g0.t[-1]) if g0 is not None and len(g0) else -np.inf)
+        rows = rows[rows[:, 0] > t_used]
         ok = np.all(np.isfinite(rows[:, 1:4]), axis=1)
         rows = rows[ok]
         if not len(rows):
@@ -280,12 +434,12 @@ class LiveEstimator:
         t_last = float(pr.kf_t[-1])
         # the earliest time the next keyframe could be (a grid point or a GNSS epoch) and so
         # the data time needed to be sure of it: skip the schedule until then
-        nxt = (np.floor(t_last / dt) + 1.0) * dt
+        wait = (np.floor(t_last / dt) + 1.0) * dt + dt / 4           # a grid point: a quarter spacing
         g = self._g_prep
         if g is not None and len(g) > self._gnss_used:
-            nxt = min(nxt, float(g.t[self._gnss_used]))
+            wait = min(wait, float(g.t[self._gnss_used]))              # a fix: final once it is in
         t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
-        if t_gnss_known < nxt + dt / 4 + 1e-3:
+        if t_gnss_known < wait + 1e-3:
             return
         kf = self._certain(t_last)
         if len(kf):
@@ -353,15 +507,37 @@ class LiveEstimator:
             k = on.step()
             t1 = time.perf_counter()
             rec = self.record(k)
-            #: per keyframe: [extend that made it, step, record] [s]
-            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1))
+            #: per keyframe: [extend that made it, step, record, from the packet's arrival to
+            #: its feed (reading, decoding, the jitter buffer), feed to the step] [s]
+            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
+            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1, self._t_feed - t_arr,
+                                t - self._t_feed - self._t_extend))
             self._t_extend = 0.0
             out.append(rec)
             if self.emit is not None:
                 self.emit(rec)
             else:
                 self.records.append(rec)
+            if self.lag is not None:
+                self._smoothed_out()
         return out
+
+    def _smoothed_out(self, final: bool = False):
+        """The keyframes that left the fixed-lag window: their smoothed records to
+        ``emit_smoothed``, their segments (up to the next keyframe; at the end, all) to
+        ``smoothed_nav``. Called after the causal line is out."""
+        on, pr = self.online, self.problem
+        left = on.pop_left()
+        if self.emit_smoothed is not None:
+            for j in left:
+                self.emit_smoothed(self.smoothed_record(j))
+        if self.smoothed_nav is not None and (left or final):
+            j1 = pr.K - 1 if final else min(left[-1] + 1, pr.K - 1)
+            if j1 > self._seg_done:
+                part = pr.trajectory(on.est, segments=(self._seg_done, j1))
+                part.week = int(self.flight.meta.get("gps_week", 0) or 0)
+                self.smoothed_nav.append(part)
+                self._seg_done = j1
 
     # --- output ------------------------------------------------------------------------
     def record(self, k: int) -> dict:
@@ -371,15 +547,9 @@ class LiveEstimator:
         from the smoother's marginals right after the update); ``gnss`` (a fix at this
         keyframe), ``update_ms`` (the smoother update), ``latency_ms`` (arrival of the
         packet that completed the keyframe to this record)."""
-        from fusion.attitude import dcm_to_euler
-        pr, c = self.problem, self.online.causal
-        lat, lon, h = earth.ecef_to_geodetic(c.p_e[k])
-        R_ne = earth.rot_ne(lat, lon)
-        R_nb = R_ne @ c.R_eb[k]
-        rec = dict(k=int(k), t=float(pr.kf_t[k]), lat=float(np.degrees(lat)), lon=float(np.degrees(lon)),
-                   h=float(h), vel_ned=(R_ne @ c.v_e[k]).tolist(),
-                   rpy=np.degrees(np.asarray(dcm_to_euler(R_nb), float)).tolist(),
-                   gnss=bool(pr.gnss_at[k] >= 0), update_ms=1e3 * float(self.online.t_update[-1]))
+        pr = self.problem
+        rec, R_ne, R_nb = self._state(self.online.causal, k)
+        rec["update_ms"] = 1e3 * float(self.online.t_update[-1])
         if self.sigmas:
             cov = self.online.covariance(k)
             if cov is not None:
@@ -391,3 +561,53 @@ class LiveEstimator:
         rec["latency_ms"] = 1e3 * lat_s
         self.latencies.append(lat_s)
         return rec
+
+    def smoothed_record(self, k: int) -> dict:
+        """Keyframe ``k``'s fixed-lag smoothed estimate (as it left the window) as a dict:
+        the fields of :meth:`record` without sigmas and timings, with ``smoothed: true`` and
+        ``lag`` [s]."""
+        rec = self._state(self.online.est, k)[0]
+        rec["smoothed"] = True
+        rec["lag"] = float(self.lag)
+        return rec
+
+    def _state(self, st, k: int):
+        """Keyframe ``k`` of ``st`` (:class:`~fusion.graph.smoother.KeyframeStates`): the
+        record's state fields, ``R_ne``, ``R_nb``."""
+        from fusion.attitude import dcm_to_euler
+        pr = self.problem
+        lat, lon, h = earth.ecef_to_geodetic(st.p_e[k])
+        R_ne = earth.rot_ne(lat, lon)
+        R_nb = R_ne @ st.R_eb[k]
+        rec = dict(k=int(k), t=float(pr.kf_t[k]), lat=float(np.degrees(lat)), lon=float(np.degrees(lon)),
+                   h=float(h), vel_ned=(R_ne @ st.v_e[k]).tolist(),
+                   rpy=np.degrees(np.asarray(dcm_to_euler(R_nb), float)).tolist(),
+                   gnss=bool(pr.gnss_at[k] >= 0))
+        return rec, R_ne, R_nb
+
+
+class NavAppender:
+    """A ``.nav`` written part by part (the live fixed lag's smoothed output): created (or
+    truncated) at the first part, each part appended as whole lines in one write and
+    flushed, so a reader following the file sees complete rows; :meth:`close` at the end.
+    The rows are those :func:`fusion.io.navfile.write_nav` writes for the whole."""
+
+    def __init__(self, path):
+        self.path = path
+        self.fh = None
+        self.rows = 0
+
+    def append(self, traj):
+        from fusion.io.navfile import nav_text
+        text = nav_text(traj, self.path, self.rows)
+        if self.fh is None:
+            from pathlib import Path
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            self.fh = open(self.path, "wb")
+        self.fh.write(text)
+        self.fh.flush()
+        self.rows += len(traj.t)
+
+    def close(self):
+        if self.fh is not None:
+            self.fh.close()

@@ -61,7 +61,7 @@ from fusion.jitcache import njit
 
 from fusion.errors import InputError
 
-__all__ = ["ParsedTable", "parse_table", "format_table", "format_chunks", "write_columns", "write_table",
+__all__ = ["ParsedTable", "parse_table", "format_table", "format_chunks", "format_blocks", "write_columns", "write_table",
            "write_blocks", "atomic_write", "atomic_write_text", "quote", "CHUNK", "BLOCK", "MAX_LINE", "QUOTE_CHARS"]
 
 # --- double-double powers of ten, 10^k = HI[k + _P0] + LO[k + _P0] ----------------------
@@ -727,10 +727,10 @@ def format_chunks(columns, fmt):
     (C, N, or a sequence of C 1-D arrays), ``CHUNK`` rows at a time: the streaming form of
     :func:`format_table` for writers that add their own lines (``navfile``, ``export``)."""
     ncols, blocks = _column_blocks(columns)
-    yield from _format_blocks(blocks, fmt, ncols)
+    yield from format_blocks(blocks, fmt, ncols)
 
 
-def _format_blocks(blocks, fmt, ncols):
+def format_blocks(blocks, fmt, ncols):
     """Yield the text of the rows of each (C, m) block (bytes-like, valid until the next item).
 
     Two blocks are formatted at a time on two threads (the kernel releases the GIL)."""
@@ -793,7 +793,7 @@ def write_columns(path, columns, fmt: str, header: str | None = None) -> None:
 def write_blocks(path, blocks, fmt: str, ncols: int, header: str | None = None) -> None:
     """Like :func:`write_columns` for an iterable of (C, m) row blocks (e.g. computed
     block by block by a writer, so no full-length temporaries exist)."""
-    _write_chunks(path, _format_blocks(blocks, fmt, ncols), header)
+    _write_chunks(path, format_blocks(blocks, fmt, ncols), header)
 
 
 _format_chunks = format_chunks   # old private name
