@@ -4,7 +4,7 @@ Stages (each a module of its own)::
 
     read      fusion.io.kfgins_yaml + fusion.io.i2nav (a config), fusion.io.detect (a log)
     GNSS      fusion.gnssprep      delays, velocity noise, latency, baro heights, outages
-    rest      fusion.standstill    standstill intervals -> Flight.zupt
+    rest      fusion.standstill    standstill intervals -> Flight.zupt (GNSS-confirmed), Flight.still (IMU only)
     align     fusion.alignment     leveling / gyrocompass / heading fit -> InitialState (logs)
     estimate  navigate | filter | filter_rts | smooth | isam2 | fixed_lag  -> Trajectory
     write     fusion.io.navfile    the .nav and its _std.txt, together
@@ -38,11 +38,8 @@ receivers' heights wander by tens of metres). Standstills (still IMU and slow GN
 
 Graph options of every log (:data:`GRAPH_DEFAULTS`, under the ``graph`` overrides):
 ``scale_noise`` -- without scale-factor states (off for logs) the grade's scale sigmas count
-as IMU noise per keyframe segment. With the consumer preset's datasheet ARW / VRW alone the
-IMU factors were far stiffer than these sensors are (PX4 fixed-wing log: the batch left the
-GNSS fixes by up to 11 m in turns, 5.6 m RMS; with it 1.1 m RMS). Scale states stay off for
-logs: on the PX4 log (fixed lag 10 s) they left the fixes by 1.67 m RMS, with
-``scale_noise`` as well 1.26 / 4.5 m against 1.31 / 5.2 m without, at 5 x the update p99.
+as IMU noise per keyframe segment; scale states stay off for logs (the measurements behind
+both: docs/pipeline.md, "Graph options of a log").
 
 Where a log lacks something an estimator needs (no GNSS velocity, no standstill, a low IMU
 rate, no GNSS at all) one message each goes to ``flight.meta["warnings"]`` and to the
@@ -61,8 +58,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion import gnssprep, standstill, strapdown
+from fusion import earth, gnssprep, standstill, strapdown
 from fusion.alignment import align_log
+from fusion.attitude import euler_to_dcm, quat_to_dcm
 from fusion.config import Config, build_options, canonical_keys, option_aliases, suggest
 from fusion.ekf.filter import EkfOptions
 from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
@@ -71,7 +69,9 @@ from fusion.gnss_screen import screen_gnss
 from fusion.io import navfile
 from fusion.io.detect import read_log
 from fusion.io.inputs import read_gnss_file, read_imu_file
+from fusion.io import obgins_yaml
 from fusion.io.kfgins_yaml import load_config
+from fusion.odometer import calibrate
 from fusion.operating_noise import floored, operating_noise
 from fusion.overrides import SETUP_DEFAULTS, _finite, apply_overrides, override_names, split_overrides  # noqa: F401
 from fusion.sensors import GRADE_DATASHEETS, preset
@@ -204,7 +204,6 @@ def load(path, grade: str | None = None, overrides: dict | None = None, allow_un
 
 
 def _load_config(path, overrides, allow_unknown_keys):
-    from fusion.io import obgins_yaml
     reader = obgins_yaml.load_config if obgins_yaml.looks_like_obgins(path) else load_config
     cfg = reader(path, unknown="warn" if allow_unknown_keys else "error")
     fields, sections, _ = split_overrides(overrides, log=False)
@@ -226,7 +225,10 @@ def _load_config(path, overrides, allow_unknown_keys):
         imu, cfg.noise, gnss, cfg.standstill, t_start=cfg.start_time, t_end=t1,
         lat=float(np.asarray(cfg.init_pos, float)[0]),
         gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, cfg.noise)
+    # the IMU-only rest candidates at the EKF's detector settings, over the EKF's window: its
+    # zero-velocity / zero-rate updates (in-loop gates), the online graph's gated factors
+    flight.still = standstill.imu_still_intervals(imu, cfg.noise, standstill.detector_options(cfg.ekf),
+                                                  t_start=cfg.start_time, t_end=t1)
     return flight, InitialState.from_config(cfg), cfg
 
 
@@ -238,8 +240,6 @@ def complete_initial_state(cfg: Config, imu, gnss, warn=lambda text: None) -> No
     ``"align"`` (no ``initatt``): :func:`fusion.alignment.align_log` on the data (leveling
     at the first standstill, heading by GNSS-velocity fit), with the config's noise.
     """
-    from fusion import earth
-    from fusion.attitude import euler_to_dcm
     how = (cfg.extra or {}).get("init_from_data")
     if how is None:
         return
@@ -319,8 +319,7 @@ def setup_log(flight: Flight, path, grade: str = "consumer", overrides: dict | N
         _log_baro(flight, cfg, knobs, info)
     info["t_init"] = cfg.start_time
     # at-rest detector: the bench noise, not the operating floor (vibration is not rest)
-    flight.meta["still_intervals"] = standstill.imu_still_intervals(imu, noise if knobs["operating_noise"]
-                                                                    else cfg.noise)
+    flight.still = standstill.imu_still_intervals(imu, noise if knobs["operating_noise"] else cfg.noise)
     init = InitialState.from_config(cfg)
     if flight.gnss is not None and cfg.use_outage:
         flight.gnss, n_out = gnssprep.drop_outages(flight.gnss, cfg.outage_time, cfg.outage_len,
@@ -417,7 +416,8 @@ def _estimate_latency(flight, init, cfg):
         return None
     f2 = dataclasses.replace(flight, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
     try:
-        tr = estimate("filter_rts", f2, init, cfg)
+        from fusion.ekf.run import rts_config
+        tr = estimate("filter_rts", f2, init, rts_config(cfg))   # the RTS whatever the smoother option
     except Exception:                                    # noqa: BLE001 - a helper estimate only
         return None
     return gnssprep.latency_from_velocity(g, tr)
@@ -442,8 +442,6 @@ def calibrate_odometer(flight: Flight, init: InitialState, config: Config):
     without the odometer, then :func:`fusion.odometer.calibrate` on its states within 1 s of
     a GNSS fix the run sees (mounting pitch and yaw, scale error); the config unchanged
     (``None``) when the data do not allow it (no odometer, fewer than 50 straight samples)."""
-    from fusion.attitude import quat_to_dcm
-    from fusion.odometer import calibrate
     odo = config.odometer
     imu, g = flight.imu, flight.gnss
     if imu.odometer is None or g is None or not len(g):
@@ -549,6 +547,9 @@ def _filter(flight, init, config, smooth, std_rate):
     traj.meta.update(accepted=res.accepted, rejected=res.rejected, std_table=table, ekf_result=res)
     acc = ", ".join(f"{k} {v}" for k, v in res.accepted.items() if v)
     traj.meta["summary"] = f"{len(res.t)} IMU samples; updates: {acc or 'none'}; rejected: {res.n_rejected}"
+    it = (getattr(res.smoothed, "meta", None) or {}).get("iterations") if smooth else None
+    if it:
+        traj.meta["summary"] += f"; smoothed by the iterated smoother (IEKS, {it} iterations)"
     return traj
 
 

@@ -127,7 +127,7 @@ def write_html(results, reference, out_path, labels=None, summary=None, gnss=Non
         raise InputError("fusion report --html needs plotly: pip install plotly (or pip install 'fusion[html]')") \
             from None
     from fusion.io.i2nav import read_gnss, read_nav
-    from fusion.io._textparse import atomic_write
+    from fusion.io.textparse import atomic_write
     from fusion.report import load_reference
     trs = [read_nav(r) if isinstance(r, (str, Path)) else r for r in results]
     labels = list(labels) if labels else [Path(r).stem if isinstance(r, (str, Path)) else f"result {i + 1}"

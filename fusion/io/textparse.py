@@ -6,11 +6,13 @@ Public API
     Parse a numeric text file in blocks; memory is the table of data rows found plus one
     block buffer, whatever the file's size or number of blank lines.
 :func:`format_table` (data, fmt) -> bytes
-    ``printf``-identical text of the rows of ``data``.
+    ``printf``-identical text of the rows of ``data``; :func:`format_chunks` (columns, fmt)
+    the same text as a stream of blocks.
 :func:`write_columns`, :func:`write_table`, :func:`write_blocks`
     Format and write a table atomically (``CHUNK`` rows at a time).
 :func:`atomic_write` (path)
-    A binary file handle whose content replaces ``path`` only if the ``with`` block succeeds.
+    A binary file handle whose content replaces ``path`` only if the ``with`` block succeeds;
+    :func:`atomic_write_text` (path, text) writes a string that way.
 :func:`quote` (text)
     A bad field as error messages show it: ``repr`` of at most ``QUOTE_CHARS`` characters.
 ``CHUNK``
@@ -59,8 +61,8 @@ from fusion.jitcache import njit
 
 from fusion.errors import InputError
 
-__all__ = ["ParsedTable", "parse_table", "format_table", "write_columns", "write_table", "write_blocks",
-           "atomic_write", "quote", "CHUNK", "BLOCK", "MAX_LINE", "QUOTE_CHARS"]
+__all__ = ["ParsedTable", "parse_table", "format_table", "format_chunks", "format_blocks", "write_columns", "write_table",
+           "write_blocks", "atomic_write", "atomic_write_text", "quote", "CHUNK", "BLOCK", "MAX_LINE", "QUOTE_CHARS"]
 
 # --- double-double powers of ten, 10^k = HI[k + _P0] + LO[k + _P0] ----------------------
 _P0 = 350
@@ -230,31 +232,6 @@ def _parse_number(buf, i, n, p_hi, p_lo, w_nan, w_inf, w_infinity):
     return -v if neg else v, i, True
 
 
-@njit(cache=True)
-def _count_lines(buf):
-    k = 1
-    for c in buf:
-        if c == 10:
-            k += 1
-    return k
-
-
-@njit(cache=True)
-def _count_rows(buf):
-    """Upper bound of the data rows in ``buf``: lines whose first non-separator byte is
-    neither a line end nor ``#``/``%``."""
-    k = 0
-    start = True
-    for c in buf:
-        if c == 10:
-            start = True
-        elif start and not _is_sep(c):
-            start = False
-            if c != 35 and c != 37:
-                k += 1
-    return k
-
-
 @njit(cache=True, inline="always")
 def _is_end(c):
     return c == 32 or c == 10 or c == 9 or c == 13 or c == 44 or c == 35
@@ -333,7 +310,8 @@ def _fast_number(buf, i, n, p_hi, p_lo):
 def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, w_infinity):
     """Parse the lines of ``buf`` from index i into rows ``row``... of out/ncol/lineno,
     ``line`` lines being before ``buf``. Returns (rows, lines, bad line, bad field, bad
-    index); bad line 0 if every field was a number.
+    index); bad line 0 if every field was a number, -1 if ``out`` is full before the data
+    line starting at the returned index (grow the table and call again from there).
 
     With ``w_nan`` None (the first call of :func:`parse_table`) a field that
     :func:`_fast_number` does not take stops the parse with bad field -1: numba prunes the
@@ -342,6 +320,7 @@ def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, 
     that is not a number), which ``parse_table`` then parses again with the word arrays."""
     n = len(buf)
     maxcols = out.shape[1]
+    cap = out.shape[0]
     while i < n:
         line += 1
         while i < n and _is_sep(buf[i]):
@@ -357,6 +336,8 @@ def _parse_into(buf, i, out, ncol, lineno, row, line, p_hi, p_lo, w_nan, w_inf, 
                 i += 1
             i += 1
             continue
+        if row >= cap:
+            return row, line - 1, -1, 0, i
         k = 0
         while True:
             v, j, ok = _fast_number(buf, i, n, p_hi, p_lo)
@@ -432,9 +413,6 @@ class ParsedTable:
         return len(self.lines)
 
 
-_READ = BLOCK   # old name
-
-
 def _fill(f, buf, start):
     """Read into buf[start:] until it is full or the file ends; returns the end index."""
     view = memoryview(buf)
@@ -455,12 +433,9 @@ class _Rows:
         self.ncol = np.empty(1024, np.int32)
         self.lineno = np.empty(1024, np.int64)
 
-    def reserve(self, n):
-        cap = len(self.lineno)
-        if n <= cap:
-            return
-        while cap < n:
-            cap *= 2
+    def grow(self):
+        """Double the capacity, keeping the rows."""
+        cap = 2 * len(self.lineno)
         for name in ("out", "ncol", "lineno"):
             a = getattr(self, name)
             b = np.empty((cap,) + a.shape[1:], a.dtype)
@@ -524,14 +499,18 @@ def parse_table(path, maxcols: int, header: bool = False) -> ParsedTable:
                 line = 1
             first = False
             chunk = buf[:cut]
-            rows.reserve(row + _count_rows(chunk[i0:]))
             row0, line0 = row, line
-            row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, rows.out, rows.ncol, rows.lineno, row, line,
-                                                              POW10_HI, POW10_LO, None, None, None)
-            if bad_field == -1:     # a field the fast path does not take: the block again, careful path on
-                row, line, bad_line, bad_field, pos = _parse_into(chunk, i0, rows.out, rows.ncol, rows.lineno, row0,
-                                                                  line0, POW10_HI, POW10_LO, _W_NAN, _W_INF,
-                                                                  _W_INFINITY)
+            pos, words = i0, (None, None, None)
+            while True:   # the kernel stops when the table is full: grow it, go on from there
+                row, line, bad_line, bad_field, pos = _parse_into(chunk, pos, rows.out, rows.ncol, rows.lineno, row,
+                                                                  line, POW10_HI, POW10_LO, *words)
+                if bad_line == -1:
+                    rows.grow()
+                elif bad_field == -1 and words[0] is None:   # a field the fast path does not take:
+                    row, line, pos = row0, line0, i0          # the block again, careful path on
+                    words = (_W_NAN, _W_INF, _W_INFINITY)
+                else:
+                    break
             if bad_line:
                 stop = pos
                 while stop < cut and stop - pos <= QUOTE_CHARS and chunk[stop] not in b" \t\r\n,":
@@ -730,7 +709,7 @@ def format_table(data, fmt: str) -> bytes:
 
     Identical to ``"".join(fmt % tuple(row) + "\\n" for row in data)``.
     """
-    return b"".join(bytes(c) for c in _format_chunks(np.asarray(data, float).T, fmt))
+    return b"".join(bytes(c) for c in format_chunks(np.asarray(data, float).T, fmt))
 
 
 def _column_blocks(columns):
@@ -756,14 +735,15 @@ def _column_blocks(columns):
     return arr.shape[0], (arr[:, a:a + _CHUNK] for a in range(0, arr.shape[1], _CHUNK))
 
 
-def _format_chunks(columns, fmt):
+def format_chunks(columns, fmt):
     """Yield the text (bytes-like, valid until the next item) of the rows of ``columns``
-    (C, N, or a sequence of C 1-D arrays)."""
+    (C, N, or a sequence of C 1-D arrays), ``CHUNK`` rows at a time: the streaming form of
+    :func:`format_table` for writers that add their own lines (``navfile``, ``export``)."""
     ncols, blocks = _column_blocks(columns)
-    yield from _format_blocks(blocks, fmt, ncols)
+    yield from format_blocks(blocks, fmt, ncols)
 
 
-def _format_blocks(blocks, fmt, ncols):
+def format_blocks(blocks, fmt, ncols):
     """Yield the text of the rows of each (C, m) block (bytes-like, valid until the next item).
 
     Two blocks are formatted at a time on two threads (the kernel releases the GIL)."""
@@ -820,13 +800,16 @@ def write_columns(path, columns, fmt: str, header: str | None = None) -> None:
     ``fmt`` has one ``%d``, ``%.Nf`` or ``%.Ne`` per column; ``header`` lines get a
     ``# `` prefix. Rows are formatted and written ``_CHUNK`` at a time.
     """
-    _write_chunks(path, _format_chunks(columns, fmt), header)
+    _write_chunks(path, format_chunks(columns, fmt), header)
 
 
 def write_blocks(path, blocks, fmt: str, ncols: int, header: str | None = None) -> None:
     """Like :func:`write_columns` for an iterable of (C, m) row blocks (e.g. computed
     block by block by a writer, so no full-length temporaries exist)."""
-    _write_chunks(path, _format_blocks(blocks, fmt, ncols), header)
+    _write_chunks(path, format_blocks(blocks, fmt, ncols), header)
+
+
+_format_chunks = format_chunks   # old private name
 
 
 def _write_chunks(path, chunks, header):
