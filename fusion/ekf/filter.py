@@ -297,6 +297,24 @@ class EkfResult:
                           meta=dict(source="ekf", accepted=self.accepted, rejected=self.rejected, **self.meta))
 
 
+def standstill_flags(imu: ImuData, imu_w: ImuData, noise: ImuNoise, o: "EkfOptions", static=None) -> np.ndarray:
+    """Per-sample standstill flags of the processed window ``imu_w`` of ``imu``: ``static``
+    as given (for the window, or for the whole record, then cut to the window), else the
+    IMU-variance detector of :mod:`fusion.standstill` at the ``standstill_*`` options (none
+    with ``zupt`` off)."""
+    n = len(imu_w.t)
+    if static is None:
+        if not o.zupt:
+            return np.zeros(n, bool)
+        acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.standstill_factor,
+                                            o.standstill_acc_std, o.standstill_gyro_std)
+        return detect_standstill(imu_w, o.standstill_window, acc_thr, gyr_thr)
+    if len(static) == len(imu) and len(static) != n:
+        k_first = int(np.searchsorted(imu.t, imu_w.t[0]))
+        static = static[k_first:k_first + n]
+    return np.asarray(static, bool)
+
+
 def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Measurements] = None,
             lever=(0.0, 0.0, 0.0), options: Optional[EkfOptions] = None, t_end: float = np.inf,
             store_nodes: bool = False, static: Optional[np.ndarray] = None, odometer=None) -> EkfResult:
@@ -342,17 +360,7 @@ def run_ekf(imu: ImuData, init: InitialState, noise: ImuNoise, meas: Optional[Me
     omega, gk, gprm, hk, hprm = st.mech.kernel_args()
     arw2, vrw2, qgm, taus = _noise_vectors(noise)
 
-    if static is None:
-        if o.zupt:
-            acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.standstill_factor,
-                                                o.standstill_acc_std, o.standstill_gyro_std)
-            static = detect_standstill(imu_w, o.standstill_window, acc_thr, gyr_thr)
-        else:
-            static = np.zeros(n, bool)
-    elif len(static) == len(imu) and len(static) != n:
-        # flags for the whole IMU record: take the processed window's samples
-        k_first = int(np.searchsorted(imu.t, t[0]))
-        static = static[k_first:k_first + n]
+    static = standstill_flags(imu, imu_w, noise, o, static)
     if len(static) != n:
         raise ValueError(f"static flags: need {n} (the window) or {len(imu)} (all samples), got {len(static)}")
     static = np.ascontiguousarray(static, bool)

@@ -45,14 +45,20 @@ defect spread linearly in time (as :func:`fusion.ekf.rts.apply_smoothing`).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from fusion.earth_kernels import geodetic_from_ecef, quat_to_dcm, rot_ne
+from fusion.errors import OptionError
 from fusion.ekf import measurements as _m
+from fusion.ekf.filter import EkfOptions, _noise_vectors, chi2_quantile, initial_covariance, standstill_flags
+from fusion.ekf.loop import _compensate
+from fusion.ekf.rts import SmoothedResult, _node_std
 from fusion.ekf.model import (IA, IBG, IP, IV, NX, accumulate_phi, apply_correction, build_F, build_Qc,
                               correct_attitude, propagate_cov, transition)
 from fusion.jitcache import njit
+from fusion.strapdown import CORRECTIONS, StrapdownState
 from fusion.strapdown import _kernels as _k
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -169,23 +175,7 @@ def propagate(p_dt, p_th, p_dv, p_end, offsets, ref_p, ref_v, ref_q, ref_x, ncov
             sdt = p_dt[j0:j0 + nb].copy()
             sth = p_th[j0:j0 + nb].copy()
             sdv = p_dv[j0:j0 + nb].copy()
-            hstep = 0.0
-            for a in range(3):
-                raw[a] = 0.0
-                w[a] = 0.0
-                f[a] = 0.0
-            for r in range(nb):
-                h = sdt[r]
-                hstep += h
-                for a in range(3):
-                    raw[a] += sth[r, a]
-                    sth[r, a] = (sth[r, a] - xs[a] * h) / (1.0 + xs[6 + a])
-                    sdv[r, a] = (sdv[r, a] - xs[3 + a] * h) / (1.0 + xs[9 + a])
-                    w[a] += sth[r, a]
-                    f[a] += sdv[r, a]
-            for a in range(3):
-                w[a] /= hstep
-                f[a] /= hstep
+            hstep = _compensate(sdt, sth, sdv, nb, xs, raw, w, f)
             quat_to_dcm(q, C)
             p0x, p0y, p0z = p[0], p[1], p[2]
             if store:
@@ -476,12 +466,6 @@ def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=N
     None: the gate. ``start``: the first reference, ``"rts"`` (the EKF + RTS) or
     ``"forward"`` (the forward filter's corrected nominal). Returns a :class:`~fusion.ekf.rts.SmoothedResult` with
     ``meta`` (iterations run, the last correction, CPU seconds)."""
-    import time
-    from fusion.errors import OptionError
-    from fusion.ekf.filter import EkfOptions, _noise_vectors, initial_covariance
-    from fusion.ekf.rts import SmoothedResult, _node_std
-    from fusion.standstill import detect_standstill, noise_thresholds
-    from fusion.strapdown import CORRECTIONS, StrapdownState
 
     c0 = time.process_time()
     o = options or EkfOptions()
@@ -498,17 +482,7 @@ def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=N
     t = np.ascontiguousarray(imu_w.t, float)
     dt = np.ascontiguousarray(imu_w.dt, float)
     n = len(t)
-    if static is None:
-        if o.zupt:
-            acc_thr, gyr_thr = noise_thresholds(noise.arw, noise.vrw, imu_w.rate, o.standstill_factor,
-                                                o.standstill_acc_std, o.standstill_gyro_std)
-            static = detect_standstill(imu_w, o.standstill_window, acc_thr, gyr_thr)
-        else:
-            static = np.zeros(n, bool)
-    elif len(static) == len(imu) and len(static) != n:
-        k_first = int(np.searchsorted(imu.t, t[0]))
-        static = static[k_first:k_first + n]
-    static = np.asarray(static, bool)
+    static = standstill_flags(imu, imu_w, noise, o, static)
     # nodes: the forward pass's and every measurement epoch in the window
     t0, tl = float(init.t), float(t[-1])
     et = np.asarray(meas.t, float)
@@ -544,7 +518,6 @@ def ieks_smooth(result, imu, init, noise, meas, lever=(0.0, 0.0, 0.0), options=N
                              (init.gyro_bias, init.accel_bias, init.gyro_scale, init.accel_scale)])
     gates = np.zeros(3)
     if o.gate_prob and o.gate_prob > 0:
-        from fusion.ekf.filter import chi2_quantile
         gates[:] = [chi2_quantile(o.gate_prob, m) for m in (1, 2, 3)]
     lev = np.ascontiguousarray(np.asarray(lever, float).reshape(3))
     ep = [np.ascontiguousarray(np.asarray(a, float)[ep_sel]) for a in

@@ -30,6 +30,7 @@ import copy
 import numpy as np
 
 from fusion.ekf.filter import EkfOptions, Measurements, run_ekf
+from fusion.ekf.ieks import ieks_smooth
 from fusion.ekf.rts import rts_smooth
 from fusion.gnssprep import in_window
 from fusion.standstill import flags_from_intervals
@@ -85,7 +86,6 @@ def estimate(flight, init, config, smooth: bool = False):
     res.meta["gnss_outage_epochs"] = flight.meta.get("gnss_outage_epochs", 0)
     res.smoothed = rts_smooth(res) if smooth else None
     if smooth and opts.smoother_iterations:
-        from fusion.ekf.ieks import ieks_smooth
         res.smoothed = ieks_smooth(res, flight.imu, init, config.noise, meas, lever=config.antlever, options=opts,
                                    static=static, t_end=config.end_time, iterations=int(opts.smoother_iterations),
                                    odometer=getattr(config, "odometer", None), robust_k=opts.smoother_robust_k)
