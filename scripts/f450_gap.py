@@ -45,6 +45,8 @@ VARIANTS = {
     "vrw_hover_scale": ("both: VRW = the graph's 1 % scale noise at 1 g over 1 s keyframes (5.9 m/s/sqrt(h))",
                         {"imunoise.vrw": 5.9}),
     "arw_rate_scale": ("both: ARW = 1 % scale noise at 0.15 rad/s over 1 s (5 deg/sqrt(h))", {"imunoise.arw": 5.0}),
+    "arw_graph_median": ("both: ARW = the graph's median gyro scale noise in flight (2.5 deg/sqrt(h))",
+                         {"imunoise.arw": 2.5}),
     "operating_no_scale_noise": ("both: in-operation noise floor; graph without its scale noise",
                                  {"operating_noise": True, "graph.scale_noise": False}),
     "ekf_no_gate": ("EKF: no chi-square gate", {"ekf.gate_prob": 0.0}),
