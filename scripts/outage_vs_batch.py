@@ -47,7 +47,11 @@ for name in ['batch'] + a.est:
         T[name] = pickle.loads(f.read_bytes()); continue
     c = copy.copy(cfg)
     if name not in ('ekf', 'batch'): c.graph = dataclasses.replace(cfg.graph, **kv(a.graph))
-    tr = V._run_estimator(name, fl, plan['init'], c)
+    if name == 'ekf':  # with its bias and scale states (the validate path drops them)
+        from fusion.pipeline import estimate
+        tr = estimate('filter', fl, plan['init'], c).meta['ekf_result'].trajectory(with_std=True)
+    else:
+        tr = V._run_estimator(name, fl, plan['init'], c)
     T[name] = tr
     if f: f.write_bytes(pickle.dumps(tr))
 S = {n: V.score(tr, fl.gnss, held, plan, cfg.antlever) for n, tr in T.items()}
