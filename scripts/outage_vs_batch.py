@@ -11,7 +11,9 @@ and accel bias ``dba * T^2/2`` (navigation frame, horizontal, at the end of the 
 Trajectories are cached (``--cache DIR``) so later calls only print. Usage::
 
     python scripts/outage_vs_batch.py LOG --outage T0 L P [--set K=V ...] [--est ekf fixed_lag isam2]
-        [--graph K=V ...] [--cache DIR] [--tag NAME]
+        [--graph K=V ...] [--cache DIR] [--tag NAME] [--ekf-no-scale]
+
+A graph run is cached as ``NAME<tag>.pkl``; the EKF without scale states as ``ekf_noscale.pkl``.
 """
 import sys, json, copy, dataclasses, pickle, argparse, warnings
 from pathlib import Path
@@ -23,6 +25,7 @@ ap = argparse.ArgumentParser(); ap.add_argument('log'); ap.add_argument('--outag
 ap.add_argument('--set', nargs='*', default=[]); ap.add_argument('--graph', nargs='*', default=[])
 ap.add_argument('--est', nargs='+', default=['ekf', 'fixed_lag', 'isam2'])
 ap.add_argument('--cache', default=None); ap.add_argument('--tag', default='')
+ap.add_argument('--ekf-no-scale', action='store_true', help='the EKF without its 6 scale states (cached as ekf_noscale)')
 a = ap.parse_args()
 
 
@@ -41,7 +44,7 @@ cache = Path(a.cache) if a.cache else None
 if cache: cache.mkdir(parents=True, exist_ok=True)
 T = {}
 for name in ['batch'] + a.est:
-    tag = a.tag if name not in ('batch', 'ekf') else ''
+    tag = a.tag if name not in ('batch', 'ekf') else ('_noscale' if name == 'ekf' and a.ekf_no_scale else '')
     f = cache / f'{name}{tag}.pkl' if cache else None
     if f and f.exists():
         T[name] = pickle.loads(f.read_bytes()); continue
@@ -49,7 +52,11 @@ for name in ['batch'] + a.est:
     if name not in ('ekf', 'batch'): c.graph = dataclasses.replace(cfg.graph, **kv(a.graph))
     if name == 'ekf':  # with its bias and scale states (the validate path drops them)
         from fusion.pipeline import estimate
-        tr = estimate('filter', fl, plan['init'], c).meta['ekf_result'].trajectory(with_std=True)
+        ini = plan['init']
+        if a.ekf_no_scale:
+            z = np.zeros(3)
+            c.noise = dataclasses.replace(cfg.noise, gs_std=z, as_std=z); ini = dataclasses.replace(ini, gs_std=z, as_std=z)
+        tr = estimate('filter', fl, ini, c).meta['ekf_result'].trajectory(with_std=True)
     else:
         tr = V._run_estimator(name, fl, plan['init'], c)
     T[name] = tr
