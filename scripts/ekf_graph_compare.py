@@ -10,27 +10,15 @@ fields for the EKF only, e.g. ``gs_std=[0,0,0] as_std=[0,0,0]`` removes its scal
     python scripts/ekf_graph_compare.py LOG --outage T0 L P [--set K=V ...] [--est ekf isam2]
         [--graph K=V ...] [--ekfnoise K=V ...] [--ekfinit K=V ...]
 """
-import sys, json, time, copy, dataclasses, numpy as np, warnings
-from pathlib import Path
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-warnings.simplefilter('ignore')
-from fusion import validate as V
-from fusion.pipeline import estimate
+import time, copy, dataclasses, numpy as np
+from outage_tools import V, estimate, kv, load_case
 import argparse
 ap = argparse.ArgumentParser(); ap.add_argument('log'); ap.add_argument('--outage', nargs=3, type=float)
 ap.add_argument('--set', nargs='*', default=[]); ap.add_argument('--est', nargs='+', default=['ekf','isam2'])
 ap.add_argument('--graph', nargs='*', default=[]); ap.add_argument('--noise', nargs='*', default=[])
 ap.add_argument('--ekfnoise', nargs='*', default=[]); ap.add_argument('--ekfinit', nargs='*', default=[])
 a = ap.parse_args()
-def kv(lst):
-    ov = {}
-    for s in lst:
-        k,_,v = s.partition('=')
-        try: ov[k] = json.loads(v)
-        except ValueError: ov[k] = v
-    return ov
-flight, cfg, plan = V.load(a.log, 'consumer', kv(a.set), tuple(a.outage), quiet=True)
-fl, held, lat = V.prepare_gnss(flight, cfg, plan)
+flight, cfg, plan, fl, held = load_case(a.log, kv(a.set), a.outage)
 print('noise', cfg.noise)
 print('graph', cfg.graph)
 t0s = [plan['t0'] + k*plan['period'] for k in np.unique(plan['held_k'])]; t0s = [x for x in t0s if x < fl.gnss.t[-1]]

@@ -12,12 +12,10 @@ cache of ``scripts/outage_vs_batch.py`` (``--cache DIR``, ``NAME.pkl``). Usage::
     python scripts/outage_dead_reckoning.py LOG --outage T0 L P --cache DIR [--names batch ekf fixed_lag]
         [--set K=V ...]
 """
-import sys, json, copy, dataclasses, pickle, argparse, warnings
+import pickle, argparse
 from pathlib import Path
 import numpy as np
-sys.path.insert(0, str(Path(__file__).resolve().parents[1])); warnings.simplefilter('ignore')
-from fusion import validate as V
-from fusion.pipeline import estimate
+from outage_tools import V, dead_reckoning, kv, load_case, state_at
 
 ap = argparse.ArgumentParser(); ap.add_argument('log'); ap.add_argument('--outage', nargs=3, type=float, required=True)
 ap.add_argument('--set', nargs='*', default=[]); ap.add_argument('--cache', required=True)
@@ -25,31 +23,11 @@ ap.add_argument('--names', nargs='+', default=['batch', 'ekf', 'fixed_lag'])
 ap.add_argument('--swap', nargs=2, default=None, metavar=('BASE', 'OTHER'),
                 help='dead reckoning from BASE\'s state with single components of OTHER\'s swapped in')
 a = ap.parse_args()
-ov = {}
-for s in a.set:
-    k, _, v = s.partition('=')
-    try: ov[k] = json.loads(v)
-    except ValueError: ov[k] = v
-flight, cfg, plan = V.load(a.log, 'consumer', ov, tuple(a.outage), quiet=True)
-fl, held, lat = V.prepare_gnss(flight, cfg, plan)
+case = flight, cfg, plan, fl, held = load_case(a.log, kv(a.set), a.outage)
 T = {n: pickle.loads((Path(a.cache) / f'{n}.pkl').read_bytes()) for n in a.names}
 S = {n: V.score(tr, fl.gnss, held, plan, cfg.antlever) for n, tr in T.items()}
 
 
-def state(tr, i):
-    z = np.zeros(3)
-    g = lambda x: z if x is None else np.asarray(x[i], float)
-    return dict(t=float(tr.t[i]), lat=float(tr.lat[i]), lon=float(tr.lon[i]), h=float(tr.h[i]), v_n=np.asarray(tr.vel_n[i], float),
-                euler=np.asarray(tr.euler[i], float), gyro_bias=g(tr.gyro_bias), accel_bias=g(tr.accel_bias),
-                gyro_scale=g(tr.gyro_scale), accel_scale=g(tr.accel_scale))
-
-
-def dr(st, start):
-    ini = dataclasses.replace(plan['init'], **st)
-    c2 = copy.copy(cfg); c2.end_time = st['t'] + plan['length'] + 1.0
-    s = V.score(estimate('navigate', fl, ini, c2), fl.gnss, held, plan, cfg.antlever)
-    m = [max(o['d']) for o in s['per_outage'] if abs(o['start'] - start) < 0.5]
-    return m[0] if m else float('nan')
 
 
 print('outage | own error: ' + ' '.join(f'{n:>9s}' for n in a.names) + ' | dead reckoning from: ' + ' '.join(f'{n:>9s}' for n in a.names))
@@ -57,7 +35,7 @@ rows = []
 for j, o in enumerate(S[a.names[0]]['per_outage']):
     ts = plan['t_data0'] + o['start']
     own = [max(S[n]['per_outage'][j]['d']) for n in a.names]
-    d = [dr(state(T[n], max(np.searchsorted(T[n].t, ts) - 1, 0)), o['start']) for n in a.names]
+    d = [dead_reckoning(case, state_at(T[n], ts), o['start']) for n in a.names]
     rows.append(own + d)
     print(f'{o["start"]:6.0f} |            ' + ' '.join(f'{x:9.1f}' for x in own) + ' |                      ' + ' '.join(f'{x:9.1f}' for x in d), flush=True)
 r = np.array(rows)
@@ -73,7 +51,7 @@ if a.swap:
     R = []
     for o in S[B]['per_outage']:
         ts = plan['t_data0'] + o['start']
-        sb = state(T[B], max(np.searchsorted(T[B].t, ts) - 1, 0)); so = state(T[O], max(np.searchsorted(T[O].t, ts) - 1, 0))
+        sb, so = state_at(T[B], ts), state_at(T[O], ts)
         row = []
         for k, cs in comps.items():
             st = dict(sb)
@@ -83,7 +61,7 @@ if a.swap:
                 elif c == 'vh': st['v_n'] = np.r_[so['v_n'][:2], sb['v_n'][2]]
                 elif c == 'vd': st['v_n'] = np.r_[sb['v_n'][:2], so['v_n'][2]]
                 else: st[c] = so[c]
-            row.append(dr(st, o['start']))
+            row.append(dead_reckoning(case, st, o['start']))
         R.append(row)
         print(f'{o["start"]:6.0f} ' + ' '.join(f'{x:11.1f}' for x in row), flush=True)
     R = np.array(R)

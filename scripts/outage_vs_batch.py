@@ -15,11 +15,10 @@ Trajectories are cached (``--cache DIR``) so later calls only print. Usage::
 
 A graph run is cached as ``NAME<tag>.pkl``; the EKF without scale states as ``ekf_noscale.pkl``.
 """
-import sys, json, copy, dataclasses, pickle, argparse, warnings
+import copy, dataclasses, pickle, argparse
 from pathlib import Path
 import numpy as np
-sys.path.insert(0, str(Path(__file__).resolve().parents[1])); warnings.simplefilter('ignore')
-from fusion import validate as V
+from outage_tools import V, estimate, kv, load_case
 
 ap = argparse.ArgumentParser(); ap.add_argument('log'); ap.add_argument('--outage', nargs=3, type=float, required=True)
 ap.add_argument('--set', nargs='*', default=[]); ap.add_argument('--graph', nargs='*', default=[])
@@ -29,17 +28,7 @@ ap.add_argument('--ekf-no-scale', action='store_true', help='the EKF without its
 a = ap.parse_args()
 
 
-def kv(lst):
-    ov = {}
-    for s in lst:
-        k, _, v = s.partition('=')
-        try: ov[k] = json.loads(v)
-        except ValueError: ov[k] = v
-    return ov
-
-
-flight, cfg, plan = V.load(a.log, 'consumer', kv(a.set), tuple(a.outage), quiet=True)
-fl, held, lat = V.prepare_gnss(flight, cfg, plan)
+flight, cfg, plan, fl, held = load_case(a.log, kv(a.set), a.outage)
 cache = Path(a.cache) if a.cache else None
 if cache: cache.mkdir(parents=True, exist_ok=True)
 T = {}
@@ -51,7 +40,6 @@ for name in ['batch'] + a.est:
     c = copy.copy(cfg)
     if name not in ('ekf', 'batch'): c.graph = dataclasses.replace(cfg.graph, **kv(a.graph))
     if name == 'ekf':  # with its bias and scale states (the validate path drops them)
-        from fusion.pipeline import estimate
         ini = plan['init']
         if a.ekf_no_scale:
             z = np.zeros(3)
