@@ -90,17 +90,23 @@ def test_huber_weights_match_the_loss():
     assert gated.tolist() == [False, False, False, True]
 
 
-@pytest.fixture(scope="module")
-def tactical_car():
+def _car_smoothed(grade, yaw_sigma_deg):
+    """A simulated 300 s car drive with a 60 s GNSS outage, the EKF forward (no gate) and its
+    RTS: ``(flight, init, meas, opts, noise, result)``."""
     from fusion.simulate import simulate
-    fl = simulate("car", grade="tactical", seed=11, duration=300.0, imu_rate=100.0, outages=[(120.0, 180.0)])
-    init = InitialState.from_truth(fl, [0.02, 0.02, 0.04], 0.05, np.array([0.1, 0.1, 0.5]) * DEG)
+    fl = simulate("car", grade=grade, seed=11, duration=300.0, imu_rate=100.0, outages=[(120.0, 180.0)])
+    init = InitialState.from_truth(fl, [0.02, 0.02, 0.04], 0.05, np.array([0.1, 0.1, yaw_sigma_deg]) * DEG)
     meas = Measurements.build(fl.gnss)
     opts = EkfOptions(gate_prob=0.0)
     noise = fl.meta["error_model"].to_noise()
     res = run_ekf(fl.imu, init, noise, meas, lever=fl.meta["antlever"], options=opts, store_nodes=True)
     res.smoothed = rts_smooth(res)
     return fl, init, meas, opts, noise, res
+
+
+@pytest.fixture(scope="module")
+def tactical_car():
+    return _car_smoothed("tactical", 0.5)
 
 
 def _horizontal(a, b):
@@ -139,14 +145,7 @@ def test_ieks_converges_to_one_map_from_any_linearization():
     from the forward nominal (30 m off) and from the EKF + RTS reaches the same trajectory
     (the MAP of the model: Bell 1994) to well under a millimetre, while the RTS, whose
     linearization is the forward's, differs from it by centimetres (measured 8.5 cm)."""
-    from fusion.simulate import simulate
-    fl = simulate("car", grade="consumer", seed=11, duration=300.0, imu_rate=100.0, outages=[(120.0, 180.0)])
-    init = InitialState.from_truth(fl, [0.02, 0.02, 0.04], 0.05, np.array([0.1, 0.1, 2.0]) * DEG)
-    meas = Measurements.build(fl.gnss)
-    opts = EkfOptions(gate_prob=0.0)
-    noise = fl.meta["error_model"].to_noise()
-    res = run_ekf(fl.imu, init, noise, meas, lever=fl.meta["antlever"], options=opts, store_nodes=True)
-    res.smoothed = rts_smooth(res)
+    fl, init, meas, opts, noise, res = _car_smoothed("consumer", 2.0)
     assert _horizontal(res, res.smoothed).max() > 10.0
     kw = dict(options=opts, iterations=20, robust_k=None)
     a = ieks_smooth(res, fl.imu, init, noise, meas, fl.meta["antlever"], **kw)
