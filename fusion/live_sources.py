@@ -36,6 +36,14 @@ from fusion.io.mavlink import UNKNOWN_VD_STD, MavlinkDecoder
 RCVBUF = 4 << 20            #: receive buffer asked for the UDP socket [bytes] (kernel-capped)
 
 
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` that is free now (bound once and released), for a loopback
+    sender / receiver pair (tests, benchmarks)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
 def realtime_priority(priority: int) -> None:
     """Run this process under the real-time FIFO policy (``SCHED_FIFO``) at ``priority``
     (1-99): a packet's wake-up then preempts the ordinary (``SCHED_OTHER``) processes at once

@@ -25,7 +25,6 @@ import argparse
 import copy
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -39,13 +38,8 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from fusion.live_sources import free_udp_port  # noqa: E402
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _load(log):
@@ -92,7 +86,7 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct", rt_
     from fusion.live_sources import realtime_priority, run_udp, write_tlog
     if rt_priority:
         realtime_priority(rt_priority)
-    port = _free_port()
+    port = free_udp_port()
     live = LiveEstimator(name, grade=grade, lag=lag)
     dec = MavlinkDecoder()
     sink = Sink(out_dir / f"{name}.ndjson", live, dec)

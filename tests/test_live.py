@@ -13,7 +13,6 @@ import functools
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.live_sources import free_udp_port
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "data" / "sample_flight" / "config.yaml"
 LEVER = [1.2, 0.1, -0.9]                    # the sample flight's antenna lever arm [m]
@@ -29,13 +30,6 @@ GAP = (300092.0, 300112.0)                  # 20 s without GNSS (straight, then 
 SET = ["--grade", "tactical", "--set", "antlever=[1.2,0.1,-0.9]", "--lag", "10"]
 READER = ["--reader", "process"]            # the senders run at --speed 0: bursts
 
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _env():
@@ -103,7 +97,7 @@ def _metres(a, b):
 def gap_stream(tmp_path_factory):
     """The sample flight with a 20 s GNSS gap over real UDP (the reference of the fault runs)."""
     tmp = tmp_path_factory.mktemp("live")
-    port = _free_port()
+    port = free_udp_port()
     p, out = _receiver(tmp, "gap", port)
     _replay(port, f"gnss_gap={GAP[0]}:{GAP[1]}")
     assert p.wait(timeout=120) == 0, out["err"].read_text()
@@ -145,7 +139,7 @@ def test_faulty_stream_keeps_running_and_scores_as_the_clean_one(gap_stream, tmp
     the fault-free stream's (a dropped IMU packet's interval is covered by the next mean
     rate: a 5 % thinning of a smooth drive's samples)."""
     _, ref = gap_stream
-    port = _free_port()
+    port = free_udp_port()
     p, out = _receiver(tmp_path, "faulty", port)
     _replay(port, f"drop=0.05,duplicate=0.02,reorder=0.02,gnss_gap={GAP[0]}:{GAP[1]}")
     assert p.wait(timeout=120) == 0, out["err"].read_text()
@@ -175,7 +169,7 @@ def test_sender_restart_and_sigint(gap_stream, tmp_path):
     first = copy.copy(fl)
     first.imu = fl.imu.slice(-np.inf, 300080.0)
     first.gnss = fl.gnss.select(fl.gnss.t <= 300080.0)
-    port = _free_port()
+    port = free_udp_port()
     p, out = _receiver(tmp_path, "restart", port, idle=False)
     gap = Faults(gnss_gap=GAP)
     replay(first, f"udp://127.0.0.1:{port}", speed=0, faults=gap)

@@ -17,6 +17,7 @@ import pytest
 
 from fusion.io import mavlink as M
 from fusion.io.detect import read_log
+from fusion.live_sources import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PX4 = ROOT / "data" / "px4_fixedwing" / "InputFilesPX4_flow.zip"
@@ -32,11 +33,6 @@ def short_flight():
     fl.gnss = fl.gnss.select(fl.gnss.t <= t0 + 30.0)
     return fl
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _receive(sock, out, reorder=0.2, timeout=30.0):
@@ -133,7 +129,7 @@ def test_faults_are_counted_and_the_stream_stays_ordered(short_flight):
 
 def test_tlog_written_by_replay_reads_back(short_flight, tmp_path):
     tlog = tmp_path / "flight.tlog"
-    M.replay(short_flight, f"udp://127.0.0.1:{_free_port()}", speed=0, tlog=tlog)
+    M.replay(short_flight, f"udp://127.0.0.1:{free_udp_port()}", speed=0, tlog=tlog)
     got = read_log(tlog)
     assert got.meta["format"] == "mavlink"
     _check_imu_equal(got, short_flight)
@@ -149,7 +145,7 @@ def test_unix_clock_becomes_gps_time_of_week(short_flight, tmp_path):
     fl2.gnss = fl.gnss.select(np.ones(len(fl.gnss), bool))
     fl2.gnss.t = fl.gnss.t + sow
     tlog = tmp_path / "gps.tlog"
-    M.replay(fl2, f"udp://127.0.0.1:{_free_port()}", speed=0, tlog=tlog)
+    M.replay(fl2, f"udp://127.0.0.1:{free_udp_port()}", speed=0, tlog=tlog)
     got = read_log(tlog)
     assert got.meta["gps_week"] == 2100
     assert np.max(np.abs(got.imu.t - fl2.imu.t)) <= 1e-6
@@ -178,7 +174,7 @@ def test_junk_and_cut_tlogs(short_flight, tmp_path):
     assert r.returncode == 2 and "junk.tlog" in r.stderr and "no IMU" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "j.nav").exists()
     good = tmp_path / "good.tlog"
-    M.replay(short_flight, f"udp://127.0.0.1:{_free_port()}", speed=0, tlog=good)
+    M.replay(short_flight, f"udp://127.0.0.1:{free_udp_port()}", speed=0, tlog=good)
     data = bytearray(good.read_bytes())
     cut = tmp_path / "cut.tlog"
     cut.write_bytes(bytes(data[: len(data) // 2 + 17]))
