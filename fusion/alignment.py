@@ -455,11 +455,7 @@ def _body_integrals(sub: ImuData, gyro_bias):
     Each increment is rotated by the attitude at its start with the first-order rotation
     term ``dv + dtheta x dv / 2``. Returns epochs (N+1,) and the arrays at them."""
     dth = sub.dtheta - np.outer(sub.dt, np.asarray(gyro_bias, float))
-    steps = rotvec_to_dcm(dth)
-    M = np.empty((len(steps) + 1, 3, 3))
-    M[0] = np.eye(3)
-    for j in range(len(steps)):          # a product of rotations: sequential (N ~ 300 for 3 s)
-        M[j + 1] = M[j] @ steps[j]
+    M = np.concatenate([np.eye(3)[None], gyro_attitude(sub, np.eye(3), gyro_bias, sub.t[-1])[1]])
     dv = sub.dvel + 0.5 * np.cross(dth, sub.dvel)
     Mp = M[:-1]
     u = np.einsum("nij,nj->ni", Mp, dv)
