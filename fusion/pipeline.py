@@ -63,7 +63,7 @@ from fusion.alignment import align_log
 from fusion.attitude import euler_to_dcm, quat_to_dcm
 from fusion.config import Config, build_options, canonical_keys, option_aliases, suggest
 from fusion.ekf.filter import EkfOptions
-from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate  # noqa: F401 (ekf_measurements re-exported)
+from fusion.ekf.run import ekf_measurements, estimate as ekf_estimate, rts_config  # noqa: F401 (ekf_measurements re-exported)
 from fusion.errors import InputError, OptionError
 from fusion.gnss_screen import screen_gnss
 from fusion.io import navfile
@@ -416,7 +416,6 @@ def _estimate_latency(flight, init, cfg):
         return None
     f2 = dataclasses.replace(flight, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
     try:
-        from fusion.ekf.run import rts_config
         tr = estimate("filter_rts", f2, init, rts_config(cfg))   # the RTS whatever the smoother option
     except Exception:                                    # noqa: BLE001 - a helper estimate only
         return None

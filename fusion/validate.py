@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.ekf.run import rts_config
 from fusion.errors import InputError, OptionError
 from fusion.metrics import antenna_distance  # noqa: F401 (re-exported; its home is metrics)
 from fusion.report import jsonable, write_text
@@ -366,7 +367,6 @@ def calibrate_latency(flight, init, cfg, lags=LATENCY_GRID, min_speed: float = 3
     for it in range(iterations):
         f2 = copy.copy(flight)
         f2.gnss = dataclasses.replace(_shift(g, tau), vel_n=None, vel_std=None)
-        from fusion.ekf.run import rts_config
         tr = _run_estimator("rts", f2, init, rts_config(cfg))      # the RTS whatever the smoother option
         tv = tv0 - tau
         i0 = np.arange(len(tv) - n)
