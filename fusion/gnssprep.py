@@ -63,14 +63,17 @@ def undelay(g: GnssData, meta: dict):
     return dataclasses.replace(g, t=t, vel_n=vel), dict(pos=dp, vel=dv)
 
 
-def velocity_noise(g: GnssData, meta: dict, window: float = 1.0):
+def velocity_noise(g: GnssData, meta: dict, window: float = 1.0, min_speed: float | None = None):
     """When the log states no velocity accuracy, the GNSS velocity sigma per NED axis from the
     fixes themselves: the robust spread (1.4826 MAD) of the reported velocity, averaged over
     ``window``, against the position difference over the same window (never below the
     reader's default). A receiver whose vertical velocity disagrees with its own heights
     gets a wide vertical sigma instead of vetoing whole 3-D updates.
 
-    Returns ``(gnss, the (3,) spread [m/s] or None)``."""
+    ``min_speed`` [m/s]: the spread over the windows whose mean reported horizontal speed
+    exceeds it only (the floor in motion: at rest the spread is half what it is in flight,
+    PX4 0.13 / 0.09 / 0.36 m/s against 0.26 / 0.33 / 0.50; docs/live.md), and None with
+    fewer than 20 such windows. Returns ``(gnss, the (3,) spread [m/s] or None)``."""
     if g.vel_n is None or len(g) < 20 or "default" not in str(meta.get("gnss_std_source", "")):
         return g, None
     rate = float(meta.get("gnss_rate_median", 1.0 / max(np.median(np.diff(g.t)), 1e-3)))
@@ -84,6 +87,10 @@ def velocity_noise(g: GnssData, meta: dict, window: float = 1.0):
     c = np.cumsum(np.vstack([np.zeros(3), g.vel_n]), 0)
     vm = ((c[n + 1:] - c[1:-n]) / n)[ok]             # mean reported velocity over the window's fixes
     r = vm - dv
+    if min_speed is not None:
+        r = r[np.hypot(vm[:, 0], vm[:, 1]) > min_speed]
+        if len(r) < 20:
+            return g, None
     mad = 1.4826 * np.median(np.abs(r - np.median(r, 0)), 0)
     std = np.maximum(np.asarray(g.vel_std if g.vel_std is not None else np.full((len(g), 3), 0.3), float),
                      mad[None, :])
@@ -139,6 +146,108 @@ def latency_from_velocity(g: GnssData, traj, lags=np.arange(-0.1, 0.61, 0.02), m
     if j == 0 or j == len(lags) - 1:
         return None
     return float(lags[j])
+
+
+@dataclasses.dataclass
+class LatencyFit:
+    """The result of :func:`latency_regression`: ``latency`` [s] and its sigma ``std`` [s],
+    ``n`` epochs used, ``resid_std`` (3,) the robust spread of the velocity residual at the
+    fitted latency [m/s] (NED; GNSS velocity noise plus the reference's error), ``excitation``
+    the RMS of the centred reference acceleration [m/s^2] (what makes the latency observable)."""
+    latency: float
+    std: float
+    n: int
+    resid_std: np.ndarray
+    excitation: float
+
+
+def _acceleration(traj, h: float = 0.1):
+    """``(t, a)``: the reference's acceleration [m/s^2], central differences of its velocity over
+    ``+-h`` s (a full-rate trajectory's velocity carries the IMU's vibration)."""
+    t = np.asarray(traj.t, float)
+    v = np.asarray(traj.vel_n, float)
+    vp = np.stack([np.interp(t + h, t, v[:, i]) for i in range(3)], -1)
+    vm = np.stack([np.interp(t - h, t, v[:, i]) for i in range(3)], -1)
+    return t, (vp - vm) / (2 * h)
+
+
+def _centre(t, x, window, degree):
+    """``x`` (K, 3) minus its least-squares polynomial of ``degree`` in ``t``, over each
+    ``window`` s of epochs (all of them when None)."""
+    if window is None and degree == 0:
+        return x - x.mean(0)
+    if window is None:
+        groups = np.zeros(len(t), int)
+    else:
+        groups = np.floor((t - t[0]) / window).astype(int)
+    out = np.empty_like(x)
+    for gid in np.unique(groups):
+        m = groups == gid
+        tt = t[m] - t[m].mean()
+        A = np.vander(tt, min(degree, max(int(m.sum()) - 1, 0)) + 1)
+        coef = np.linalg.lstsq(A, x[m], rcond=None)[0]
+        out[m] = x[m] - A @ coef
+    return out
+
+
+def latency_regression(g: GnssData, traj, latency0: float = 0.0, min_speed: float = 3.0, corr_time: float = 1.0,
+                       min_fixes: int = 20, iterations: int = 4, clip: float = 5.0,
+                       margin: float = 2.0, window: float | None = None, degree: int = 0) -> LatencyFit | None:
+    """GNSS latency behind the IMU clock [s] with its sigma, by regressing the receiver's
+    velocity on ``traj``'s (a trajectory on the IMU's timing, e.g. smoothed from GNSS positions
+    only): ``v_gnss(t_k) = v(t_k - tau) + c + e_k``, linearized about the current ``tau``,
+    ``r_k(tau + d) = r_k(tau) + d a(t_k - tau)``, so the Gauss-Newton step is
+    ``d = -sum a~ . r~ / sum |a~|^2`` (``~``: the mean over the epochs removed, which takes a
+    constant velocity offset ``c`` out), and ``sigma^2 = s^2 m / sum |a~|^2`` with ``s^2`` the
+    residual variance and ``m = max(1, rate corr_time)`` (GNSS errors correlated over
+    ``corr_time``: one independent epoch per ``corr_time``). Epochs above ``min_speed`` and
+    ``margin`` s inside ``traj`` (a smoother's last seconds are its filter's, whose velocity
+    lags); residuals beyond ``clip`` robust sigmas dropped. A latency needs
+    *changes* of acceleration (a constant one is the offset ``c``): the sigma says how much
+    the data show. With ``window`` [s] the offset is a polynomial of ``degree`` in time over
+    each window of epochs instead (a reference smoothed from fixes that carry the latency
+    themselves errs slowly in turns: removed so; the parameters counted in ``s^2``). None with
+    fewer than ``min_fixes`` epochs or no acceleration change."""
+    if g is None or g.vel_n is None or traj is None or len(traj.t) < 3:
+        return None
+    ta, acc = _acceleration(traj)
+    sp = np.hypot(g.vel_n[:, 0], g.vel_n[:, 1])
+    k = ((sp > min_speed) & (g.t > ta[0] + margin) & (g.t < ta[-1] - margin)
+         & np.all(np.isfinite(g.vel_n), axis=1))
+    if k.sum() < min_fixes:
+        return None
+    tk, vg = g.t[k], g.vel_n[k]
+    keep = np.ones(len(tk), bool)
+    tau = float(latency0)
+    for _ in range(iterations):
+        v = np.stack([np.interp(tk - tau, traj.t, traj.vel_n[:, i]) for i in range(3)], -1)
+        a = np.stack([np.interp(tk - tau, ta, acc[:, i]) for i in range(3)], -1)
+        r = vg - v
+        rc = _centre(tk[keep], r[keep], window, degree)
+        ac = _centre(tk[keep], a[keep], window, degree)
+        saa = float(np.sum(ac * ac))
+        if not saa > 0:
+            return None
+        tau -= float(np.sum(ac * rc)) / saa
+        # robust residual spread at the new latency; outliers (a glitch, a slip) out
+        v = np.stack([np.interp(tk - tau, traj.t, traj.vel_n[:, i]) for i in range(3)], -1)
+        r = vg - v
+        med = np.median(r[keep], 0)
+        mad = np.maximum(1.4826 * np.median(np.abs(r[keep] - med), 0), 1e-6)
+        keep = np.all(np.abs(r - med) <= clip * mad, axis=1)
+        if keep.sum() < min_fixes:
+            return None
+    a = np.stack([np.interp(tk - tau, ta, acc[:, i]) for i in range(3)], -1)[keep]
+    ac = _centre(tk[keep], a, window, degree)
+    rc = _centre(tk[keep], r[keep], window, degree)
+    n = int(keep.sum())
+    n_par = 3 * (degree + 1) * (1 if window is None else len(np.unique(np.floor((tk[keep] - tk[0]) / window))))
+    s2 = float(np.sum(rc * rc)) / max(1, 3 * n - n_par - 1)
+    rate = (n - 1) / max(float(tk[keep][-1] - tk[keep][0]), 1e-9)
+    m = max(1.0, rate * corr_time)
+    saa = float(np.sum(ac * ac))
+    return LatencyFit(float(tau), float(np.sqrt(s2 * m / saa)), n, mad.copy(),
+                      float(np.sqrt(saa / n)))
 
 
 def shift(g: GnssData, latency: float) -> GnssData:

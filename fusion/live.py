@@ -69,7 +69,50 @@ LATENCY_REFIT_SPANS = tuple(float(x) for x in range(60, 600, 30)) + (720.0, 960.
 LATENCY_REFIT_APPLY = 10.0
 
 
+#: a re-estimated latency (:func:`latency_fit`) is applied when its sigma is below this [s] ...
+LATENCY_MAX_STD = 0.03
+#: ... and it agrees with the previous re-estimate within this many of their combined sigmas
+#: (an early fit on a reference that has not converged jumps: TestLog2 0.21 +- 0.02 s at
+#: 270 s of data, 0.07 +- 0.015 at 300 s, then 0.24-0.26 +- 0.008 from 330 s; docs/online_real.md)
+LATENCY_AGREE = 3.0
+#: seconds kept off the ends of the reference smoother in the latency fit (its last seconds
+#: are its filter's, whose velocity lags)
+LATENCY_FIT_MARGIN = 10.0
+#: the latency fit's residual and acceleration detrended (degree 1) over windows of this many
+#: seconds: the reference, smoothed from fixes that carry the latency themselves, errs slowly
+#: where the vehicle turns (simulated car, true 0.2 s: 0.12 s over the whole run, 0.19 s so)
+LATENCY_FIT_WINDOW = 5.0
+#: the GNSS velocity-noise floor in motion: over the fixes above this speed [m/s]
+FLOOR_MIN_SPEED = 3.0
+
 _REFIT_THREAD = "fusion-latency-refit"
+
+
+def latency_fit(flight: Flight, source, grade: str, overrides: dict | None, latency0: float = 0.0):
+    """The GNSS latency with its sigma and the velocity-noise floor in motion, from the records
+    received so far (``flight``, raw fix times): the log set-up on them without a latency
+    (:func:`fusion.pipeline.setup_log`, ``gnss_latency: 0``), an EKF + RTS on the GNSS positions
+    only (its velocity follows the IMU's timing), then :func:`fusion.gnssprep.latency_regression`
+    of the receiver's velocity on it (Gauss-Newton from ``latency0``) and
+    :func:`fusion.gnssprep.velocity_noise` over the fixes above :data:`FLOOR_MIN_SPEED`.
+    Returns ``(LatencyFit or None, floor (3,) [m/s] or None)``."""
+    import dataclasses
+    from fusion import gnssprep
+    from fusion.ekf.run import rts_config
+    from fusion.pipeline import estimate, setup_log
+    f2, init, cfg = setup_log(flight, source, grade, {**(overrides or {}), "gnss_latency": 0.0})
+    g = f2.gnss
+    if g is None or g.vel_n is None or len(g) < 20:
+        return None, None
+    floor = gnssprep.velocity_noise(g, f2.meta, min_speed=FLOOR_MIN_SPEED)[1]
+    fp = dataclasses.replace(f2, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
+    try:
+        tr = estimate("filter_rts", fp, init, rts_config(cfg))
+    except Exception as err:                             # noqa: BLE001 - a refinement only
+        log.debug("live: latency reference failed: %s", err)
+        return None, floor
+    return gnssprep.latency_regression(g, tr, latency0, margin=LATENCY_FIT_MARGIN, window=LATENCY_FIT_WINDOW,
+                                       degree=1), floor
 
 
 class _DropThread(logging.Filter):
@@ -164,14 +207,17 @@ class LiveEstimator:
         self.timing: list = []
         self._t_extend = 0.0
         self._t_feed = 0.0
-        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`); off by default:
-        #: it does not hold on every shared log (docs/live.md: TestLog2 85.9 -> 57.6 m, quad106
-        #: 41.6 -> 41.2 m, PX4 47.9 -> 51.9 m)
+        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`, :func:`latency_fit`);
+        #: off by default (docs/online_real.md, eighth session)
         self.refit_latency = False
-        #: ... and with it the GNSS velocity-noise floor (the set-up's, a robust spread of the
-        #: fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 / 0.09 /
-        #: 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight); off by default (quad106 worse)
+        #: ... and with it the GNSS velocity-noise floor in motion (the set-up's, a robust spread
+        #: of the fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 /
+        #: 0.09 / 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight)
         self.refit_vel_floor = False
+        #: the set-up's velocity-noise floor over the window's fixes in motion
+        #: (:data:`FLOOR_MIN_SPEED`) where there are enough of them, not below the one over all
+        self.motion_floor = False
+        self.latency_fits: list = []    #: [(data time, LatencyFit or None)] of the re-estimates
         self.vel_floor_log: list = []
         #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
         self.latency_log: list = []
@@ -274,7 +320,10 @@ class LiveEstimator:
         moving = g[np.hypot(g[:, 7], g[:, 8]) > SETUP_MOTION_SPEED, 0]
         return len(moving) > 1 and moving[-1] - moving[0] >= SETUP_MOTION_SECONDS
     def _start(self):
-        """The set-up on the buffer, then the problem up to its last certain keyframe."""
+        """The set-up on the buffer, then the problem up to its last certain keyframe. With
+        :attr:`motion_floor` the GNSS velocity-noise floor is the larger of the set-up's (all
+        the window's fixes) and the one over its fixes in motion."""
+        import dataclasses
         from fusion import gnssprep
         from fusion.graph.online import OnlineEstimator
         from fusion.graph.smoother import GraphProblem
@@ -292,6 +341,12 @@ class LiveEstimator:
         self.latency = float((info.get("gnss_delay") or {}).get("pos", 0.0) or 0.0)
         self.latency_log = [(float(cfg.start_time), self.latency)]
         vstd = info.get("gnss_vel_std")
+        if self.motion_floor and vstd is not None and fl.gnss is not None:
+            moving = gnssprep.velocity_noise(fl.gnss, fl.meta, min_speed=FLOOR_MIN_SPEED)[1]
+            if moving is not None:
+                vstd = np.maximum(np.asarray(vstd, float), moving)
+                fl.gnss = dataclasses.replace(fl.gnss, vel_std=np.maximum(fl.gnss.vel_std, vstd[None, :]))
+                info["gnss_vel_std_motion"] = moving
         self.vel_floor = None if vstd is None else np.asarray(vstd, float)
         self.vel_floor_log = [] if vstd is None else [(float(cfg.start_time), self.vel_floor.copy())]
         go = copy.copy(cfg.graph)
@@ -343,13 +398,16 @@ class LiveEstimator:
         return fl
 
     def _latency_refit(self, t_data: float):
-        """Re-estimate the GNSS latency over the run (the set-up's latency estimator, an
-        EKF + RTS on GNSS positions and the velocity match of :func:`fusion.gnssprep.latency_from_velocity`,
-        on all the data received) when the data span reaches each of
+        """Re-estimate the GNSS latency over the run (:func:`latency_fit` on all the data
+        received: an EKF + RTS on the GNSS positions and the regression of the receiver's
+        velocity on it, with its sigma) when the data span reaches each of
         :data:`LATENCY_REFIT_SPANS`: in a worker thread, applied to the fixes that arrive
-        from :data:`LATENCY_REFIT_APPLY` s of data later on (joined then if not done). A
-        short set-up window often shows too little motion for it (PX4: none in 30 s); the
-        fixes already used keep the latency they had. ``t_data``: newest record (raw clock)."""
+        from :data:`LATENCY_REFIT_APPLY` s of data later on (joined then if not done), when
+        its sigma is below :data:`LATENCY_MAX_STD` and it agrees with the previous
+        re-estimate (:data:`LATENCY_AGREE`). A short set-up window often shows too little
+        motion for it (PX4: none in 30 s); the fixes already used keep the latency they had.
+        With :attr:`refit_vel_floor` the velocity-noise floor becomes the larger of the
+        current one and the one in motion. ``t_data``: newest record (raw clock)."""
         import threading
         span = t_data - self._imu.rows[0, 0]
         if self._refit is not None:
@@ -359,15 +417,19 @@ class LiveEstimator:
             th.join()
             sys.setswitchinterval(self._switch)
             self._refit = None
-            lat, vstd = got.get("latency"), got.get("vel_std")
-            if lat is not None and np.isfinite(lat) and lat >= 0.0:     # a fix is not early
-                self.latency = float(lat)
-                self.latency_log.append((float(self._clock(np.array([t_data]))[0]), self.latency))
-                log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f s (applied from here on)",
-                         got["span"], self.latency)
+            fit, vstd = got.get("fit"), got.get("vel_std")
+            t_now = float(self._clock(np.array([t_data]))[0])
+            prev = self.latency_fits[-1][1] if self.latency_fits else None
+            self.latency_fits.append((t_now, fit))
+            if (fit is not None and prev is not None and fit.std <= LATENCY_MAX_STD
+                    and abs(fit.latency - prev.latency) <= LATENCY_AGREE * np.hypot(fit.std, prev.std)):
+                self.latency = max(float(fit.latency), 0.0)           # a fix is not early
+                self.latency_log.append((t_now, self.latency))
+                log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f +- %.3f s (applied from here on)",
+                         got["span"], fit.latency, fit.std)
             if self.refit_vel_floor and vstd is not None and np.all(np.isfinite(vstd)):
-                self.vel_floor = np.asarray(vstd, float)
-                self.vel_floor_log.append((float(self._clock(np.array([t_data]))[0]), self.vel_floor.copy()))
+                self.vel_floor = vstd if self.vel_floor is None else np.maximum(self.vel_floor, vstd)
+                self.vel_floor_log.append((t_now, self.vel_floor.copy()))
             return
         spans = [x for x in LATENCY_REFIT_SPANS if x > self.t_setup_span]
         if self._refits_done >= len(spans) or span < spans[self._refits_done]:
@@ -377,17 +439,14 @@ class LiveEstimator:
 
         def work():
             import os
-            from fusion.pipeline import setup_log
             try:        # the ordinary policy for this thread under --rt-priority (no starving)
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             except (AttributeError, OSError):
                 pass
             try:
                 with _quiet_thread():
-                    f2 = setup_log(fl, self.source, self.grade, self.overrides)[0]
-                info = f2.meta.get("setup", {})
-                got["latency"] = (info.get("gnss_delay") or {}).get("pos")
-                got["vel_std"] = info.get("gnss_vel_std")
+                    got["fit"], got["vel_std"] = latency_fit(fl, self.source, self.grade, self.overrides,
+                                                             self.latency)
             except Exception as err:                     # noqa: BLE001 - a refinement only
                 log.debug("live: latency re-estimation failed: %s", err)
         th = threading.Thread(target=work, name=_REFIT_THREAD, daemon=True)

@@ -13,10 +13,11 @@ yaw, 2 deg in roll and -3 deg in pitch against the car body. Exact specific forc
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fusion import earth
 from fusion.alignment import coarse_level, mean_rates, moving_alignment
-from fusion.attitude import dcm_to_euler, euler_to_dcm
+from fusion.attitude import dcm_to_euler, dcm_to_rotvec, euler_to_dcm
 from fusion.types import GnssData, ImuData
 
 DEG = np.pi / 180.0
@@ -26,8 +27,11 @@ COURSE = 30 * DEG
 MOUNT = np.array([2.0, -3.0, 12.0]) * DEG          # device roll, pitch, yaw against the car body
 
 
-def _car(T=4.0, a0=1.2, a1=0.6, rate=100, sub=20, gnss_rate=10, pos_noise=0.0, accel_bias=(0, 0, 0), seed=1):
-    """IMU increments and GNSS fixes of the askew device; returns (imu, gnss, R_nb(0))."""
+def _car(T=4.0, a0=1.2, a1=0.6, rate=100, sub=20, gnss_rate=10, pos_noise=0.0, accel_bias=(0, 0, 0), seed=1,
+         vel_noise=None):
+    """IMU increments and GNSS fixes of the askew device; returns (imu, gnss, R_nb(0)). With
+    ``vel_noise`` [m/s] the fixes carry the receiver's velocity (a Doppler velocity: the true
+    one plus independent white noise of that sigma per axis and epoch)."""
     R_nc = euler_to_dcm(0.0, 0.0, COURSE)                      # car body to nav (level road)
     R_cb = euler_to_dcm(*MOUNT)                                # device to car
     R_nb = R_nc @ R_cb
@@ -57,7 +61,11 @@ def _car(T=4.0, a0=1.2, a1=0.6, rate=100, sub=20, gnss_rate=10, pos_noise=0.0, a
     Rm, Rn = earth.radii(LAT0)
     lat = LAT0 + p[:, 0] / (Rm + H0)
     lon = LON0 + p[:, 1] / ((Rn + H0) * np.cos(LAT0))
-    gnss = GnssData(ts[k], lat, lon, H0 - p[:, 2], np.full((len(k), 3), max(pos_noise, 0.01)))
+    vel = vel_std = None
+    if vel_noise is not None:
+        vel = v_n[k] + vel_noise * rng.standard_normal((len(k), 3))
+        vel_std = np.full((len(k), 3), max(vel_noise, 1e-3))
+    gnss = GnssData(ts[k], lat, lon, H0 - p[:, 2], np.full((len(k), 3), max(pos_noise, 0.01)), vel, vel_std)
     return imu, gnss, R_nb
 
 
@@ -118,3 +126,24 @@ def test_yaw_sigma_honest_with_noisy_fixes_and_without_excitation():
     f_n = np.r_[1.2 * np.cos(COURSE), 1.2 * np.sin(COURSE), -G]
     assert abs(vec[:, 2] @ f_n) / np.linalg.norm(f_n) > 0.999
     assert np.sqrt(lam[1]) < 1.5 * DEG, np.degrees(np.sqrt(lam))
+
+
+def test_doppler_velocity_alignment_meets_its_sigma():
+    # receiver (Doppler) velocities, 0.05 m/s of white noise per axis and 10 Hz epoch, over
+    # 3 s (the velocity-integration formula, no position): with corr_time the epoch interval
+    # (independent epochs) the covariance is the errors' own: over 60 cars the mean NEES of
+    # the nav-frame rotation error is 3 (chi-square, 3 dof: 3 +- 0.65 at two of its sampling
+    # sigmas) and the yaw sigma a few degrees (2.4), where the same noise taken as correlated
+    # over 1 s claims sqrt(10) more
+    nees, s = [], []
+    for seed in range(60):
+        imu, gnss, R_nb = _car(T=3.0, vel_noise=0.05, seed=seed)
+        ma = moving_alignment(imu, gnss, 0.0, 3.0, corr_time=0.1, accel_bias_std=1e-3)
+        assert ma.domain == "velocity"
+        d = dcm_to_rotvec(ma.R_nb @ R_nb.T)
+        nees.append(d @ np.linalg.solve(ma.cov, d))
+        s.append(ma.att_std)
+    assert 2.35 < np.mean(nees) < 3.65, np.mean(nees)
+    assert np.median(np.array(s)[:, 2]) < 4 * DEG, np.degrees(np.median(np.array(s), 0))
+    coarse = moving_alignment(imu, gnss, 0.0, 3.0, corr_time=1.0, accel_bias_std=1e-3)
+    assert coarse.att_std[2] == pytest.approx(np.sqrt(10) * ma.att_std[2], rel=0.05)
