@@ -193,10 +193,10 @@ def _centre(t, x, window, degree):
 def latency_regression(g: GnssData, traj, latency0: float = 0.0, min_speed: float = 3.0, corr_time: float = 1.0,
                        min_fixes: int = 20, iterations: int = 4, clip: float = 5.0,
                        margin: float = 2.0, window: float | None = None, degree: int = 0) -> LatencyFit | None:
-    """GNSS latency behind the IMU clock [s] with its sigma, by regressing the receiver's
-    velocity on ``traj``'s (a trajectory on the IMU's timing, e.g. smoothed from GNSS positions
-    only): ``v_gnss(t_k) = v(t_k - tau) + c + e_k``, linearized about the current ``tau``,
-    ``r_k(tau + d) = r_k(tau) + d a(t_k - tau)``, so the Gauss-Newton step is
+    """GNSS (velocity) latency behind the IMU clock [s] with its sigma, by regressing the
+    receiver's velocity on ``traj``'s (a trajectory on the IMU's timing, e.g. smoothed from GNSS
+    positions only): ``v_gnss(t_k) = v(t_k - tau) + c + e_k``, linearized about the current
+    ``tau``, ``r_k(tau + d) = r_k(tau) + d a(t_k - tau)``, so the Gauss-Newton step is
     ``d = -sum a~ . r~ / sum |a~|^2`` (``~``: the mean over the epochs removed, which takes a
     constant velocity offset ``c`` out), and ``sigma^2 = s^2 m / sum |a~|^2`` with ``s^2`` the
     residual variance and ``m = max(1, rate corr_time)`` (GNSS errors correlated over
@@ -211,18 +211,49 @@ def latency_regression(g: GnssData, traj, latency0: float = 0.0, min_speed: floa
     if g is None or g.vel_n is None or traj is None or len(traj.t) < 3:
         return None
     ta, acc = _acceleration(traj)
+    return _regress(g, g.vel_n, np.asarray(traj.t, float), np.asarray(traj.vel_n, float), acc, latency0, min_speed,
+                    corr_time, min_fixes, iterations, clip, margin, window, degree)
+
+
+def position_latency_regression(g: GnssData, traj, latency0: float = 0.0, min_speed: float = 3.0,
+                                corr_time: float = 1.0, min_fixes: int = 20, iterations: int = 4, clip: float = 5.0,
+                                margin: float = 2.0, window: float = 5.0, degree: int = 1) -> LatencyFit | None:
+    """GNSS *position* latency behind the IMU clock [s] with its sigma: :func:`latency_regression`
+    with positions, ``p_gnss(t_k) = p(t_k - tau) + c(t) + e_k``, regressed on the velocity of
+    ``traj`` (a trajectory on the IMU's timing smoothed from the GNSS velocities only, whose
+    positions drift: the offset ``c`` a polynomial over each ``window``; the antenna lever arm,
+    slowly turning with the attitude, goes into it too). Positions in the local level frame of
+    the first fix. Needs the fixes' velocity for the speed gate (``min_speed``)."""
+    if g is None or g.vel_n is None or traj is None or len(traj.t) < 3:
+        return None
+    lat0, lon0 = float(g.lat[0]), float(g.lon[0])
+    R = earth.rot_ne(lat0, lon0)
+    p0 = earth.geodetic_to_ecef(g.lat[:1], g.lon[:1], g.h[:1])[0]
+    pg = (earth.geodetic_to_ecef(g.lat, g.lon, g.h) - p0) @ R.T
+    pr = (earth.geodetic_to_ecef(traj.lat, traj.lon, traj.h) - p0) @ R.T
+    return _regress(g, pg, np.asarray(traj.t, float), pr, np.asarray(traj.vel_n, float), latency0, min_speed,
+                    corr_time, min_fixes, iterations, clip, margin, window, degree)
+
+
+def _regress(g, meas, t_ref, x_ref, dx_ref, tau, min_speed, corr_time, min_fixes, iterations, clip, margin, window,
+             degree):
+    """The latency regression of :func:`latency_regression` for any quantity ``x``: ``meas``
+    (M, 3) at the fix epochs against ``x_ref`` (reference) with its rate ``dx_ref``."""
     sp = np.hypot(g.vel_n[:, 0], g.vel_n[:, 1])
-    k = ((sp > min_speed) & (g.t > ta[0] + margin) & (g.t < ta[-1] - margin)
-         & np.all(np.isfinite(g.vel_n), axis=1))
+    k = ((sp > min_speed) & (g.t > t_ref[0] + margin) & (g.t < t_ref[-1] - margin)
+         & np.all(np.isfinite(meas), axis=1))
     if k.sum() < min_fixes:
         return None
-    tk, vg = g.t[k], g.vel_n[k]
+    tk, xg = g.t[k], meas[k]
     keep = np.ones(len(tk), bool)
-    tau = float(latency0)
+    tau = float(tau)
+
+    def at(x, tt):
+        return np.stack([np.interp(tt, t_ref, x[:, i]) for i in range(3)], -1)
+
     for _ in range(iterations):
-        v = np.stack([np.interp(tk - tau, traj.t, traj.vel_n[:, i]) for i in range(3)], -1)
-        a = np.stack([np.interp(tk - tau, ta, acc[:, i]) for i in range(3)], -1)
-        r = vg - v
+        r = xg - at(x_ref, tk - tau)
+        a = at(dx_ref, tk - tau)
         rc = _centre(tk[keep], r[keep], window, degree)
         ac = _centre(tk[keep], a[keep], window, degree)
         saa = float(np.sum(ac * ac))
@@ -230,24 +261,21 @@ def latency_regression(g: GnssData, traj, latency0: float = 0.0, min_speed: floa
             return None
         tau -= float(np.sum(ac * rc)) / saa
         # robust residual spread at the new latency; outliers (a glitch, a slip) out
-        v = np.stack([np.interp(tk - tau, traj.t, traj.vel_n[:, i]) for i in range(3)], -1)
-        r = vg - v
+        r = xg - at(x_ref, tk - tau)
         med = np.median(r[keep], 0)
         mad = np.maximum(1.4826 * np.median(np.abs(r[keep] - med), 0), 1e-6)
         keep = np.all(np.abs(r - med) <= clip * mad, axis=1)
         if keep.sum() < min_fixes:
             return None
-    a = np.stack([np.interp(tk - tau, ta, acc[:, i]) for i in range(3)], -1)[keep]
-    ac = _centre(tk[keep], a, window, degree)
+    ac = _centre(tk[keep], at(dx_ref, tk - tau)[keep], window, degree)
     rc = _centre(tk[keep], r[keep], window, degree)
     n = int(keep.sum())
-    n_par = 3 * (degree + 1) * (1 if window is None else len(np.unique(np.floor((tk[keep] - tk[0]) / window))))
+    n_par = 3 * (degree + 1) * (1 if window is None else len(np.unique(np.floor((tk[keep] - tk[keep][0]) / window))))
     s2 = float(np.sum(rc * rc)) / max(1, 3 * n - n_par - 1)
     rate = (n - 1) / max(float(tk[keep][-1] - tk[keep][0]), 1e-9)
     m = max(1.0, rate * corr_time)
     saa = float(np.sum(ac * ac))
-    return LatencyFit(float(tau), float(np.sqrt(s2 * m / saa)), n, mad.copy(),
-                      float(np.sqrt(saa / n)))
+    return LatencyFit(float(tau), float(np.sqrt(s2 * m / saa)), n, mad.copy(), float(np.sqrt(saa / n)))
 
 
 def shift(g: GnssData, latency: float) -> GnssData:

@@ -84,18 +84,24 @@ LATENCY_FIT_MARGIN = 10.0
 LATENCY_FIT_WINDOW = 5.0
 #: the GNSS velocity-noise floor in motion: over the fixes above this speed [m/s]
 FLOOR_MIN_SPEED = 3.0
+#: position sigma [m] that makes the reference of the position-latency fit a velocity-only one
+VELOCITY_ONLY_POS_STD = 1e3
 
 _REFIT_THREAD = "fusion-latency-refit"
 
 
-def latency_fit(flight: Flight, source, grade: str, overrides: dict | None, latency0: float = 0.0):
-    """The GNSS latency with its sigma and the velocity-noise floor in motion, from the records
-    received so far (``flight``, raw fix times): the log set-up on them without a latency
-    (:func:`fusion.pipeline.setup_log`, ``gnss_latency: 0``), an EKF + RTS on the GNSS positions
-    only (its velocity follows the IMU's timing), then :func:`fusion.gnssprep.latency_regression`
-    of the receiver's velocity on it (Gauss-Newton from ``latency0``) and
+def latency_fit(flight: Flight, source, grade: str, overrides: dict | None, latency0=(0.0, 0.0)):
+    """The GNSS position and velocity latencies with their sigmas and the velocity-noise floor
+    in motion, from the records received so far (``flight``, raw fix times): the log set-up on
+    them without a latency (:func:`fusion.pipeline.setup_log`, ``gnss_latency: 0``); the
+    velocity's latency regressed on an EKF + RTS on the GNSS positions only
+    (:func:`fusion.gnssprep.latency_regression`), the positions' on an EKF + RTS on the GNSS
+    velocities only (:func:`fusion.gnssprep.position_latency_regression`): each reference's
+    high frequencies follow the IMU's timing, not the other GNSS quantity's (simulated car:
+    either latency recovered to 0.01 s whatever the other; TestLog2: positions 0.198, velocity
+    0.246 s); Gauss-Newton from ``latency0`` = (position, velocity); the floor
     :func:`fusion.gnssprep.velocity_noise` over the fixes above :data:`FLOOR_MIN_SPEED`.
-    Returns ``(LatencyFit or None, floor (3,) [m/s] or None)``."""
+    Returns ``(position LatencyFit or None, velocity LatencyFit or None, floor (3,) [m/s] or None)``."""
     import dataclasses
     from fusion import gnssprep
     from fusion.ekf.run import rts_config
@@ -103,16 +109,33 @@ def latency_fit(flight: Flight, source, grade: str, overrides: dict | None, late
     f2, init, cfg = setup_log(flight, source, grade, {**(overrides or {}), "gnss_latency": 0.0})
     g = f2.gnss
     if g is None or g.vel_n is None or len(g) < 20:
-        return None, None
+        return None, None, None
     floor = gnssprep.velocity_noise(g, f2.meta, min_speed=FLOOR_MIN_SPEED)[1]
-    fp = dataclasses.replace(f2, gnss=dataclasses.replace(g, vel_n=None, vel_std=None))
-    try:
-        tr = estimate("filter_rts", fp, init, rts_config(cfg))
-    except Exception as err:                             # noqa: BLE001 - a refinement only
-        log.debug("live: latency reference failed: %s", err)
-        return None, floor
-    return gnssprep.latency_regression(g, tr, latency0, margin=LATENCY_FIT_MARGIN, window=LATENCY_FIT_WINDOW,
-                                       degree=1), floor
+    kw = dict(margin=LATENCY_FIT_MARGIN, window=LATENCY_FIT_WINDOW, degree=1)
+    fits = []
+    for quantity, gref, regress, lat0 in (
+            ("position", dataclasses.replace(g, pos_std=np.full_like(g.pos_std, VELOCITY_ONLY_POS_STD)),
+             gnssprep.position_latency_regression, latency0[0]),
+            ("velocity", dataclasses.replace(g, vel_n=None, vel_std=None), gnssprep.latency_regression, latency0[1])):
+        try:
+            tr = estimate("filter_rts", dataclasses.replace(f2, gnss=gref), init, rts_config(cfg))
+        except Exception as err:                         # noqa: BLE001 - a refinement only
+            log.debug("live: %s latency reference failed: %s", quantity, err)
+            fits.append(None)
+            continue
+        fits.append(regress(g, tr, lat0, **kw))
+    return fits[0], fits[1], floor
+
+
+def _agreed(fit, prev):
+    """The latency [s] of ``fit`` when it and the previous re-estimate ``prev`` both have a
+    sigma below :data:`LATENCY_MAX_STD` and agree within :data:`LATENCY_AGREE` of their
+    combined sigmas (at least 0: a fix is not early), else None."""
+    if fit is None or prev is None or max(fit.std, prev.std) > LATENCY_MAX_STD:
+        return None
+    if abs(fit.latency - prev.latency) > LATENCY_AGREE * np.hypot(fit.std, prev.std):
+        return None
+    return max(float(fit.latency), 0.0)
 
 
 class _DropThread(logging.Filter):
@@ -214,10 +237,12 @@ class LiveEstimator:
         #: of the fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 /
         #: 0.09 / 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight)
         self.refit_vel_floor = False
-        #: the set-up's velocity-noise floor over the window's fixes in motion
-        #: (:data:`FLOOR_MIN_SPEED`) where there are enough of them, not below the one over all
-        self.motion_floor = False
-        self.latency_fits: list = []    #: [(data time, LatencyFit or None)] of the re-estimates
+        #: [(data time, position LatencyFit or None, velocity LatencyFit or None)] of the re-estimates
+        self.latency_fits: list = []
+        #: the GNSS velocity's latency [s] (the fixes' times carry ``latency``, the positions'):
+        #: a velocity is moved to its fix's time with the previous fix's (:meth:`_prepare_gnss`)
+        self.vel_latency = 0.0
+        self._v_prev = None             # (estimator time, velocity) of the last fix prepared
         self.vel_floor_log: list = []
         #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
         self.latency_log: list = []
@@ -320,10 +345,7 @@ class LiveEstimator:
         moving = g[np.hypot(g[:, 7], g[:, 8]) > SETUP_MOTION_SPEED, 0]
         return len(moving) > 1 and moving[-1] - moving[0] >= SETUP_MOTION_SECONDS
     def _start(self):
-        """The set-up on the buffer, then the problem up to its last certain keyframe. With
-        :attr:`motion_floor` the GNSS velocity-noise floor is the larger of the set-up's (all
-        the window's fixes) and the one over its fixes in motion."""
-        import dataclasses
+        """The set-up on the buffer, then the problem up to its last certain keyframe."""
         from fusion import gnssprep
         from fusion.graph.online import OnlineEstimator
         from fusion.graph.smoother import GraphProblem
@@ -339,14 +361,9 @@ class LiveEstimator:
         fl, cfg = self.flight, self.config
         info = fl.meta.get("setup", {})
         self.latency = float((info.get("gnss_delay") or {}).get("pos", 0.0) or 0.0)
+        self.vel_latency = self.latency
         self.latency_log = [(float(cfg.start_time), self.latency)]
         vstd = info.get("gnss_vel_std")
-        if self.motion_floor and vstd is not None and fl.gnss is not None:
-            moving = gnssprep.velocity_noise(fl.gnss, fl.meta, min_speed=FLOOR_MIN_SPEED)[1]
-            if moving is not None:
-                vstd = np.maximum(np.asarray(vstd, float), moving)
-                fl.gnss = dataclasses.replace(fl.gnss, vel_std=np.maximum(fl.gnss.vel_std, vstd[None, :]))
-                info["gnss_vel_std_motion"] = moving
         self.vel_floor = None if vstd is None else np.asarray(vstd, float)
         self.vel_floor_log = [] if vstd is None else [(float(cfg.start_time), self.vel_floor.copy())]
         go = copy.copy(cfg.graph)
@@ -417,16 +434,19 @@ class LiveEstimator:
             th.join()
             sys.setswitchinterval(self._switch)
             self._refit = None
-            fit, vstd = got.get("fit"), got.get("vel_std")
+            fp, fv, vstd = got.get("fit_pos"), got.get("fit_vel"), got.get("vel_std")
             t_now = float(self._clock(np.array([t_data]))[0])
-            prev = self.latency_fits[-1][1] if self.latency_fits else None
-            self.latency_fits.append((t_now, fit))
-            if (fit is not None and prev is not None and fit.std <= LATENCY_MAX_STD
-                    and abs(fit.latency - prev.latency) <= LATENCY_AGREE * np.hypot(fit.std, prev.std)):
-                self.latency = max(float(fit.latency), 0.0)           # a fix is not early
+            prev = self.latency_fits[-1] if self.latency_fits else (None, None, None)
+            self.latency_fits.append((t_now, fp, fv))
+            new = [_agreed(fp, prev[1]), _agreed(fv, prev[2])]
+            if new[0] is not None or new[1] is not None:
+                if new[0] is not None:
+                    self.latency = new[0]
+                if new[1] is not None:
+                    self.vel_latency = new[1]
                 self.latency_log.append((t_now, self.latency))
-                log.info("live: GNSS latency re-estimated on %.0f s of data: %.3f +- %.3f s (applied from here on)",
-                         got["span"], fit.latency, fit.std)
+                log.info("live: GNSS latency re-estimated on %.0f s of data: positions %.3f s, velocity %.3f s "
+                         "(applied from here on)", got["span"], self.latency, self.vel_latency)
             if self.refit_vel_floor and vstd is not None and np.all(np.isfinite(vstd)):
                 self.vel_floor = vstd if self.vel_floor is None else np.maximum(self.vel_floor, vstd)
                 self.vel_floor_log.append((t_now, self.vel_floor.copy()))
@@ -445,8 +465,8 @@ class LiveEstimator:
                 pass
             try:
                 with _quiet_thread():
-                    got["fit"], got["vel_std"] = latency_fit(fl, self.source, self.grade, self.overrides,
-                                                             self.latency)
+                    got["fit_pos"], got["fit_vel"], got["vel_std"] = latency_fit(
+                        fl, self.source, self.grade, self.overrides, (self.latency, self.vel_latency))
             except Exception as err:                     # noqa: BLE001 - a refinement only
                 log.debug("live: latency re-estimation failed: %s", err)
         th = threading.Thread(target=work, name=_REFIT_THREAD, daemon=True)
@@ -472,9 +492,27 @@ class LiveEstimator:
         vs = rows[:, 10:13]
         if self.vel_floor is not None:
             vs = np.maximum(vs, self.vel_floor[None, :])
-        g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], rows[:, 7:10], vs)
+        vel = self._retime_velocity(rows[:, 0], rows[:, 7:10])
+        g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], vel, vs)
         from fusion.graph.growth import concat_gnss
         self._g_prep = concat_gnss(self._g_prep, g)
+
+    def _retime_velocity(self, t, v):
+        """The fixes' velocities (valid ``d = vel_latency - latency`` s before their fix times
+        ``t``) at those times, extrapolated with the previous fix's: ``v_k + d (v_k - v_k-1) /
+        (t_k - t_k-1)`` (causal; the difference's noise is ``d / dt`` of a fix's, 0.25 for 50 ms
+        at 5 Hz). Unchanged when ``d`` is 0 or there is no previous fix within 1 s."""
+        d = self.vel_latency - self.latency
+        out = np.array(v, float)
+        tp = np.r_[np.nan if self._v_prev is None else self._v_prev[0], t[:-1]]
+        vp = np.vstack([np.full((1, 3), np.nan) if self._v_prev is None else self._v_prev[1][None], out[:-1]])
+        self._v_prev = (float(t[-1]), out[-1].copy())
+        if d == 0.0:
+            return out
+        dt = t - tp
+        ok = np.isfinite(dt) & (dt > 1e-3) & (dt <= 1.0) & np.all(np.isfinite(vp), axis=1)
+        out[ok] = out[ok] + d * (out[ok] - vp[ok]) / dt[ok, None]
+        return out
 
     def _certain(self, t_last: float) -> np.ndarray:
         """The keyframe times after ``t_last`` that are final with the data received."""

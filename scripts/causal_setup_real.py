@@ -4,16 +4,16 @@ record, the outage fixes already missing; scored as ``scripts/live_real.py`` doe
 ``lag`` rows are the whole-log reference): the latency re-estimated over the run with its sigma
 (``--refit latency``: :func:`fusion.live.latency_fit`, applied under
 :data:`fusion.live.LATENCY_MAX_STD` / :data:`fusion.live.LATENCY_AGREE`), with it the
-velocity-noise floor in motion (``--refit all``), and the set-up's floor over the window's
-fixes in motion (``--motion-floor``).
+velocity-noise floor in motion (``--refit all``; ``--refit floor``: the floor only).
 
 Per log: mean and max over the outages of the largest horizontal error at the withheld fixes
-[m], RMS on the fixes seen, the latency fits (data time: latency +- sigma, * applied), floors.
+[m], RMS on the fixes seen, the positions' latency applied over the run, the velocity's at the
+end, the latency fits (data time: position / velocity latency +- sigma), floors.
 
 Usage::
 
     python scripts/causal_setup_real.py [--logs px4,f450,quad106,testlog2,comma] [--refit none|latency|all|floor]
-        [--motion-floor] [--lag 10] [--setup 30]
+        [--lag 10] [--setup 30]
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 
-def live_run(path, ov, t_ref, pattern, lag, setup, refit, motion_floor):
+def live_run(path, ov, t_ref, pattern, lag, setup, refit):
     """The live estimator on the log with the outage fixes removed before it sees them."""
     from fusion import gnssprep
     from fusion.io.detect import read_log
@@ -51,7 +51,6 @@ def live_run(path, ov, t_ref, pattern, lag, setup, refit, motion_floor):
     live = LiveEstimator(str(path), lag=lag, setup_seconds=setup, emit=lambda r: None, sigmas=False)
     live.refit_latency = refit in ("latency", "all", "floor")
     live.refit_vel_floor = refit in ("all", "floor")
-    live.motion_floor = bool(motion_floor)
     live.meta = log_meta(fl)
     run_flight(fl, live)
     return live.close(), live
@@ -67,13 +66,12 @@ def main(argv=None):
     ap.add_argument("--setup", type=float, default=30.0, help="live set-up window [s]")
     ap.add_argument("--refit", choices=["none", "latency", "all", "floor"], default="none",
                     help="floor: the velocity-noise floor in motion re-estimated, the latency fits not applied")
-    ap.add_argument("--motion-floor", action="store_true")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     if a.refit == "floor":
         import fusion.live
         fusion.live.LATENCY_MAX_STD = -1.0
-    print(f"lag {a.lag:g} s, live set-up {a.setup:g} s, refit {a.refit}, motion floor {a.motion_floor}")
+    print(f"lag {a.lag:g} s, live set-up {a.setup:g} s, refit {a.refit}")
     print(f"{'log':9s} {'n':>3s} {'mean':>8s} {'max':>8s} {'rms_seen':>9s} {'wall':>6s}  notes")
     for name in a.logs.split(","):
         path, ov, tref, pats = R.LOGS[name]
@@ -84,14 +82,14 @@ def main(argv=None):
         seen = fl.gnss.select((fl.gnss.t > cfg.start_time) & (fl.gnss.t <= cfg.end_time))
         lever = np.asarray(cfg.antlever, float)
         t = time.perf_counter()
-        traj, live = live_run(path, ov, t_ref, (t0, L, P), a.lag, a.setup, a.refit, a.motion_floor)
+        traj, live = live_run(path, ov, t_ref, (t0, L, P), a.lag, a.setup, a.refit)
         s = R.score(traj, lever, seen, out, k)
-        applied = {round(x, 6) for _, x in live.latency_log[1:]}
-        fits = ", ".join(f"{t - live.imu_t0:.0f}: " + ("none" if f is None else
-                                                     f"{f.latency:.3f}+-{f.std:.3f}{'*' if round(max(f.latency, 0), 6) in applied else ''}")
-                         for t, f in live.latency_fits)
+        def _f(f):
+            return "none" if f is None else f"{f.latency:.3f}+-{f.std:.3f}"
+        fits = ", ".join(f"{t - live.imu_t0:.0f}: {_f(fp)} / {_f(fv)}" for t, fp, fv in live.latency_fits)
+        lat = ", ".join(f"{x:.3f} from {t - live.imu_t0:.0f} s" for t, x in live.latency_log)
         print(f"{name:9s} {len(s['per']):3d} {s['mean']:8.2f} {s['max']:8.2f} {s['rms_seen']:9.2f} "
-              f"{time.perf_counter() - t:6.1f}  set-up latency {live.latency_log[0][1]:.3f} s; fits {fits or '-'}; "
+              f"{time.perf_counter() - t:6.1f}  positions' latency {lat}, velocity's {live.vel_latency:.3f} at the end; fits (pos / vel) {fits or '-'}; "
               f"vel floor {_floors(live)}; resets {len(traj.meta['stats'].get('resets', []))}", flush=True)
 
 

@@ -117,9 +117,10 @@ def test_live_latency_fit_converges_to_a_known_latency(sim_car):
     from fusion.live import LATENCY_MAX_STD, latency_fit
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fit, _ = latency_fit(_stream(sim_car, 0.2, 45.0), "sim", "consumer", None)
+        fit_p, fit, _ = latency_fit(_stream(sim_car, 0.2, 45.0), "sim", "consumer", None)
     assert abs(fit.latency - 0.2) < 3 * fit.std, (fit.latency, fit.std)
     assert fit.std < LATENCY_MAX_STD
+    assert abs(fit_p.latency - 0.2) < 3 * fit_p.std, (fit_p.latency, fit_p.std)
 
 
 def test_velocity_noise_floor_in_motion():
@@ -144,3 +145,30 @@ def test_velocity_noise_floor_in_motion():
     assert np.all(all_ < 0.1)
     assert moving == pytest.approx(np.full(3, 0.3 / np.sqrt(5)), rel=0.3), moving
     assert gnssprep.velocity_noise(g.select(t < 40.0), meta, min_speed=3.0)[1] is None
+
+
+def test_velocity_moved_to_its_fix_time_causally():
+    # a velocity 50 ms later than its fix's position (TestLog2: 0.246 against 0.198 s): moved to
+    # the fix time with the previous fix's, exact for a constant acceleration (5 m/s^2 east,
+    # 5 Hz), the same fed fix by fix as in one batch (a stream and its .tlog agree), and left
+    # alone across a gap (> 1 s) in the fixes
+    from fusion.live import LiveEstimator
+    t = np.r_[np.arange(0.0, 2.0, 0.2), np.arange(3.6, 4.5, 0.2)]
+    d = 0.05
+
+    def vel(tt):
+        return np.column_stack([np.full(len(tt), 10.0), 5.0 * tt, np.zeros(len(tt))])
+
+    measured = vel(t - d)
+    one = LiveEstimator()
+    one.latency, one.vel_latency = 0.2, 0.2 + d
+    batch = one._retime_velocity(t, measured)
+    two = LiveEstimator()
+    two.latency, two.vel_latency = 0.2, 0.2 + d
+    single = np.vstack([two._retime_velocity(t[i:i + 1], measured[i:i + 1]) for i in range(len(t))])
+    assert np.array_equal(batch, single)
+    first_after_gap = int(np.searchsorted(t, 3.6))
+    moved = np.ones(len(t), bool)
+    moved[[0, first_after_gap]] = False
+    assert np.allclose(batch[moved], vel(t[moved]), atol=1e-9)
+    assert np.array_equal(batch[~moved], measured[~moved])
