@@ -230,9 +230,10 @@ class LiveEstimator:
         self.timing: list = []
         self._t_extend = 0.0
         self._t_feed = 0.0
-        #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`, :func:`latency_fit`);
-        #: off by default (docs/online_real.md, eighth session)
-        self.refit_latency = False
+        #: re-estimate the GNSS latencies over the run (:meth:`_latency_refit`, :func:`latency_fit`):
+        #: causal set-up on the shared logs TestLog2 86.3 -> 45.8 m, quad106 41.3 -> 39.6 m, PX4,
+        #: F450, comma2k19 unchanged (docs/online_real.md, eighth session)
+        self.refit_latency = True
         #: ... and with it the GNSS velocity-noise floor in motion (the set-up's, a robust spread
         #: of the fixes, is too optimistic when the set-up window is mostly at rest: PX4 0.13 /
         #: 0.09 / 0.36 m/s against 0.26 / 0.33 / 0.50 over the flight)
@@ -243,6 +244,7 @@ class LiveEstimator:
         #: a velocity is moved to its fix's time with the previous fix's (:meth:`_prepare_gnss`)
         self.vel_latency = 0.0
         self._v_prev = None             # (estimator time, velocity) of the last fix prepared
+        self._no_velocity = False       # the fixes carry no velocity (set at the set-up)
         self.vel_floor_log: list = []
         #: the GNSS latency estimates of the run: [(data time applied from, latency [s])]
         self.latency_log: list = []
@@ -346,10 +348,11 @@ class LiveEstimator:
         return len(moving) > 1 and moving[-1] - moving[0] >= SETUP_MOTION_SECONDS
     def _start(self):
         """The set-up on the buffer, then the problem up to its last certain keyframe."""
+        import dataclasses
         from fusion import gnssprep
         from fusion.graph.online import OnlineEstimator
         from fusion.graph.smoother import GraphProblem
-        from fusion.io.mavlink import flight_from_arrays
+        from fusion.io.mavlink import UNKNOWN_VD_STD, flight_from_arrays
         from fusion.pipeline import setup_log
         from fusion.standstill import StandstillOptions, thresholds
         rows = self._imu.rows
@@ -357,6 +360,15 @@ class LiveEstimator:
         fl.meta.update(self.meta)
         fl.imu = ImuData(self._tc.rows[:, 0].copy(), fl.imu.dtheta, fl.imu.dvel, None, fl.imu.t0)
         self.imu_t0 = float(fl.imu.t0)
+        # fixes without any velocity (a log without it, fed as records; GPS_RAW_INT without
+        # vel): zero velocity with UNKNOWN_VD_STD in the records, none for the set-up and the
+        # problem (the moving alignment would take the zeros for receiver velocities: comma2k19
+        # causal 24.6 / 43.1 m instead of 8.5 / 12.7)
+        g = fl.gnss
+        self._no_velocity = bool(g is not None and g.vel_std is not None and len(g)
+                                 and np.all(g.vel_std[:, :2] >= UNKNOWN_VD_STD))
+        if self._no_velocity:
+            fl.gnss = dataclasses.replace(g, vel_n=None, vel_std=None)
         self.flight, self.init, self.config = setup_log(fl, self.source, self.grade, self.overrides)
         fl, cfg = self.flight, self.config
         info = fl.meta.get("setup", {})
@@ -426,6 +438,8 @@ class LiveEstimator:
         With :attr:`refit_vel_floor` the velocity-noise floor becomes the larger of the
         current one and the one in motion. ``t_data``: newest record (raw clock)."""
         import threading
+        if self._no_velocity:           # nothing to regress: the fixes carry no velocity
+            return
         span = t_data - self._imu.rows[0, 0]
         if self._refit is not None:
             th, got, t_apply = self._refit
@@ -492,7 +506,10 @@ class LiveEstimator:
         vs = rows[:, 10:13]
         if self.vel_floor is not None:
             vs = np.maximum(vs, self.vel_floor[None, :])
-        vel = self._retime_velocity(rows[:, 0], rows[:, 7:10])
+        if self._no_velocity:
+            vel = vs = None
+        else:
+            vel = self._retime_velocity(rows[:, 0], rows[:, 7:10])
         g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], vel, vs)
         from fusion.graph.growth import concat_gnss
         self._g_prep = concat_gnss(self._g_prep, g)

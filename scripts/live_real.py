@@ -17,7 +17,7 @@ fixes, RMS on the fixes seen, wall time.
 
 Usage::
 
-    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30] [--refit none|latency|all]
+    python scripts/live_real.py [--logs px4,f450,...] [--lag 10] [--setup 30] [--pattern issue|30] [--refit latency|none|all]
 """
 from __future__ import annotations
 
@@ -73,9 +73,9 @@ def main(argv=None):
     ap.add_argument("--lag", type=float, default=10.0)
     ap.add_argument("--setup", type=float, default=30.0, help="live set-up window [s]")
     ap.add_argument("--pattern", default="issue")
-    ap.add_argument("--refit", choices=["none", "latency", "all"], default="none",
+    ap.add_argument("--refit", choices=["none", "latency", "all"], default="latency",
                     help="live: re-estimate over the run (fusion.live.LATENCY_REFIT_SPANS) the GNSS latency, or "
-                         "the latency and the velocity-noise floor (default none, as the live estimator)")
+                         "the latency and the velocity-noise floor, or none (default latency, as the live estimator)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     from fusion import pipeline
