@@ -89,7 +89,8 @@ def main(argv=None):
         fits = ", ".join(f"{t - live.imu_t0:.0f}: {_f(fp)} / {_f(fv)}" for t, fp, fv in live.latency_fits)
         lat = ", ".join(f"{x:.3f} from {t - live.imu_t0:.0f} s" for t, x in live.latency_log)
         print(f"{name:9s} {len(s['per']):3d} {s['mean']:8.2f} {s['max']:8.2f} {s['rms_seen']:9.2f} "
-              f"{time.perf_counter() - t:6.1f}  positions' latency {lat}, velocity's {live.vel_latency:.3f} at the end; fits (pos / vel) {fits or '-'}; "
+              f"{time.perf_counter() - t:6.1f}  positions' latency {lat}, velocity's {live.vel_latency:.3f} at the end; "
+              f"fits (pos / vel) {fits or '-'}; "
               f"vel floor {_floors(live)}; resets {len(traj.meta['stats'].get('resets', []))}", flush=True)
 
 
