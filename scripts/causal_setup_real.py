@@ -64,8 +64,9 @@ def main(argv=None):
     ap.add_argument("--logs", default="px4,f450,quad106,testlog2,comma")
     ap.add_argument("--lag", type=float, default=10.0)
     ap.add_argument("--setup", type=float, default=30.0, help="live set-up window [s]")
-    ap.add_argument("--refit", choices=["none", "latency", "all", "floor"], default="none",
-                    help="floor: the velocity-noise floor in motion re-estimated, the latency fits not applied")
+    ap.add_argument("--refit", choices=["none", "latency", "all", "floor"], default="latency",
+                    help="default latency (the live estimator's); floor: the velocity-noise floor in motion "
+                         "re-estimated, the latency fits not applied")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     if a.refit == "floor":
