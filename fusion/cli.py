@@ -1,9 +1,21 @@
-"""The ``fusion`` command: one subcommand per job, each with ``--help``."""
+"""The ``fusion`` command: one subcommand per job, each with ``--help``.
+
+This module is the parser. What a subcommand does is in its own module of
+:mod:`fusion.commands`, named by :data:`COMMANDS` and imported with :mod:`importlib` only
+when that subcommand runs (or its options, data of its module, are built): ``fusion
+smooth`` loads neither the report's figures, the validation, the exports nor the fleet's
+Dask. That table is the one place the command line imports a module by name; every other
+import of fusion's modules is at the top of its module.
+"""
 from __future__ import annotations
 
 import argparse
+import importlib
+import logging
+import math
 import os
 import sys
+import warnings
 from pathlib import Path
 
 # One BLAS thread (set before numpy loads): the estimators' numpy work is small vectors and
@@ -12,173 +24,29 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from fusion import __version__  # noqa: E402
 from fusion.errors import InputError, OptionError  # noqa: E402
+from fusion.io.outpath import check_output_path  # noqa: E402
+from fusion.sensors import LOG_GRADES as GRADES  # noqa: E402
 
-GRADES = ["navigation", "tactical", "industrial", "consumer"]
+#: each subcommand's module in :mod:`fusion.commands` (its ``run(args)``), imported when the
+#: subcommand runs (:func:`command_module`)
+COMMANDS = {
+    "navigate": "fusion.commands.estimate", "filter": "fusion.commands.estimate",
+    "smooth": "fusion.commands.estimate", "online": "fusion.commands.online", "report": "fusion.commands.report",
+    "simulate": "fusion.commands.simulate", "replay": "fusion.commands.replay",
+    "validate": "fusion.commands.validate", "export": "fusion.commands.export", "allan": "fusion.commands.allan",
+    "convert": "fusion.commands.convert", "fleet": "fusion.commands.fleet",
+}
+
+
+def command_module(name: str):
+    """The module of subcommand ``name`` (:data:`COMMANDS`), imported on first use."""
+    return importlib.import_module(COMMANDS[name])
 
 
 def _is_config(path) -> bool:
     return Path(path).suffix.lower() in (".yaml", ".yml")
-
-
-def _overrides(pairs):
-    """``--set KEY=VALUE`` pairs as a dict, values read as YAML scalars or lists."""
-    import yaml
-    out = {}
-    for item in pairs or []:
-        key, sep, val = item.partition("=")
-        if not sep or not key.strip():
-            raise OptionError("--set", f"needs KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = yaml.safe_load(val)
-        except yaml.YAMLError:
-            raise OptionError(key.strip(), f"--set value is not a YAML scalar or list: {val!r}") from None
-    return out
-
-
-def _run(args, name, **kw):
-    """One estimator command: :func:`fusion.pipeline.run` on a config or a log."""
-    from fusion.pipeline import run
-    return run(args.config, name, args.out, grade=args.grade, overrides=_overrides(args.set),
-               allow_unknown_keys=args.allow_unknown_keys, quiet=args.quiet, **kw)
-
-
-def _cmd_navigate(args):
-    _run(args, "navigate")
-
-
-def _cmd_filter(args):
-    _run(args, "filter_rts" if args.smooth else "filter")
-
-
-def _cmd_smooth(args):
-    _run(args, "smooth")
-
-
-def _cmd_online(args):
-    if args.source is not None:
-        return _cmd_online_live(args)
-    if args.config is None:
-        raise InputError("online needs CONFIG_OR_LOG, or --source URL for a live stream")
-    if args.setup == "causal":
-        return _cmd_online_live(args, causal_file=True)
-    if args.out is None:
-        raise InputError("online needs --out FILE.nav (or --source URL, whose estimates go to stdout)")
-    if args.smoothed_out is not None:
-        if args.lag is None:
-            raise InputError("--smoothed-out needs --lag (the fixed-lag smoother's second output)")
-        from fusion.io.outpath import check_output_path
-        check_output_path(args.smoothed_out)
-    traj = _run(args, "isam2" if args.lag is None else "fixed_lag", lag=args.lag)
-    from fusion.pipeline import is_config
-    if not args.quiet and not is_config(args.config):
-        print("  set-up on the whole log (alignment, GNSS latency and noise, standstills): not causal; "
-              "--setup causal gives the live estimator's causal set-up")
-    if args.smoothed_out is not None:
-        from fusion.io.navfile import write_nav
-        write_nav(args.smoothed_out, traj.meta["smoothed"])
-        if not args.quiet:
-            print(f"  smoothed output (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}")
-
-
-def _cmd_online_live(args, causal_file: bool = False):
-    """``fusion online --source URL``: the live estimator (:mod:`fusion.live`), NDJSON per
-    keyframe to stdout or ``--emit``; ``--out`` the full-rate causal .nav at the end (also
-    after Ctrl-C); ``--smoothed-out`` (with ``--lag``) the fixed lag's smoothed .nav,
-    written as the keyframes leave the window (``--emit-smoothed``: their NDJSON records);
-    ``--tlog`` the datagrams received. ``causal_file``: ``fusion online LOG --setup
-    causal``, the same run on a recorded log (records in time order; NDJSON only with
-    ``--emit``)."""
-    import signal
-
-    import numpy as np
-
-    from fusion.live import LiveEstimator
-    from fusion.live_sources import NdjsonSink, realtime_priority, run_source, write_tlog
-    if causal_file:
-        from fusion.pipeline import is_config
-        if is_config(args.config):
-            raise InputError("--setup causal is for a recorded log: a config gives the initial state and noise "
-                             "(nothing is set up from the log)", args.config)
-        if args.out is None:
-            raise InputError("online needs --out FILE.nav")
-        args.source = args.config
-    elif args.config is not None:
-        raise InputError("give either CONFIG_OR_LOG or --source, not both")
-    if args.smoothed_out is not None or args.emit_smoothed is not None:
-        if args.lag is None:
-            raise InputError("--smoothed-out / --emit-smoothed need --lag (the fixed-lag smoother's second output)")
-    if args.smoothed_out is not None:
-        from fusion.io.outpath import check_output_path
-        check_output_path(args.smoothed_out)
-    if args.rt_priority is not None:
-        realtime_priority(args.rt_priority)
-    sink = NdjsonSink(args.emit) if (args.emit or not causal_file) else None
-    smoothed_sink = None
-    if args.emit_smoothed is not None:
-        smoothed_sink = NdjsonSink(None if args.emit_smoothed == "-" else args.emit_smoothed)
-    live = LiveEstimator(args.source, grade=args.grade, overrides=_overrides(args.set), lag=args.lag,
-                         setup_seconds=args.setup_seconds, emit=sink if sink is not None else (lambda rec: None),
-                         sigmas=not args.no_sigmas, emit_smoothed=smoothed_sink, smoothed_nav=args.smoothed_out)
-    received: list | None = [] if args.tlog else None
-    interrupted = False
-    decoder = None
-
-    def ready():
-        if not args.quiet and not causal_file:
-            print(f"online --source: listening on {args.source}", file=sys.stderr, flush=True)
-    try:
-        decoder = run_source(args.source, live, idle_timeout=args.idle_timeout, tlog=received, ready=ready,
-                             reader=args.reader)
-    except KeyboardInterrupt:
-        interrupted = True
-    # the rest is finished even on a second Ctrl-C: a result is written completely
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        traj = live.close()
-        if args.tlog:
-            write_tlog(args.tlog, received)
-        if traj is not None and args.out:
-            from fusion.io.navfile import write_result
-            write_result(args.out, traj)
-    finally:
-        signal.signal(signal.SIGINT, old)
-        for sk in (sink, smoothed_sink):
-            if sk is not None:
-                sk.close()
-    if not args.quiet:
-        n = 0 if live.problem is None else live.online.k
-        t_kf = live.problem.kf_t[:n] if n else np.zeros(0)
-        lat = 1e3 * np.asarray(live.latencies, float)[t_kf > live.t_setup + 1.0] if n else np.zeros(0)
-        msg = f"online {'--setup causal' if causal_file else '--source'}: {n} keyframes"
-        if len(lat):
-            msg += (f"; arrival to estimate p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
-                    f" max {lat.max():.2f} ms (after the set-up catch-up)")
-        if decoder is not None and not causal_file:
-            c = decoder.counts
-            msg += f"; stream: {c.imu} IMU, {c.gnss} GNSS records, {c.duplicates} duplicates, {c.late} late"
-        if traj is not None and args.out:
-            msg += f"; {len(traj.t)} epochs -> {args.out}"
-        if traj is not None and args.smoothed_out:
-            msg += f"; smoothed (each keyframe as it left the {args.lag:g} s window) -> {args.smoothed_out}"
-        if live.problem is not None:
-            lat = " -> ".join(f"{x:.3f}" for _, x in live.latency_log) or f"{live.latency:.3f}"
-            msg += (f"; causal set-up on the first {live.t_setup - live.imu_t0:.1f} s: t_init "
-                    f"{live.config.start_time:.3f}, GNSS latency {lat} s (re-estimated over the run)")
-        print(msg + (" (interrupted)" if interrupted else ""), file=sys.stderr)
-    if traj is None:
-        raise InputError("the stream ended before the set-up had data", args.source)
-
-
-def _cmd_report(args):
-    from fusion.report import run_from_args
-    summary = run_from_args(args)
-    if getattr(args, "html", False):                                    # eco: fusion report --html
-        from fusion.report_html import write_html
-        page = write_html(args.results, args.reference, Path(args.out) / "report.html", labels=args.labels,
-                          summary=summary, gnss=args.gnss)
-        if not args.quiet:
-            print(f"report: interactive page -> {page}")
 
 
 def _input_args(p, optional: bool = False):
@@ -199,7 +67,6 @@ def _input_args(p, optional: bool = False):
 
 def _positive_seconds(text):
     """An argparse type: a positive, finite number of seconds."""
-    import math
     try:
         x = float(text)
     except ValueError:
@@ -217,7 +84,6 @@ def _verbosity_args(p):
 def _setup_logging(args) -> None:
     """Messages through :mod:`logging` (logger ``fusion``) on stderr: warnings by default,
     info with ``-v``, debug with ``-vv``, errors only with ``--quiet``."""
-    import logging
     quiet = getattr(args, "quiet", False)
     verbose = getattr(args, "verbose", 0) or 0
     level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else
@@ -230,34 +96,12 @@ def _setup_logging(args) -> None:
         h._fusion_cli = True
         logger.addHandler(h)
     logger.propagate = False
-    import warnings
 
     def show(message, category, filename, lineno, file=None, line=None):
         # library warnings (e.g. an unknown config key with --allow-unknown-keys): the message only
         logger.warning("%s", message)
 
     warnings.showwarning = show
-
-
-def _cmd_simulate(args):
-    from fusion.simulate import write_dataset
-    write_dataset(args.out, profile=args.profile, grade=args.grade, seed=args.seed,
-                  duration=args.duration, **({"odometer": True} if getattr(args, "odometer", False) else {}))
-
-
-def _cmd_replay(args):
-    """``fusion replay``: a log as a live MAVLink stream (see :mod:`fusion.io.mavlink`)."""
-    from fusion.io.detect import read_log
-    from fusion.io.mavlink import Faults, connection_string, replay
-    if args.speed < 0:
-        raise InputError(f"--speed {args.speed:g}: must be >= 0 (0: as fast as possible)")
-    connection_string(args.to, listen=False)
-    faults = Faults.parse(args.faults)
-    flight = read_log(args.log)
-    res = replay(flight, args.to, speed=args.speed, faults=faults, seed=args.seed, tlog=args.tlog)
-    if not args.quiet:
-        print(f"replay: {res['packets']} packets ({res['imu']} IMU, {res['gnss']} GNSS) to {args.to} "
-              f"in {res['seconds']:.2f} s", file=sys.stderr)
 
 
 def _add_replay(sub):
@@ -273,16 +117,9 @@ def _add_replay(sub):
     r.add_argument("--seed", type=int, default=0, help="random draw of the faults")
     r.add_argument("--tlog", default=None, help="also write the packets sent as a .tlog file")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    r.set_defaults(func=_cmd_replay)
 
 
 # --- fusion validate (one self-contained block) ---------------------------------------------
-def _cmd_validate(args):
-    from fusion.validate import validate
-    validate(args.config, args.out, outage=args.outage, estimators=args.estimators, grade=args.grade,
-             overrides=_overrides(args.set), lag=args.lag, quiet=args.quiet)
-
-
 def _add_validate(sub, full=True):
     v = sub.add_parser("validate", help="score estimators on GNSS withheld in outages (real flights: no truth)",
                        description="Withhold GNSS (position and velocity) in outages (OB_GINS rule: fixes at "
@@ -293,26 +130,18 @@ def _add_validate(sub, full=True):
                                    "on the seen fixes. Writes validate.md, validate.json and validate.png into OUT.")
     if not full:
         return
-    from fusion.validate import DEFAULT_ESTIMATORS, DEFAULT_OUTAGES, ESTIMATORS
-    dflt = ", ".join(f"{g} {L:g} s every {P:g} s from {T0:g} s" for g, (T0, L, P) in DEFAULT_OUTAGES.items())
+    m = command_module("validate")
+    dflt = ", ".join(f"{g} {L:g} s every {P:g} s from {T0:g} s" for g, (T0, L, P) in m.DEFAULT_OUTAGES.items())
     _input_args(v)
     v.add_argument("--out", required=True, metavar="DIR", help="output folder")
     v.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
                    help=f"outages [s]; default by grade: {dflt}")
-    v.add_argument("--estimators", nargs="+", choices=list(ESTIMATORS), default=list(DEFAULT_ESTIMATORS),
-                   metavar="NAME", help=f"any of {', '.join(ESTIMATORS)} (default: {' '.join(DEFAULT_ESTIMATORS)})")
+    v.add_argument("--estimators", nargs="+", choices=list(m.ESTIMATORS), default=list(m.DEFAULT_ESTIMATORS),
+                   metavar="NAME", help=f"any of {', '.join(m.ESTIMATORS)} (default: {' '.join(m.DEFAULT_ESTIMATORS)})")
     v.add_argument("--lag", type=float, default=10.0, metavar="SECONDS", help="fixed-lag window (default 10 s)")
     v.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    v.set_defaults(func=_cmd_validate)
 
 # --- fusion export (eco) ---------------------------------------------------------------
-def _cmd_export(args):
-    from fusion.io.export import export
-    n = export(args.result, args.format, args.out, rate=args.rate, name=args.name)
-    if not args.quiet:
-        print(f"export: {n} epochs as {args.format} -> {args.out}")
-
-
 def _add_export(sub, full=True):
     e = sub.add_parser("export", help="a .nav result as CSV, KML, GPX or GeoJSON",
                        description="Write a .nav trajectory for other tools: CSV with a header naming every "
@@ -320,23 +149,16 @@ def _add_export(sub, full=True):
                                    "LineString (lon, lat, h) with properties. Heights are ellipsoidal.")
     if not full:
         return
-    from fusion.io.export import FORMATS
     e.add_argument("result", metavar="RESULT.nav", help="a .nav trajectory (11 columns)")
-    e.add_argument("--format", required=True, choices=FORMATS)
+    e.add_argument("--format", required=True, choices=command_module("export").FORMATS)
     e.add_argument("--out", required=True, help="output file")
     e.add_argument("--rate", type=float, default=None, metavar="HZ", help="at most this many epochs per second")
     e.add_argument("--name", default=None, help="track name (default: the file name)")
     e.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    e.set_defaults(func=_cmd_export)
 # --- end fusion export ------------------------------------------------------------------
 
 
 # --- fusion allan (eco) ----------------------------------------------------------------
-def _cmd_allan(args):
-    from fusion.imunoise import run_allan
-    run_allan(args.log, args.out, grade=args.grade, t_start=args.start, t_end=args.end, quiet=args.quiet)
-
-
 def _add_allan(sub):
     a = sub.add_parser("allan", help="IMU noise terms from a static record: Allan deviation, KF-GINS imunoise",
                        description="Overlapping Allan deviation of each gyro and accelerometer axis of a record at "
@@ -352,17 +174,10 @@ def _add_allan(sub):
     a.add_argument("--start", type=float, default=None, help="start of the interval at rest [s]")
     a.add_argument("--end", type=float, default=None, help="end of the interval at rest [s]")
     a.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    a.set_defaults(func=_cmd_allan)
 # --- end fusion allan -------------------------------------------------------------------
 
 
 # --- fusion convert (eco) --------------------------------------------------------------
-def _cmd_convert(args):
-    from fusion.convert import convert
-    convert(args.config, args.out, to=args.to, grade=args.grade, overrides=_overrides(args.set), outage=args.outage,
-            quiet=args.quiet)
-
-
 def _add_convert(sub):
     c = sub.add_parser("convert", help="a recorded log as KF-GINS / OB_GINS input files",
                        description="Write a log's IMU increments, its GNSS fixes (13 columns with velocity where the "
@@ -374,17 +189,9 @@ def _add_convert(sub):
     c.add_argument("--outage", nargs=3, type=float, metavar=("T0", "LEN", "PERIOD"), default=None,
                    help="withhold GNSS LEN s every PERIOD s from T0 s after the start (OB_GINS keys)")
     c.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    c.set_defaults(func=_cmd_convert)
 # --- end fusion convert -----------------------------------------------------------------
 
 # --- fusion fleet (one self-contained block) -------------------------------------------------
-def _cmd_fleet(args):
-    from fusion.fleet import run_fleet
-    run_fleet(args.source, args.estimator, args.out, workers=args.workers, scheduler=args.scheduler,
-              grade=args.grade, overrides=args.set or (), dashboard=args.dashboard, report=args.report,
-              quiet=args.quiet)
-
-
 def _add_fleet(sub, full=True):
     fl = sub.add_parser("fleet", help="run an estimator on many flights in parallel (Dask)",
                         description="Run smooth, filter, online or validate on every flight of a folder (searched "
@@ -395,9 +202,9 @@ def _add_fleet(sub, full=True):
                                     "options are unchanged since the last run are not run again.")
     if not full:
         return
-    from fusion.fleet import ESTIMATORS
     fl.add_argument("source", metavar="DIR_OR_MANIFEST", help="folder of flights, or a .csv / .yaml manifest")
-    fl.add_argument("--estimator", required=True, choices=list(ESTIMATORS), help="the subcommand run per flight")
+    fl.add_argument("--estimator", required=True, choices=list(command_module("fleet").ESTIMATORS),
+                    help="the subcommand run per flight")
     fl.add_argument("--out", required=True, metavar="DIR", help="output folder")
     where = fl.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, metavar="N",
@@ -412,7 +219,6 @@ def _add_fleet(sub, full=True):
                          "config or a log's onboard estimate")
     fl.add_argument("--dashboard", action="store_true", help="serve the Dask dashboard (local cluster: :8787)")
     fl.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress bar)")
-    fl.set_defaults(func=_cmd_fleet)
 
 
 #: subcommands whose options come from their own (heavier) module
@@ -426,7 +232,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     does not import ``fusion.report``, ``fusion.validate``, ``fusion.io.export`` or
     ``fusion.fleet``); without ``argv`` (or without a subcommand in it) every subcommand
     is complete."""
-    from fusion import __version__
     command = next((a for a in (argv or ()) if not a.startswith("-")), None)
 
     def full(name):
@@ -441,7 +246,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     _input_args(n)
     _verbosity_args(n)
     n.add_argument("--out", required=True, help="output .nav file (11 columns, degrees)")
-    n.set_defaults(func=_cmd_navigate)
 
     f = sub.add_parser("filter", help="reference error-state Kalman filter (optionally RTS-smoothed)",
                        description="Run the 21-state error-state EKF (memo appendix A) on a KF-GINS-style config "
@@ -452,7 +256,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     _verbosity_args(f)
     f.add_argument("--out", required=True, help="output .nav file")
     f.add_argument("--smooth", action="store_true", help="add the Rauch-Tung-Striebel backward pass")
-    f.set_defaults(func=_cmd_filter)
 
     g = sub.add_parser("smooth", help="batch factor-graph smoother (GTSAM, rotating Earth)",
                        description="Batch Levenberg-Marquardt over a GTSAM factor graph in ECEF: rotating-Earth "
@@ -463,7 +266,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     _input_args(g)
     _verbosity_args(g)
     g.add_argument("--out", required=True, help="output .nav file")
-    g.set_defaults(func=_cmd_smooth)
 
     o = sub.add_parser("online", help="causal factor-graph navigation (iSAM2, or fixed-lag with --lag)",
                        description="Incremental factor graph, one update per keyframe (iSAM2, or the incremental "
@@ -506,18 +308,13 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     help="UDP: read the socket on the estimator's thread (lowest latency; the kernel buffers "
                          "~30 s of a 200 Hz link) or in a reader process that buffers any burst in memory "
                          "(a sender faster than real time, e.g. replay --speed 0)")
-    o.set_defaults(func=_cmd_online)
 
     r = sub.add_parser("report", help="figures and summary tables of results against a reference",
                        description="PNG figures (track, height, N/E/D position, velocity and attitude errors with "
                                    "+-3 sigma, bias/scale estimates against truth, outage windows shaded) and a "
                                    "summary table (RMS, max, outage errors) as Markdown and JSON.")
     if full("report"):
-        from fusion.report import add_arguments
-        add_arguments(r)
-        r.add_argument("--html", action="store_true",                                          # eco
-                       help="also write OUT/report.html: one self-contained interactive page (map, zoomable plots)")
-        r.set_defaults(func=_cmd_report)
+        command_module("report").add_arguments(r)
 
     s = sub.add_parser("simulate", help="write a simulated dataset with exact truth",
                        description="Simulate a flight or a car drive on the rotating WGS84 Earth: exact truth, "
@@ -531,7 +328,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     s.add_argument("--odometer", action="store_true",
                    help="add a wheel-speed column (8th IMU column: 0.1 %% scale error, 2 cm/s noise, lever arm "
                         "(0, -0.8, 0.35) m; fusion.simulate.odometer)")
-    s.set_defaults(func=_cmd_simulate)
     _add_replay(sub)
     _add_validate(sub, full("validate"))
     _add_export(sub, full("export"))                                    # eco
@@ -557,9 +353,8 @@ def main(argv=None) -> int:
     _setup_logging(args)
     try:
         if getattr(args, "out", None) is not None:        # before any work: exit 2 on an unusable --out
-            from fusion.io.outpath import check_output_path
             check_output_path(args.out, folder_ok=args.command not in FILE_OUTPUT_COMMANDS)
-        args.func(args)
+        command_module(args.command).run(args)
     except (InputError, OptionError) as e:
         print(f"fusion: error: {e}", file=sys.stderr)
         return 2
@@ -577,7 +372,6 @@ def console() -> None:
     the process leaves with ``os._exit`` (not under a profiler or tracer, which write
     their results at the normal exit).
     """
-    import os
     rc = main()
     if sys.getprofile() is not None or sys.gettrace() is not None:
         sys.exit(rc)

@@ -32,6 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io.i2nav import write_gnss, write_imu
+from fusion.io.kfgins_yaml import write_config
+from fusion.io.textparse import atomic_write
+from fusion.logsetup import setup_from_log
+from fusion.pipeline import EKF_LOG_DEFAULTS
+from fusion.types import ImuData
 
 TARGETS = ("i2nav",)
 #: an interval longer than this many nominal intervals is split (the config reader's gap limit)
@@ -41,8 +47,6 @@ SPLIT_ABOVE = 1.4
 def set_up(path, grade, overrides, quiet):
     """The one adapter to fusion's set-up from a log: ``(flight, config, ekf option dict)``
     with the flight's GNSS already prepared (delays, latency, noise)."""
-    from fusion.logsetup import setup_from_log
-    from fusion.pipeline import EKF_LOG_DEFAULTS
     flight, cfg = setup_from_log(path, grade, overrides, quiet=quiet)
     ekf = dict(EKF_LOG_DEFAULTS)
     ekf.update(cfg.extra.get("sections", {}).get("ekf", {}))
@@ -53,7 +57,6 @@ def split_gaps(imu, rate: float):
     """``imu`` without gaps: each interval longer than ``SPLIT_ABOVE / rate`` becomes
     ``round(dt * rate)`` equal sub-intervals with equal shares of its increments.
     Returns (ImuData, number of intervals split)."""
-    from fusion.types import ImuData
     dt = imu.dt
     k = np.where(dt * rate > SPLIT_ABOVE, np.maximum(np.round(dt * rate), 2), 1).astype(np.int64)
     if np.all(k == 1):
@@ -86,9 +89,6 @@ def convert(path, out_dir, to: str = "i2nav", grade: str = "consumer", overrides
     Returns a dict of the written paths and counts.
     """
     import dataclasses
-    from fusion.io.i2nav import write_gnss, write_imu
-    from fusion.io.kfgins_yaml import write_config
-    from fusion.io.textparse import atomic_write
     if to not in TARGETS:
         raise InputError(f"unknown target {to!r}; choose one of {', '.join(TARGETS)}")
     flight, cfg, ekf = set_up(path, grade, overrides, quiet)

@@ -48,9 +48,17 @@ import uuid
 import warnings
 from pathlib import Path
 
+import numpy as np
+
+from fusion import __version__
+from fusion.cli import COMMANDS, main
+from fusion.earth import geodetic_to_ecef
 from fusion.errors import InputError, OptionError
+from fusion.fleet_cost import expected_cost
 from fusion.fleet_inputs import (FlightSpec, _file_hash, find_flights, flights_from, input_files,  # noqa: F401
                                  read_manifest)
+from fusion.fleet_summary import write_summary
+from fusion.io.i2nav import read_nav
 
 ESTIMATORS = ("smooth", "filter", "online", "validate")
 STATE_FILE = ".fleet_state.json"
@@ -65,13 +73,8 @@ WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THRE
 
 # --- the command line of one flight (the only place that knows the subcommands) -------------
 def has_subcommand(name: str) -> bool:
-    """Whether the ``fusion`` command has subcommand ``name`` (:func:`fusion.cli.build_parser`)."""
-    import argparse
-    from fusion.cli import build_parser
-    for act in build_parser()._actions:
-        if isinstance(act, argparse._SubParsersAction):
-            return name in act.choices
-    return False
+    """Whether the ``fusion`` command has subcommand ``name`` (:data:`fusion.cli.COMMANDS`)."""
+    return name in COMMANDS
 
 
 def flight_argv(path, estimator: str, out_dir, name: str, grade=None, overrides=()) -> list[str]:
@@ -127,7 +130,6 @@ def _run_cli(argv) -> tuple[int, str, dict | None]:
     process). An exception escaping the command is an error of kind ``crash`` at its
     innermost frame (file, line), an argparse rejection one of kind ``usage``.
     """
-    from fusion.cli import main
     buf = io.StringIO()
     err = None
     with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf), warnings.catch_warnings():
@@ -254,9 +256,6 @@ def flight_figures(folder, name: str, estimator: str, text: str = "") -> dict:
     out = dict(duration=None, distance=None, gnss_used=None, gnss_rejected=None, scores=None)
     nav = folder / f"{name}.nav"
     if nav.exists():
-        import numpy as np
-        from fusion.earth import geodetic_to_ecef
-        from fusion.io.i2nav import read_nav
         tr = read_nav(nav)
         if len(tr.t) > 1:
             p = geodetic_to_ecef(tr.lat, tr.lon, tr.h)        # (N, 3)
@@ -285,14 +284,13 @@ def _pick(row: dict, key: str):
 # --- content hashes and the state file ------------------------------------------------------
 def flight_key(spec: FlightSpec, estimator: str, cache: dict, report: bool = False) -> str:
     """SHA-256 over the flight's input contents, its command line and the fusion version."""
-    import fusion
     root = Path(spec.path)
     files = spec.files()
     base = root if root.is_dir() else root.parent
     content = [[os.path.relpath(f, base), _file_hash(f, cache)] for f in files]
     argv = flight_argv("INPUT", estimator, "OUT", spec.name, spec.grade, spec.overrides)
     blob = json.dumps(dict(inputs=content, argv=argv, report=bool(report),
-                           version=getattr(fusion, "__version__", None)), sort_keys=True)
+                           version=__version__), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -405,7 +403,6 @@ def run_fleet(source, estimator: str, out, workers: int | None = None, scheduler
     Returns the summary (:func:`fusion.fleet_summary.write_summary`): ``rows`` (one dict
     per flight, in input order), counts and timings; ``DIR/fleet.md|json|csv|png`` written.
     """
-    from fusion.fleet_summary import write_summary
     if estimator not in ESTIMATORS:
         raise OptionError("--estimator", f"unknown {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
     if estimator == "validate" and not has_subcommand("validate"):
@@ -454,7 +451,6 @@ def schedule(todo, estimator: str, state: dict) -> list[tuple[FlightSpec, float]
     """The flights in order of decreasing expected cost (longest processing time first), each
     with its cost [s]: the CPU time an earlier run of the same flight and estimator recorded in
     the state file, else :func:`fusion.fleet_cost.expected_cost` from a probe of its inputs."""
-    from fusion.fleet_cost import expected_cost
     costs = []
     for s in todo:
         old = (state["flights"].get(s.name) or {}).get("result") or {}

@@ -22,6 +22,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+from fusion.io.detect import detect_format
 
 #: CPU seconds per keyframe (GNSS epoch), per IMU sample and per flight of ``fusion smooth``:
 #: rounded from the CPU times of the 11 probed flights of scripts/bench_fleet.py on a warm
@@ -127,7 +128,6 @@ def probe(path) -> dict | None:
     """IMU samples and GNSS epochs of a flight (``dict(imu=, gnss=)``) from its headers and
     metadata (module docstring), or None for a format without a cheap count or an input
     the probe cannot read (the flight itself will report what is wrong with it)."""
-    from fusion.io.detect import detect_format
     p = Path(path)
     try:
         fmt = detect_format(p)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fusion.errors import InputError
+from fusion.io.detect import detect_format
+from fusion.sensors import LOG_GRADES as GRADES
 
 _SKIP_NAMES = {"__pycache__", ".git", ".tmp"}
 
@@ -36,7 +38,6 @@ class FlightSpec:
 
 # --- inputs: a folder or a manifest ----------------------------------------------------------
 def _recognised(path: Path) -> str | None:
-    from fusion.io.detect import detect_format
     try:
         return detect_format(path)
     except (InputError, OSError):
@@ -125,7 +126,6 @@ _MANIFEST_KEYS = ("path", "grade", "set", "name")
 
 
 def _entry(raw: dict, base: Path, where) -> FlightSpec:
-    from fusion.cli import GRADES
     unknown = [k for k in raw if k not in _MANIFEST_KEYS]
     if unknown:
         raise InputError(f"unknown column/key {unknown[0]!r}; expected {', '.join(_MANIFEST_KEYS)}", *where)

@@ -19,6 +19,8 @@ import math
 from collections import Counter
 from pathlib import Path
 
+from fusion.io.textparse import atomic_write, atomic_write_text
+
 COLUMNS = ("flight", "status", "ran", "estimator", "grade", "duration_s", "distance_m", "gnss_used",
            "gnss_rejected", "gnss_withheld", "report", "runtime_s", "cpu_s", "error_file", "error_line", "error",
            "path")
@@ -116,13 +118,12 @@ def figure(rows, cols, path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
-    from fusion.fleet import atomic_write_bytes
-    atomic_write_bytes(path, buf.getvalue())
+    with atomic_write(path) as fh:
+        fh.write(buf.getvalue())
 
 
 def write_summary(results: list[dict], out, info: dict) -> dict:
     """Write ``fleet.md``, ``fleet.json``, ``fleet.csv``, ``fleet.png`` into ``out``; return the summary."""
-    from fusion.fleet import atomic_write_text
     out = Path(out)
     rows, cols = table_rows(results)
     st = Counter(r["status"] for r in rows)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion.earth import radii
 from fusion.types import GnssData, ImuData
 
 A_MAX = 30.0            #: acceleration bound without an IMU [m/s^2] (3 g)
@@ -86,7 +87,6 @@ class _Tester:
     def __init__(self, gnss: GnssData, imu: ImuData | None, alpha: float, lever: float):
         self.lever = lever
         self.t = np.asarray(gnss.t, float)
-        from fusion.earth import radii
         self.lat, self.lon, self.h = (np.asarray(x, float) for x in (gnss.lat, gnss.lon, gnss.h))
         rm, rn = radii(self.lat)
         self.rm, self.rn = rm + self.h, (rn + self.h) * np.cos(self.lat)

@@ -36,7 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion import allan as A
 from fusion.errors import InputError
+from fusion.io.detect import read_log
+from fusion.io.i2nav import read_imu
+from fusion.io.kfgins_yaml import load_config
+from fusion.io.textparse import atomic_write, write_columns
+from fusion.sensors import preset
 
 DEG = np.pi / 180.0
 #: KF-GINS unit of each quantity, as SI per unit
@@ -63,7 +69,6 @@ def fit_axis(taus, adev, duration, t_min):
     anti-aliasing filter, whose correlation flattens the shortest-T end of the curve):
     ``white`` N, ``bias_sigma``, ``corr_time`` [s] (None if not identified),
     ``bias_instability`` B (floor / 0.664), ``gm_identified``."""
-    from fusion import allan as A
     use = taus >= t_min
     taus, adev = taus[use], adev[use]
     B = A.fit_bias_instability(taus, adev)
@@ -103,8 +108,6 @@ def identify(imu, grade: str = "consumer", t_start=None, t_end=None) -> dict:
     ``gyro`` and ``accel`` (lists of :func:`fit_axis` per axis), ``imunoise`` (KF-GINS
     units: per-axis lists and ``corrtime``), ``notes``, ``duration``, ``rate``.
     """
-    from fusion import allan as A
-    from fusion.sensors import preset
     notes = []
     if t_start is None and t_end is None:
         t_start, t_end = still_interval(imu)
@@ -165,7 +168,6 @@ def plot(res, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from fusion import allan as A
     t = res["taus"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
     for ax, key, scale, unit in ((axes[0], "gyro", 3600 / DEG, "deg/h"), (axes[1], "accel", 1e5, "mGal")):
@@ -187,7 +189,6 @@ def plot(res, path):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=1)
     fig.suptitle(f"overlapping Allan deviation, {res['duration']:.1f} s at rest, {res['rate']:.0f} Hz")
-    from fusion.io.textparse import atomic_write
     with atomic_write(path) as fh:
         fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
@@ -196,18 +197,14 @@ def plot(res, path):
 def _read_static(path):
     p = Path(path)
     if p.suffix.lower() in (".yaml", ".yml"):
-        from fusion.io.i2nav import read_imu
-        from fusion.io.kfgins_yaml import load_config
         cfg = load_config(p)
         return read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
-    from fusion.io.detect import read_log
     return read_log(p).imu
 
 
 def run_allan(path, out_dir, grade: str = "consumer", t_start=None, t_end=None, quiet: bool = False) -> dict:
     """``fusion allan``: read the static record (a log, an i2Nav IMU file, or a config's IMU
     file), identify the noise terms (:func:`identify`) and write DIR's four files."""
-    from fusion.io.textparse import atomic_write, write_columns
     res = identify(_read_static(path), grade, t_start, t_end)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

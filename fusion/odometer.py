@@ -23,6 +23,8 @@ from typing import Optional
 
 import numpy as np
 
+from fusion import earth
+from fusion.attitude import euler_to_dcm
 from fusion.errors import OptionError
 
 
@@ -100,7 +102,6 @@ class OdometerOptions:
     @property
     def R_vb(self) -> np.ndarray:
         """Body to vehicle rotation ``R_vb`` (OB_GINS ``C_b^v``)."""
-        from fusion.attitude import euler_to_dcm
         return euler_to_dcm(*self.bodyangle)
 
     @property
@@ -111,7 +112,6 @@ class OdometerOptions:
 def vehicle_velocity(R_eb, v_e, w_ib_b, lever_b, R_vb, omega_e: Optional[float] = None):
     """Eq. (1): the odometer point's velocity in the vehicle frame, vectorized over
     leading axes (``R_eb`` (..., 3, 3), ``v_e``, ``w_ib_b`` (..., 3)) [m/s]."""
-    from fusion import earth
     w_ie = np.array([0.0, 0.0, earth.OMEGA_E if omega_e is None else omega_e])
     R_be = np.swapaxes(np.asarray(R_eb, float), -1, -2)
     w_eb = np.asarray(w_ib_b, float) - np.einsum("...ij,j->...i", R_be, w_ie)

@@ -28,6 +28,7 @@ from fusion.config import Config, suggest
 from fusion.earth import GRAVITY_MODELS
 from fusion.errors import OptionError
 from fusion.io.kfgins_yaml import _INIT_ERR, _INIT_ERR_STD, _NOISE, DEG, EARTH_MODELS, HOUR
+from fusion.odometer import OdometerOptions
 from fusion.standstill import SETUP_ALIASES, SETUP_STANDSTILL
 
 #: set-up knobs of a log (overridable through ``overrides`` with these names; the old
@@ -95,7 +96,6 @@ def apply_odometer(cfg: Config, items: dict) -> None:
     (:data:`ODOMETER_KEYS`; a key of a block switches it on unless its switch is false);
     bad values are an :class:`~fusion.errors.OptionError` naming the key."""
     import dataclasses
-    from fusion.odometer import OdometerOptions
     if not items:
         return
     o = cfg.odometer if cfg.odometer is not None else OdometerOptions(use_odometer=False, nhc=False)

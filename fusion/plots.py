@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from matplotlib.lines import Line2D
+from fusion.io.textparse import atomic_write
 
 MAX_POINTS = 20000                      #: default upper bound of the points drawn per line
 DPI = 150
@@ -447,7 +448,6 @@ def save(fig: Figure, path) -> None:
     half-written)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    from fusion.io.textparse import atomic_write
     fig.set_dpi(DPI)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()

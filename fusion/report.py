@@ -40,8 +40,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from fusion import metrics
+from fusion import metrics, plots
+from fusion.earth import geodetic_to_ecef, rot_ne
 from fusion.errors import InputError
+from fusion.io.detect import read_log
+from fusion.io.i2nav import read_gnss, read_nav
+from fusion.io.kfgins_yaml import load_config
 from fusion.io.navfile import _numeric_table as _table
 from fusion.io.navfile import read_companion  # noqa: F401 (re-exported; its home is the .nav format's module)
 from fusion.io.textparse import atomic_write_text
@@ -72,9 +76,7 @@ def load_reference(reference, meta: dict | None = None):
     if p.is_dir() and (p / "truth.nav").is_file():
         p = p / "truth.nav"
     if p.suffix.lower() == ".nav":
-        from fusion.io.i2nav import read_nav
         return read_nav(p), None, ".nav trajectory", p.parent
-    from fusion.io.detect import read_log
     flight = read_log(p)
     if flight.truth is None or len(flight.truth.t) < 2:
         raise InputError("this log carries no reference trajectory to compare against", p)
@@ -424,7 +426,6 @@ def jsonable(x):
 # --- the report ------------------------------------------------------------------------------
 def _local_en(lat, lon, h, lat0, lon0, h0):
     """East / north [m] of geodetic points in the tangent plane at (lat0, lon0, h0)."""
-    from fusion.earth import geodetic_to_ecef, rot_ne
     d = geodetic_to_ecef(lat, lon, h) - geodetic_to_ecef(lat0, lon0, h0)
     ned = d @ rot_ne(lat0, lon0).T
     return ned[:, 1], ned[:, 0]
@@ -457,8 +458,6 @@ def report(results: Sequence, reference, out_dir, labels=None, skip: float = 0.0
     ``summary_json`` and ``results`` (per result ``label``, ``path``, ``n``, ``span``,
     ``rms``, ``max``, ``outage``, ``sensor_rms``, ``companion``).
     """
-    from fusion.io.i2nav import read_gnss, read_nav
-    from fusion import plots
 
     t_wall = time.perf_counter()
     if not len(results):
@@ -777,7 +776,6 @@ def check_args(args) -> None:
     """InputError for report options that cannot work (before any file is read in full):
     ``--labels`` not one per result, ``--skip`` negative, non-finite or not shorter than a
     result, ``--outage`` with a non-positive length or period."""
-    from fusion.errors import InputError
     if args.labels is not None and len(args.labels) != len(args.results):
         raise InputError(f"--labels: {len(args.labels)} label(s) for {len(args.results)} result(s); "
                          "give one per result")
@@ -796,7 +794,6 @@ def run_from_args(args) -> dict:
     check_args(args)
     outages, gnss = args.outage, args.gnss
     if args.config is not None:
-        from fusion.io.kfgins_yaml import load_config
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cfg = load_config(args.config)

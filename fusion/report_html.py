@@ -23,6 +23,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+from fusion.errors import InputError
+from fusion.io._logutil import ned_offset
+from fusion.io.i2nav import read_gnss, read_nav
+from fusion.io.textparse import atomic_write
+from fusion.metrics import nav_errors
+from fusion.report import load_reference
 
 MAX_POINTS = 4000
 R2D = 180.0 / np.pi
@@ -33,7 +39,6 @@ def _thin(n: int) -> slice:
 
 
 def _en(lat0, lon0, h0, lat, lon, h):
-    from fusion.io._logutil import ned_offset
     d = ned_offset(lat0, lon0, h0, np.asarray(lat), np.asarray(lon), np.asarray(h))
     return d[:, 1], d[:, 0]
 
@@ -41,7 +46,6 @@ def _en(lat0, lon0, h0, lat, lon, h):
 def _figures(results, labels, ref, gnss, ref_kind):
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
-    from fusion.metrics import nav_errors
     lat0, lon0, h0 = float(ref.lat[0]), float(ref.lon[0]), float(ref.h[0])
     if not np.isfinite(lat0):                              # attitude-only reference: centre on a result
         lat0, lon0, h0 = float(results[0].lat[0]), float(results[0].lon[0]), float(results[0].h[0])
@@ -82,7 +86,6 @@ def _figures(results, labels, ref, gnss, ref_kind):
         if gnss is not None and len(gnss):
             k = (gnss.t >= tr.t[0]) & (gnss.t <= tr.t[-1])
             if k.any():
-                from fusion.io._logutil import ned_offset
                 r = ned_offset(gnss.lat[k], gnss.lon[k], gnss.h[k], np.interp(gnss.t[k], tr.t, tr.lat),
                                np.interp(gnss.t[k], tr.t, np.unwrap(tr.lon)), np.interp(gnss.t[k], tr.t, tr.h))
                 err.add_scatter(x=gnss.t[k] - t0, y=np.hypot(r[:, 0], r[:, 1]), name=lab, showlegend=False,
@@ -123,12 +126,8 @@ def write_html(results, reference, out_path, labels=None, summary=None, gnss=Non
         import plotly.io as pio
         import plotly.offline
     except ImportError:
-        from fusion.errors import InputError
         raise InputError("fusion report --html needs plotly: pip install plotly (or pip install 'fusion[html]')") \
             from None
-    from fusion.io.i2nav import read_gnss, read_nav
-    from fusion.io.textparse import atomic_write
-    from fusion.report import load_reference
     trs = [read_nav(r) if isinstance(r, (str, Path)) else r for r in results]
     labels = list(labels) if labels else [Path(r).stem if isinstance(r, (str, Path)) else f"result {i + 1}"
                                           for i, r in enumerate(results)]

@@ -258,6 +258,8 @@ GRADE_DATASHEETS = {
 
 #: name -> :class:`ImuErrorModel` (use :func:`preset` for a private copy)
 GRADES = {k: ImuErrorModel.from_datasheet(name=k, **v) for k, v in GRADE_DATASHEETS.items()}
+#: the grades a recorded log's noise defaults come from (``--grade``): every preset but "perfect"
+LOG_GRADES = [k for k in GRADE_DATASHEETS if k != "perfect"]
 
 
 def preset(name: str, **overrides) -> ImuErrorModel:

@@ -59,9 +59,15 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion import plots
+from fusion.earth import earth_rate_n, normal_gravity
 from fusion.ekf.run import rts_config
 from fusion.errors import InputError, OptionError
-from fusion.metrics import antenna_distance  # noqa: F401 (re-exported; its home is metrics)
+from fusion.gnssprep import outage_mask
+from fusion.io.detect import read_log
+from fusion.io.kfgins_yaml import load_config
+from fusion.metrics import antenna_distance, interpolate_trajectory  # noqa: F401 (antenna_distance re-exported; its home is metrics)
+from fusion.pipeline import _grades, estimate, load as load_flight, setup_log
 from fusion.report import jsonable, write_text
 
 #: estimator name -> label
@@ -103,7 +109,6 @@ def _run_estimator(name: str, flight, init, cfg, lag: float = 10.0, cache: dict 
     """Run estimator ``name`` on ``flight`` (:func:`fusion.pipeline.estimate`): the estimate
     as a Trajectory. ``cache`` shares one EKF pass between ``ekf`` (its forward output) and
     ``rts`` (the smoothed one)."""
-    from fusion.pipeline import estimate
     if name in ("ekf", "rts"):
         key = ("ekf", id(flight.gnss))
         res = None if cache is None else cache.get(key)
@@ -126,16 +131,14 @@ def _setup(path, grade, overrides, quiet=True, raw: dict | None = None):
     ``raw`` (a log only): a dict keeping the log as read (``raw["flight"]``) between calls,
     so that a second set-up of the same log (another heading window) runs
     :func:`fusion.pipeline.setup_log` on a copy of it instead of reading the file again."""
-    from fusion.pipeline import load, setup_log, _grades
     try:
         with warnings.catch_warnings():
             if quiet:
                 warnings.simplefilter("ignore")
             if raw is None or grade not in _grades():
-                flight, init, cfg = load(path, grade, overrides)
+                flight, init, cfg = load_flight(path, grade, overrides)
             else:
                 if "flight" not in raw:
-                    from fusion.io.detect import read_log
                     raw["flight"] = read_log(path)
                 flight, init, cfg = setup_log(copy.deepcopy(raw["flight"]), path, grade, overrides)
     except ValueError as e:
@@ -188,7 +191,6 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
     if not p.exists():
         raise InputError("no such file or folder", p)
     if _is_config(p):
-        from fusion.io.kfgins_yaml import load_config
         raw = load_config(p, unknown="warn")
         if outage is None and raw.use_outage:
             outage = (raw.outage_time - raw.start_time, raw.outage_len, raw.outage_period)
@@ -252,7 +254,6 @@ def load(source, grade: str = "consumer", overrides: dict | None = None, outage=
 
 def withhold_mask(t, plan) -> np.ndarray:
     """Fixes withheld by the plan: :func:`fusion.gnssprep.outage_mask`, outages from ``first_k`` on."""
-    from fusion.gnssprep import outage_mask
     t = np.asarray(t, float)
     m = outage_mask(t, plan["t0"], plan["length"], plan["period"])
     k = np.floor((t - plan["t0"] + _EPS) / plan["period"])
@@ -291,8 +292,6 @@ def imu_velocity_history(traj, imu, lever=None):
     x l_b)``, when a ``lever`` is given. The IMU clock fixes when each increment happened,
     whatever the fixes' time tags say; differences of ``dv`` at two times are velocity
     changes."""
-    from fusion.earth import earth_rate_n, normal_gravity
-    from fusion.metrics import interpolate_trajectory
     k = (imu.t > traj.t[0]) & (imu.t <= traj.t[-1])
     t, dvel, dt = imu.t[k], imu.dvel[k], imu.dt[k]
     s = interpolate_trajectory(traj, t)
@@ -317,7 +316,6 @@ def latency_cost(traj, imu, tv, v, i0, i1, lever, lags):
     residual after a least-squares fit of the nuisances (a body-frame accelerometer bias
     ``R_nb b dt`` and a NED offset ``c dt``: a tilt error, ``g x dtheta``), with the windows
     beyond 3 robust sigmas dropped once."""
-    from fusion.metrics import interpolate_trajectory
     th, cum = imu_velocity_history(traj, imu, lever)
     at = lambda x: np.stack([np.interp(x, th, cum[:, i]) for i in range(3)], -1)  # noqa: E731
     Rm = interpolate_trajectory(traj, 0.5 * (tv[i0] + tv[i1]))["R_nb"]
@@ -567,7 +565,6 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if figure:
-        from fusion import plots
         fig = plots.outage_growth_figure(rows, title=f"{Path(source).name}: horizontal error inside the GNSS outages "
                                                      f"({L:g} s every {P:g} s)")
         plots.save(fig, out / "validate.png")

@@ -48,19 +48,19 @@ def test_smooth_parser_imports_no_other_command_module():
         "a = p.parse_args(['smooth', 'x.zip', '--out', 'y.nav'])\n"
         "sub = next(x for x in p._actions if isinstance(x, argparse._SubParsersAction))\n"
         "print(json.dumps({'mods': sorted(m for m in sys.modules if m.startswith('fusion')),\n"
-        "                  'cmds': sorted(sub.choices), 'out': a.out, 'func': a.func.__name__}))\n")
+        "                  'cmds': sorted(sub.choices), 'out': a.out, 'command': a.command}))\n")
     for heavy in ("fusion.report", "fusion.validate", "fusion.io.export", "fusion.fleet", "fusion.io.textparse"):
         assert heavy not in r["mods"]
     assert {"report", "validate", "export", "fleet", "smooth", "filter"} <= set(r["cmds"])
-    assert r["out"] == "y.nav" and r["func"] == "_cmd_smooth"
+    assert r["out"] == "y.nav" and r["command"] == "smooth"
+    assert "fusion.commands.estimate" not in r["mods"]           # the parser only: run() imports it
 
 
 def test_report_options_complete_when_report_runs():
     from fusion.cli import build_parser
     argv = ["report", "a.nav", "--reference", "ref.zip", "--out", "d", "--skip", "5", "--labels", "x"]
     a = build_parser(argv).parse_args(argv)
-    assert (a.results, a.reference, a.skip, a.labels, a.func.__name__) == (["a.nav"], "ref.zip", 5.0, ["x"],
-                                                                           "_cmd_report")
+    assert (a.results, a.reference, a.skip, a.labels, a.command) == (["a.nav"], "ref.zip", 5.0, ["x"], "report")
     v = ["validate", "log.zip", "--out", "d", "--outage", "30", "20", "40"]
     b = build_parser(v).parse_args(v)
     assert b.outage == [30.0, 20.0, 40.0] and b.lag == 10.0

@@ -14,7 +14,8 @@ Layers, bottom up (a module may import its own layer and those below):
 4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
 5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
 6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``, ``live*``
-7. ``cli`` (and ``precompile``, the install step that runs its commands once)
+7. ``cli`` and ``commands`` (one module per subcommand), and ``precompile`` (the install step
+   that runs its commands once)
 
 ``strapdown`` sits below the estimators because the EKF propagates its nominal state with
 the strapdown mechanization (memo figs 5, 7, 9); ARCHITECTURE.md draws them side by side.
@@ -37,14 +38,14 @@ LAYERS = {
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
     6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary", "fleet_cost",
         "live", "live_sources"),
-    7: ("cli", "precompile"),
+    7: ("cli", "commands", "precompile"),
 }
 LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
 
 #: imports that cross a layer upwards on purpose, each with its reason
 ALLOWED = {
     # a fleet task is one ``fusion`` command run in the worker (the single-flight code path)
-    ("fleet", "cli"), ("fleet_inputs", "cli"),
+    ("fleet", "cli"),
     # transfer alignment (memo appendix A) is the EKF with a reference velocity as its measurement
     ("alignment", "ekf"),
     # Trajectory.to_dataframe delegates to the exports' column table (pandas stays optional)

@@ -34,6 +34,7 @@ from fusion.jitcache import njit
 
 from fusion.earth_kernels import geodetic_from_ecef, rot_ne
 from fusion.ekf.model import IA, IL, IP, IV, NL, NX, correct_attitude, ned_std
+from fusion.strapdown import StrapdownOutputs
 from fusion.types import Trajectory
 
 
@@ -130,7 +131,6 @@ class SmoothedResult:
         return self.node_std[:, IL:IL + NL] if self.node_std.shape[1] > NX else None
 
     def nav(self):
-        from fusion.strapdown import StrapdownOutputs
         return StrapdownOutputs(self.t, self.p_e, self.v_e, self.q_eb, self.mech).nav()
 
     def trajectory(self, with_std: bool = True) -> Trajectory:

@@ -23,9 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.attitude import wrap_angle
+from fusion.earth import radii
 from fusion.errors import InputError
+from fusion.io.i2nav import MAX_ACCEL, MAX_RATE_DEG_S
 from fusion.io.textparse import parse_table
-from fusion.types import ImuData
+from fusion.types import ImuData, Trajectory
 
 #: Default 1-sigma accuracies of a standalone (single-frequency, code) receiver, used when a
 #: log has no accuracy fields: north/east [m], down [m], velocity per axis [m/s].
@@ -280,7 +283,6 @@ def reject_impossible(imu: ImuData):
     -------
     (ImuData, indices of the rejected samples).
     """
-    from fusion.io.i2nav import MAX_ACCEL, MAX_RATE_DEG_S
     dt = imu.dt
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         w = np.abs(imu.dtheta).max(axis=1) / dt
@@ -325,7 +327,6 @@ def interp(t_src, x, t):
 
 def interp_angles(t_src, ang, t):
     """Interpolate angles [rad] column-wise through their unwrapped values, wrapped to (-pi, pi]."""
-    from fusion.attitude import wrap_angle
     return wrap_angle(interp(t_src, np.unwrap(np.asarray(ang, float), axis=0), t))
 
 
@@ -341,7 +342,6 @@ def interp_quat(t_src, q, t):
 
 def ned_offset(lat_ref, lon_ref, h_ref, lat, lon, h):
     """Small-offset NED difference [m] of points from references (both geodetic, rad)."""
-    from fusion.earth import radii
     rm, rn = radii(lat_ref)
     return np.column_stack([(lat - lat_ref) * (rm + h_ref),
                             np.angle(np.exp(1j * (lon - lon_ref))) * (rn + h_ref) * np.cos(lat_ref),
@@ -365,7 +365,6 @@ def attitude_reference(ta, eul, gnss, ref_position: str, kind: str, missing: lis
     Position and velocity are NaN (and named in ``missing``) unless ``ref_position`` is
     ``"gnss"`` and fixes exist, in which case the fixes are interpolated to ``ta``.
     """
-    from fusion.types import Trajectory
     pos = np.full((len(ta), 3), np.nan)
     vel = np.full((len(ta), 3), np.nan)
     if ref_position == "gnss" and gnss is not None:

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io._logutil import rates_to_imu
+from fusion.io.textparse import parse_table
 
 G0 = 9.80665
 UNITS = {"gyro": {"rad/s": 1.0, "deg/s": np.pi / 180.0},
@@ -64,8 +66,6 @@ def _units(units, path):
 
 def read_csv_imu(path, units=None, columns=None, samples: str = "point"):
     """Read a rate CSV (module docstring) into :class:`~fusion.types.ImuData` (increments)."""
-    from fusion.io._logutil import rates_to_imu
-    from fusion.io.textparse import parse_table
     if not Path(path).is_file():
         raise InputError("no such file", path)
     if samples not in ("point", "mean"):

@@ -26,12 +26,26 @@ Keyword arguments of :func:`read_log` go to the reader (e.g. ``ref_position="gns
 """
 from __future__ import annotations
 
+import warnings
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io import obgins_yaml
+from fusion.io._logutil import gnss_meta, imu_meta, reject_impossible
+from fusion.io.comma2k19 import read_comma2k19
+from fusion.io.csv_imu import looks_like_csv_imu, read_csv_imu
+from fusion.io.dataflash_bin import read_dataflash_bin
+from fusion.io.dataflash_mat import read_dataflash_mat
+from fusion.io.i2nav import read_gnss, read_imu, read_nav
+from fusion.io.inertialnav import read_inertialnav
+from fusion.io.kfgins_yaml import load_config
+from fusion.io.kitti_gtsam import read_kitti_gtsam
+from fusion.io.mavlink import read_tlog
+from fusion.io.ulog import read_ulog
+from fusion.types import Flight
 
 FORMATS = ("ulog", "mavlink_tlog", "dataflash_mat", "inertialnav", "comma2k19", "kitti_gtsam", "kfgins", "i2nav_imu",
            "dataflash_bin", "csv_imu")
@@ -97,7 +111,6 @@ def detect_format(path) -> str:
     if head.startswith(b"\xa3\x95\x80"):                 # DataFlash: the log opens with an FMT message
         return "dataflash_bin"
     if suffix == ".csv":
-        from fusion.io.csv_imu import looks_like_csv_imu
         if looks_like_csv_imu(p):
             return "csv_imu"
     # --- end eco ---
@@ -123,14 +136,9 @@ def detect_format(path) -> str:
 
 
 def _read_kfgins(path, **kw):
-    from fusion.io.i2nav import read_gnss, read_imu
-    from fusion.io.kfgins_yaml import load_config
-    from fusion.io._logutil import gnss_meta, imu_meta
-    from fusion.types import Flight
     p = Path(path)
     if p.is_dir():
         p = next(c for c in p.iterdir() if c.suffix.lower() in (".yaml", ".yml"))
-    from fusion.io import obgins_yaml
     cfg = (obgins_yaml.load_config if obgins_yaml.looks_like_obgins(p) else load_config)(p)
     imu = read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)
     gnss = read_gnss(cfg.gnss_path) if cfg.gnss_path is not None else None
@@ -145,9 +153,6 @@ def _read_kfgins(path, **kw):
 
 
 def _read_i2nav_imu(path, gnss=None, truth=None, columns=None, rate=None):
-    from fusion.io.i2nav import read_gnss, read_imu, read_nav
-    from fusion.io._logutil import gnss_meta, imu_meta
-    from fusion.types import Flight
     imu = read_imu(path, columns=columns, rate=rate)
     g = read_gnss(gnss) if gnss is not None else None
     tr = read_nav(truth) if truth is not None else None
@@ -170,47 +175,27 @@ def read_log(path, **kwargs):
     """
     flight = _read_any(path, **kwargs)
     if flight.imu is not None and len(flight.imu) > 1:
-        from fusion.io._logutil import reject_impossible
         flight.imu, bad = reject_impossible(flight.imu)
         flight.meta["imu_rejected"] = int(len(bad))
         if len(bad):
-            import warnings
             warnings.warn(f"{path}: {len(bad)} physically impossible IMU sample(s) rejected (first at t = "
                           f"{flight.imu.t[bad[0]]:.6f} s) and replaced by their neighbours' rates", UserWarning,
                           stacklevel=2)
     return flight
 
 
+def _read_csv_imu(path, **kwargs):                                                # eco
+    imu = read_csv_imu(path, **kwargs)
+    return Flight(imu=imu, meta={"format": "csv_imu", "source": str(path), "antlever": np.zeros(3),
+                                 "time_system": "the file's", "missing": ["GNSS", "reference"], **imu_meta(imu)})
+
+
+#: the reader of each format :func:`detect_format` names
+READERS = {"ulog": read_ulog, "mavlink_tlog": read_tlog, "dataflash_mat": read_dataflash_mat,
+           "inertialnav": read_inertialnav, "comma2k19": read_comma2k19, "kitti_gtsam": read_kitti_gtsam,
+           "kfgins": _read_kfgins, "dataflash_bin": read_dataflash_bin, "csv_imu": _read_csv_imu,
+           "i2nav_imu": _read_i2nav_imu}
+
+
 def _read_any(path, **kwargs):
-    fmt = detect_format(path)
-    if fmt == "ulog":
-        from fusion.io.ulog import read_ulog
-        return read_ulog(path, **kwargs)
-    if fmt == "mavlink_tlog":
-        from fusion.io.mavlink import read_tlog
-        return read_tlog(path, **kwargs)
-    if fmt == "dataflash_mat":
-        from fusion.io.dataflash_mat import read_dataflash_mat
-        return read_dataflash_mat(path, **kwargs)
-    if fmt == "inertialnav":
-        from fusion.io.inertialnav import read_inertialnav
-        return read_inertialnav(path, **kwargs)
-    if fmt == "comma2k19":
-        from fusion.io.comma2k19 import read_comma2k19
-        return read_comma2k19(path, **kwargs)
-    if fmt == "kitti_gtsam":
-        from fusion.io.kitti_gtsam import read_kitti_gtsam
-        return read_kitti_gtsam(path, **kwargs)
-    if fmt == "kfgins":
-        return _read_kfgins(path, **kwargs)
-    if fmt == "dataflash_bin":                                                     # eco
-        from fusion.io.dataflash_bin import read_dataflash_bin
-        return read_dataflash_bin(path, **kwargs)
-    if fmt == "csv_imu":                                                           # eco
-        from fusion.io.csv_imu import read_csv_imu
-        from fusion.io._logutil import imu_meta
-        from fusion.types import Flight
-        imu = read_csv_imu(path, **kwargs)
-        return Flight(imu=imu, meta={"format": "csv_imu", "source": str(path), "antlever": np.zeros(3),
-                                     "time_system": "the file's", "missing": ["GNSS", "reference"], **imu_meta(imu)})
-    return _read_i2nav_imu(path, **kwargs)
+    return READERS[detect_format(path)](path, **kwargs)

@@ -34,7 +34,10 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from fusion.errors import InputError
-from fusion.io.textparse import atomic_write_text
+from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
+from fusion.io.i2nav import read_nav
+from fusion.io.navfile import read_companion
+from fusion.io.textparse import atomic_write, atomic_write_text, format_chunks
 
 FORMATS = ("csv", "kml", "gpx", "geojson")
 KML_NS = "http://www.opengis.net/kml/2.2"
@@ -87,7 +90,6 @@ def to_dataframe(traj):
 
 def write_csv(path, traj):
     """Comma-separated values, one header line ``name[unit],...`` (see :func:`trajectory_columns`)."""
-    from fusion.io.textparse import atomic_write, format_chunks
     cols = trajectory_columns(traj)
     fmt = " ".join(["%d", "%.6f", "%.11f", "%.11f", "%.4f"] + ["%.6e"] * (len(cols) - 5))
     with atomic_write(path) as f:
@@ -100,7 +102,6 @@ def _utc_iso(traj):
     """ISO 8601 UTC times of ``traj`` (None when the GPS week is unknown, i.e. 0)."""
     if not traj.week:
         return None
-    from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
     g = GPS_EPOCH_UNIX + traj.week * SECONDS_PER_WEEK + np.asarray(traj.t, float)
     u = g - gps_minus_utc(g - 18.0)
     return [datetime.fromtimestamp(x, timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z" for x in u]
@@ -178,8 +179,6 @@ def read_result(nav_path):
     and sensor-error estimates, each epoch taking the companion's last row at or before it,
     as :meth:`fusion.ekf.filter.EkfResult.trajectory` does), when the companion is there."""
     import warnings
-    from fusion.io.i2nav import read_nav
-    from fusion.io.navfile import read_companion
     traj = read_nav(nav_path)
     comp, notes = read_companion(nav_path)
     for n in notes:

@@ -24,15 +24,14 @@ row (:class:`~fusion.errors.NonFiniteOutputError`): no estimator ever writes NaN
 """
 from __future__ import annotations
 
-import warnings
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from fusion.errors import InputError
 from fusion.io.navfile import read_nav, write_nav  # noqa: F401 (re-exported: the .nav format's home is navfile)
-from fusion.io.textparse import parse_table, write_columns
+from fusion.io.tablecheck import check_finite, check_increasing, check_positive, check_range, read_table
+from fusion.io.textparse import write_columns
 from fusion.types import GnssData, ImuData
 
 SECONDS_PER_WEEK = 604800.0
@@ -52,69 +51,7 @@ MAX_HEIGHT = 1e7          #: |ellipsoidal height| of a GNSS fix [m] (LEO and bel
 MAX_SPEED = 2e4           #: |GNSS velocity| [m/s] (orbital speed is 7.8 km/s)
 
 
-# --- shared validation ----------------------------------------------------------------
-class _Problems:
-    """Collects candidate errors; the one on the earliest line wins."""
-
-    def __init__(self, path):
-        self.path = path
-        self.found = []
-
-    def add(self, line, message, priority=1):
-        self.found.append((int(line), priority, message))
-
-    def raise_first(self):
-        if self.found:
-            line, _, message = min(self.found)
-            raise InputError(message, self.path, line)
-
-
-def _table(path, allowed: tuple[int, ...], what: str, finite: bool = True):
-    """Parse ``path``; check numbers, column count and (if ``finite``) finiteness.
-
-    Returns (values (R, C) with C the file's column count, line numbers (R,), problems).
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("no such file" if not p.exists() else "not a regular file", path)
-    tab = parse_table(p, max(allowed))
-    probs = _Problems(path)
-    if tab.bad_line:
-        probs.add(tab.bad_line, tab.problem, 0)
-    if tab.truncated_line:
-        warnings.warn(f"{path}:{tab.truncated_line}: the last line has no line end and a shorter last field "
-                      "than the line before: cut inside its last number? (read as it is)", UserWarning, stacklevel=3)
-    if len(tab) == 0:
-        probs.raise_first()
-        raise InputError(f"empty {what} file: no data lines", path)
-    lines, ncols = tab.lines, tab.ncols
-    ncol = int(ncols[0])
-    want = " or ".join(map(str, allowed))
-    if ncol not in allowed:
-        probs.add(lines[0], f"expected {want} columns in a {what} file, got {ncol}", 0)
-        ncol = max(allowed)
-    else:
-        bad = np.flatnonzero(ncols != ncol)
-        if len(bad):
-            i = bad[0]
-            cut = " (truncated last line?)" if i == len(ncols) - 1 else ""
-            probs.add(lines[i], f"expected {ncol} columns like line {lines[0]}, got {ncols[i]}{cut}", 0)
-    vals = tab.values[:, :ncol]
-    if finite:
-        _check_finite(vals, lines, probs)
-    return vals, lines, probs
-
-
-def _check_finite(vals, lines, probs):
-    """Problem at the first row holding a NaN or infinite field."""
-    finite = np.isfinite(vals)
-    bad = np.flatnonzero(~finite.all(axis=1))
-    if len(bad):
-        i = bad[0]
-        f = int(np.argmin(finite[i]))
-        probs.add(lines[i], f"field {f + 1} is not finite ({vals[i, f]})")
-
-
+# --- the IMU's physical checks -----------------------------------------------------
 _ROWS = 1 << 16   #: rows per block of :func:`_within`
 
 
@@ -142,36 +79,6 @@ def _imu_bound(ncol, nominal):
     rate = MAX_RATE_DEG_S * nominal * np.pi / 180 * (1 - 1e-12)
     accel = MAX_ACCEL * nominal * (1 - 1e-12)
     return np.array([big, rate, rate, rate, accel, accel, accel, big][:ncol])
-
-
-def _check_increasing(t, lines, probs, what="epoch"):
-    dt = np.diff(t)
-    bad = np.flatnonzero(~(dt > 0) & np.isfinite(dt))
-    if len(bad):
-        i = bad[0]
-        if dt[i] == 0:
-            probs.add(lines[i + 1], f"duplicate {what} {t[i + 1]:.6f} (same time as line {lines[i]})")
-        else:
-            probs.add(lines[i + 1], f"time goes backwards: {t[i + 1]:.6f} after {t[i]:.6f} on line {lines[i]}")
-    return dt
-
-
-def _check_positive(vals, cols, lines, probs, what):
-    sub = vals[:, cols]
-    bad = np.flatnonzero(~(sub > 0).all(axis=1) & np.isfinite(sub).all(axis=1))
-    if len(bad):
-        i = bad[0]
-        j = int(np.argmin(sub[i] > 0))
-        probs.add(lines[i], f"{what} must be positive, got {sub[i, j]:g} (field {cols[j] + 1})")
-
-
-def _check_range(vals, col, lo, hi, lines, probs, what, unit):
-    """Problem at the first row whose column ``col`` is outside [lo, hi]."""
-    x = vals[:, col]
-    bad = np.flatnonzero(((x < lo) | (x > hi)) & np.isfinite(x))
-    if len(bad):
-        i = bad[0]
-        probs.add(lines[i], f"{what} {x[i]:.6g} {unit} out of range [{lo:g}, {hi:g}] (field {col + 1})")
 
 
 def _check_imu_physical(vals, nominal, lines, probs):
@@ -218,16 +125,16 @@ def read_imu(path, columns: Optional[int] = None, rate: Optional[float] = None, 
         raise ValueError(f"IMU column count must be 7 or 8, got {columns}")
     if rate is not None and not rate > 0:
         raise ValueError(f"IMU rate must be positive, got {rate}")
-    vals, lines, probs = _table(path, (columns,) if columns else (7, 8), "IMU", finite=False)
+    vals, lines, probs = read_table(path, (columns,) if columns else (7, 8), "IMU", finite=False)
     t = vals[:, 0]
-    dt = _check_increasing(t, lines, probs, "IMU epoch")
+    dt = check_increasing(t, lines, probs, "IMU epoch")
     med = float(np.median(dt)) if len(dt) else np.nan
     nominal = 1.0 / rate if rate else med
     # one vectorised pass: a table within the bounds has no non-finite field and no impossible
     # sample; any other goes through the exact checks, and the earliest problem wins
     clean = not probs.found and nominal > 0 and _within(vals, _imu_bound(vals.shape[1], nominal))
     if not clean:
-        _check_finite(vals, lines, probs)
+        check_finite(vals, lines, probs)
         if nominal > 0:
             _check_imu_physical(vals, nominal, lines, probs)
     probs.raise_first()
@@ -264,16 +171,16 @@ def read_gnss(path) -> GnssData:
     Latitude and longitude are converted to radians; every standard deviation must be
     positive.
     """
-    vals, lines, probs = _table(path, (7, 13), "GNSS")
-    _check_increasing(vals[:, 0], lines, probs)
+    vals, lines, probs = read_table(path, (7, 13), "GNSS")
+    check_increasing(vals[:, 0], lines, probs)
     std_cols = [4, 5, 6] + ([10, 11, 12] if vals.shape[1] == 13 else [])
-    _check_positive(vals, std_cols, lines, probs, "standard deviation")
-    _check_range(vals, 1, -90.0, 90.0, lines, probs, "latitude", "deg")
-    _check_range(vals, 2, -360.0, 360.0, lines, probs, "longitude", "deg")
-    _check_range(vals, 3, -MAX_HEIGHT, MAX_HEIGHT, lines, probs, "height", "m")
+    check_positive(vals, std_cols, lines, probs, "standard deviation")
+    check_range(vals, 1, -90.0, 90.0, lines, probs, "latitude", "deg")
+    check_range(vals, 2, -360.0, 360.0, lines, probs, "longitude", "deg")
+    check_range(vals, 3, -MAX_HEIGHT, MAX_HEIGHT, lines, probs, "height", "m")
     if vals.shape[1] == 13:
         for c, name in ((7, "north"), (8, "east"), (9, "down")):
-            _check_range(vals, c, -MAX_SPEED, MAX_SPEED, lines, probs, f"{name} velocity", "m/s")
+            check_range(vals, c, -MAX_SPEED, MAX_SPEED, lines, probs, f"{name} velocity", "m/s")
     probs.raise_first()
     c = lambda a, b: np.ascontiguousarray(vals[:, a:b])  # noqa: E731
     vel, vel_std = (c(7, 10), c(10, 13)) if vals.shape[1] == 13 else (None, None)

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fusion.attitude import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, quat_to_dcm
 from fusion.errors import InputError
 from fusion.io import _logutil as U
 from fusion.types import Flight, GnssData, Trajectory
@@ -100,7 +101,6 @@ def _gyro_pairs(ta, imu_t, gyro, lag):
 
 def _pair_residual(R, k, j, G):
     """|rotation between the ATT epochs - the gyro's| per pair [rad]."""
-    from fusion.attitude import dcm_to_rotvec
     A = dcm_to_rotvec(np.einsum("nji,njk->nik", R[k], R[j]))
     return np.linalg.norm(A - G, axis=1)
 
@@ -108,7 +108,6 @@ def _pair_residual(R, k, j, G):
 def _mismatch(R, pairs, moving):
     """Median pair residual over the median gyro rotation on moving pairs (~0 when ATT is the
     attitude the gyros turn, ~1 or more when it is not)."""
-    from fusion.attitude import dcm_to_rotvec
     k, j, G, dt = (x[moving] for x in pairs)
     d = dcm_to_rotvec(np.einsum("nji,njk->nik", R[k], R[j])) - G
     d += dt[:, None] * (-(d * dt[:, None]).sum(0) / np.sum(dt * dt))     # less a constant gyro bias (LS)
@@ -120,7 +119,6 @@ def _quat_from_wxy(c, pairs):
     """Full quaternions from (qw, qx, qy): |qz| from the norm, its sign per stretch between the
     places it can change (|qz| minima below QZ_SPLIT, sign jumps of the stored quaternion)
     from the gyros, else from continuity."""
-    from fusion.attitude import quat_to_dcm
     n = len(c)
     zm = np.sqrt(np.clip(1.0 - np.sum(c * c, axis=1), 0.0, None))
     jump = np.r_[False, np.linalg.norm(np.diff(c, axis=0), axis=1) > 0.3]
@@ -158,7 +156,6 @@ def _quat_from_wxy(c, pairs):
 def _read_att(a, lines, label, imu_t, gyro):
     """Euler angles [rad] from ATT.txt in whichever layout it holds (ATT_LAYOUTS), with an
     ``info`` dict (layout, gyro mismatch of each candidate)."""
-    from fusion.attitude import dcm_to_euler, euler_to_dcm, quat_to_dcm
     ta = a[:, 0] / 1000.0
     c = a[:, 2:5] / R2D
     info = {}

@@ -8,14 +8,16 @@ GNSS: an RTKLIB ``.pos`` solution (a ``%`` header naming RTKLIB columns,
 or an i2Nav GNSS file (:func:`fusion.io.i2nav.read_gnss`).
 """
 from __future__ import annotations
+from fusion.io.csv_imu import read_csv_imu
+from fusion.io.i2nav import read_gnss, read_imu
+from fusion.io.nmea import looks_like_nmea, read_nmea
+from fusion.io.rtklib import looks_like_rtklib, read_rtklib_pos
 
 GNSS_FORMATS = ("rtklib", "nmea", "i2nav")
 
 
 def gnss_format(path) -> str:
     """``"rtklib"``, ``"nmea"`` or ``"i2nav"`` from the file's content (and extension)."""
-    from fusion.io.nmea import looks_like_nmea
-    from fusion.io.rtklib import looks_like_rtklib
     if looks_like_rtklib(path):
         return "rtklib"
     if looks_like_nmea(path):
@@ -27,12 +29,9 @@ def read_gnss_file(path):
     """The GNSS fixes of ``path`` in whichever format :func:`gnss_format` finds."""
     fmt = gnss_format(path)
     if fmt == "rtklib":
-        from fusion.io.rtklib import read_rtklib_pos
         return read_rtklib_pos(path)
     if fmt == "nmea":
-        from fusion.io.nmea import read_nmea
         return read_nmea(path)
-    from fusion.io.i2nav import read_gnss
     return read_gnss(path)
 
 
@@ -41,8 +40,6 @@ def read_imu_file(cfg):
     ``rates`` (``cfg.extra["imu_format"]``), else the i2Nav increments file."""
     spec = (cfg.extra or {}).get("imu_format") or {}
     if spec.get("format", "i2nav") == "rates":
-        from fusion.io.csv_imu import read_csv_imu
         return read_csv_imu(cfg.imu_path, units=spec.get("units"), columns=spec.get("columns"),
                             samples=spec.get("samples", "point"))
-    from fusion.io.i2nav import read_imu
     return read_imu(cfg.imu_path, columns=cfg.imu_columns, rate=cfg.imu_rate)

@@ -25,8 +25,9 @@ import yaml
 
 from fusion.config import Config, ImuNoise
 from fusion.earth import GRAVITY_MODELS
-from fusion.errors import InputError
+from fusion.errors import InputError, OptionError
 from fusion.io.textparse import atomic_write
+from fusion.odometer import OdometerOptions
 
 DEG = np.pi / 180.0              #: deg -> rad
 DEG_PER_H = DEG / 3600.0         #: deg/h -> rad/s
@@ -240,6 +241,88 @@ def _unknown_message(name: str, known) -> str:
     return f"unknown key '{name}'" + (f"; did you mean {', '.join(close)}?" if close else "")
 
 
+# --- the odometer: / nhc: sections (KF-GINS and OB_GINS configs) ---------------------------
+def _bool(sec, key, default):
+    v, line = sec.value(key, required=False)
+    if v is None:
+        return default, line
+    if not isinstance(v, bool) and v not in (0, 1):
+        raise sec.error(key, f"must be true or false, got {v!r}", line)
+    return bool(v), line
+
+
+def _odometer(sec, odo_node, odo_line, nhc_node, nhc_line, lever, bodyangle, path, obgins: bool, top_lines=None):
+    """The :class:`fusion.odometer.OdometerOptions` of the ``odometer:`` (and ``nhc:``)
+    sections, or None when neither asks for aiding."""
+    kw, use_odo, use_nhc = {}, False, False
+    line_of = dict(top_lines or {})
+    if odo_node is not None:
+        if not isinstance(odo_node, yaml.MappingNode):
+            raise InputError("odometer: must be a mapping (isuseodo, std, srw, lever, bodyangle)", path, odo_line)
+        o = _Section(path, odo_node, "odometer.", odo_line)
+        use_odo, line_of["use_odometer"] = _bool(o, "isuseodo", True)
+        v, line = o.value("std", required=False)
+        line_of["std"] = line_of["nhc_std"] = line
+        if v is not None and obgins:         # OB_GINS: the vehicle-velocity sigma per axis
+            std = o.vector("std", scalar_ok=True, nonneg=True)
+            kw["std"], kw["nhc_std"] = float(std[0]), (float(std[1]), float(std[2]))
+        elif v is not None:                  # fusion: the forward one (nhc: has its own)
+            kw["std"] = float(o.number("std")[0])
+        srw, line_of["scale_std"] = o.number("srw", required=False, default=None)
+        if srw is not None:
+            kw["scale_std"] = srw * PPM
+        if o.has("lever"):
+            lever, line_of["lever"] = o.vector("lever"), o.node("lever")[1]
+        if o.has("bodyangle"):
+            bodyangle, line_of["bodyangle"] = o.vector("bodyangle", DEG), o.node("bodyangle")[1]
+        dt, line_of["dt"] = o.number("dt", required=False, default=None)
+        if dt is not None:
+            kw["dt"] = dt
+        kw["calibrate"], line_of["calibrate"] = _bool(o, "calibrate", False)
+        if o.unknown():
+            name, line = o.unknown()[0]
+            known = ("isuseodo", "std", "srw", "lever", "bodyangle", "dt", "calibrate")
+            raise InputError(_unknown_message(name, known), path,
+                             line)
+        use_nhc = use_odo and obgins          # OB_GINS's 3-D vehicle velocity: odometer + NHC
+    if nhc_node is not None:
+        if not isinstance(nhc_node, yaml.MappingNode):
+            raise InputError("nhc: must be a mapping (std)", path, nhc_line)
+        n = _Section(path, nhc_node, "nhc.", nhc_line)
+        use_nhc, line_of["nhc"] = _bool(n, "enable", True)
+        v, line = n.value("std", required=False)
+        if v is not None:
+            s = np.atleast_1d(np.asarray(v if isinstance(v, list) else [v], dtype=object))
+            try:
+                s = np.array([float(x) for x in s])
+            except (TypeError, ValueError):
+                raise InputError(f"nhc.std: needs one or two numbers [m/s], got {v!r}", path, line) from None
+            kw["nhc_std"] = tuple(s) if len(s) == 2 else (s[0], s[0]) if len(s) == 1 else s
+            line_of["nhc_std"] = line
+        if n.unknown():
+            name, line = n.unknown()[0]
+            raise InputError(_unknown_message(name, ("enable", "std")), path, line)
+    if not (use_odo or use_nhc):
+        return None
+    try:
+        return OdometerOptions(use_odometer=use_odo, nhc=use_nhc, lever=lever, bodyangle=bodyangle, **kw)
+    except OptionError as e:
+        field = {"odometer.std": "std", "nhc.std": "nhc_std", "odometer.lever": "lever",
+                 "odometer.bodyangle": "bodyangle", "odometer.scale_std": "scale_std", "odometer.dt": "dt"}.get(e.key)
+        raise InputError(f"{e.key}: {e.problem}", path, line_of.get(field, odo_line)) from None
+
+
+def read_odometer_sections(top: _Section, path, obgins: bool = False):
+    """``odometer:`` / ``nhc:`` of a config's top level (``odolever`` / ``bodyangle`` at the
+    top level as OB_GINS has them, or inside ``odometer:``) -> OdometerOptions or None."""
+    lever = top.vector("odolever", required=False, default=np.zeros(3))
+    bodyangle = top.vector("bodyangle", DEG, required=False, default=np.zeros(3))
+    lines = {f: top.entries[k][1] for f, k in (("lever", "odolever"), ("bodyangle", "bodyangle")) if k in top.entries}
+    odo_node, odo_line = top.node("odometer", required=False)
+    nhc_node, nhc_line = top.node("nhc", required=False)
+    return _odometer(top, odo_node, odo_line, nhc_node, nhc_line, lever, bodyangle, path, obgins, lines)
+
+
 def load_config(path, unknown: str = "warn") -> Config:
     """Read a KF-GINS YAML config (plus the OB_GINS outage keys and fusion's own keys).
 
@@ -350,7 +433,6 @@ def load_config(path, unknown: str = "warn") -> Config:
                                   if isinstance(k, yaml.ScalarNode)}
 
     # odometer / NHC aiding (fusion.odometer; the OB_GINS-style sections, fusion.io.obgins_yaml)
-    from fusion.io.obgins_yaml import read_odometer_sections
     odometer = read_odometer_sections(top, path)
 
     # --- eco: IMU in rates (fusion.io.csv_imu; fusion extensions, ignored by KF-GINS) ---

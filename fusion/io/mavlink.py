@@ -40,6 +40,8 @@ import numpy as np
 
 from fusion.errors import InputError
 from fusion.io import _logutil as U
+from fusion.io.mavframes import message_dtype, payloads, scan
+from fusion.io.textparse import atomic_write
 from fusion.types import Flight, GnssData
 
 G0 = 9.80665                    #: standard gravity [m/s^2] of the milli-G units
@@ -90,7 +92,6 @@ def decode_gps(rec) -> np.ndarray:
 def decode_frames(frames, imu_message: str | None = None):
     """IMU and GNSS records of scanned frames: ``(imu_message, (t, w, f), gnss rows)``;
     the IMU message is the first of :data:`IMU_MESSAGES` present unless given."""
-    from fusion.io.mavframes import message_dtype, payloads
     mid = frames[3]
     if imu_message is None:
         imu_message = next((k for k in IMU_MESSAGES if np.any(mid == message_dtype(k)[0])), None)
@@ -139,7 +140,6 @@ class MavlinkDecoder:
         self._newest = -np.inf
 
     def feed(self, data: bytes) -> None:
-        from fusion.io.mavframes import scan
         frames = scan(data)
         self.counts.junk_bytes += frames[4]
         if len(frames[3]) == 1 and self._feed_one_imu(data, frames):
@@ -156,7 +156,6 @@ class MavlinkDecoder:
         """A datagram of one IMU frame, decoded without the bulk arrays (a live link's
         common case: ~5 us instead of ~100 us); the same arithmetic as :func:`decode_imu`.
         False when the frame is something else."""
-        from fusion.io.mavframes import message_dtype
         mid = int(frames[3][0])
         kind = self.imu_message
         if kind is None:
@@ -267,7 +266,6 @@ def read_tlog(path, imu_message: str | None = None) -> Flight:
 
     Read in blocks of :data:`TLOG_BLOCK` bytes (memory bounded by the records, not the file);
     frames with a bad checksum and junk are skipped and counted (``meta["stream"]``)."""
-    from fusion.io.mavframes import scan
     p = Path(path)
     if not p.is_file():
         raise InputError("no such file", path)
@@ -458,7 +456,6 @@ def replay(flight: Flight, to: str, speed: float = 1.0, faults: Faults | None = 
     finally:
         conn.close()
     if log is not None:
-        from fusion.io.textparse import atomic_write
         with atomic_write(tlog) as fh:
             fh.write(b"".join(log))
     return dict(packets=len(packets), imu=len(flight.imu), gnss=n_gnss, seconds=time.perf_counter() - w0)

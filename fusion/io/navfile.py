@@ -32,7 +32,8 @@ import numpy as np
 from fusion.attitude import wrap_angle
 from fusion.errors import InputError, NonFiniteOutputError
 from fusion.io.outpath import check_output_path
-from fusion.io.textparse import CHUNK, atomic_write, format_blocks, format_chunks, write_blocks
+from fusion.io.tablecheck import check_increasing, read_table
+from fusion.io.textparse import CHUNK, atomic_write, format_blocks, format_chunks, parse_table, write_blocks
 from fusion.types import StdTable, Trajectory, sensor_table  # noqa: F401 (sensor_table re-exported)
 
 DEG = np.pi / 180.0
@@ -48,15 +49,14 @@ def read_nav(path) -> Trajectory:
     start of that week (so a week rollover keeps ``t`` increasing). Angles become
     radians, yaw wrapped to (-pi, pi].
     """
-    from fusion.io.i2nav import _check_increasing, _table      # the i2Nav text-table checks
-    vals, lines, probs = _table(path, (11,), "nav")
+    vals, lines, probs = read_table(path, (11,), "nav")
     week = vals[:, 0]
     bad = np.flatnonzero((week != np.round(week)) | (week < 0))
     if len(bad):
         probs.add(lines[bad[0]], f"GPS week must be a non-negative integer, got {week[bad[0]]:g}")
     week0 = int(week[0]) if np.isfinite(week[0]) else 0
     t = vals[:, 1] + (week - week0) * SECONDS_PER_WEEK
-    _check_increasing(t, lines, probs)
+    check_increasing(t, lines, probs)
     probs.raise_first()
     euler = np.radians(vals[:, 8:11])
     euler[:, 2] = wrap_angle(euler[:, 2])
@@ -219,7 +219,6 @@ _R2D, _DEGH, _MGAL, _PPM = 180.0 / np.pi, np.pi / 180.0 / 3600.0, 1e-5, 1e-6
 
 
 def _numeric_table(path, ncols, header=False):
-    from fusion.io.textparse import parse_table
     tab = parse_table(Path(path), max(ncols), header=header)
     if tab.bad_line:
         raise InputError(f"field {tab.bad_field} is not a number: {tab.bad_text!r}", path, tab.bad_line)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
 from fusion.types import GnssData
 
 DEG = np.pi / 180.0
@@ -54,7 +55,6 @@ def read_nmea(path) -> GnssData:
     except ImportError:
         raise InputError("reading NMEA needs pynmeagps: pip install pynmeagps (or pip install 'fusion[nmea]')",
                          path) from None
-    from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
     gga, rmc, gst, date = {}, {}, {}, None
     for n, raw in enumerate(Path(path).read_text(errors="replace").splitlines(), 1):
         s = raw.strip()

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.errors import InputError
+from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
 from fusion.types import GnssData
 
 DEG = np.pi / 180.0
@@ -89,7 +90,6 @@ def read_rtklib_pos(path) -> GnssData:
     else:
         sec = v[:, 0] * SECONDS_PER_WEEK + v[:, 1]
     if "UTC" in cols[0]:
-        from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
         sec = sec + gps_minus_utc(sec + GPS_EPOCH_UNIX)
     week = int(np.floor(sec[0] / SECONDS_PER_WEEK))
     t = sec - week * SECONDS_PER_WEEK

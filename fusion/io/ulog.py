@@ -41,7 +41,7 @@ import numpy as np
 from fusion.attitude import dcm_to_euler, quat_to_dcm
 from fusion.errors import InputError
 from fusion.io import _logutil as U
-from fusion.types import Flight, GnssData, Trajectory
+from fusion.types import Flight, GnssData, ImuData, Trajectory
 
 PX4_EARTH_RADIUS = 6371000.0   #: CONSTANTS_RADIUS_OF_EARTH of PX4's map projection [m]
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -289,7 +289,6 @@ def read_ulog(path, *, imu: str = "auto", multi_id: int = 0, gps_time: bool = Tr
         offset = float(np.median(sow + (wk - week) * U.SECONDS_PER_WEEK - gnss.t[ok]))
         time_system = (f"GPS seconds of week: boot time + median(GPS time of fix - timestamp) ({offset:.3f} s); "
                        "latency not removed")
-    from fusion.types import ImuData
     imu_data = ImuData(t + offset, np.ascontiguousarray(dth), np.ascontiguousarray(dv), None, t0 + offset)
     if gnss is not None:
         gnss.t = gnss.t + offset

@@ -7,7 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion import sensors
 from fusion.config import Config
+from fusion.io.i2nav import write_gnss, write_imu, write_nav
+from fusion.io.kfgins_yaml import write_config
+from fusion.io.textparse import write_table
+from fusion.odometer import OdometerOptions
 from fusion.simulate.gnss import gnss_epochs, gnss_fixes, standstill
 from fusion.simulate.imu import exact_imu, truth_trajectory
 from fusion.simulate.kinematics import Kinematics, NedKinematics
@@ -72,7 +77,6 @@ def simulate(profile="flight", grade: str = "tactical", seed: int = 1, duration:
     errors of :func:`fusion.sensors.corrupt`), ``error_model``, ``imu_exact`` (the error-free
     ImuData) and ``kinematics`` (to evaluate the exact state at any time).
     """
-    from fusion import sensors
 
     kin = make_kinematics(profile, duration)
     name = kin.name
@@ -161,7 +165,6 @@ def _odometer_options(meta):
     sim = meta.get("odometer")
     if sim is None:
         return None
-    from fusion.odometer import OdometerOptions
     return OdometerOptions(lever=sim["lever"], std=0.05, scale_std=max(abs(sim["scale"]), 1e-4))
 
 
@@ -179,9 +182,6 @@ def write_dataset(out, profile="flight", grade: str = "tactical", seed: int = 1,
     -------
     dict of the written paths, plus ``"flight"``: the simulated :class:`Flight`.
     """
-    from fusion.io.textparse import write_table
-    from fusion.io.i2nav import write_gnss, write_imu, write_nav
-    from fusion.io.kfgins_yaml import write_config
 
     t_start = time.perf_counter()
     out = Path(out)

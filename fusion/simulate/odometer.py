@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion import earth
 from fusion.odometer import vehicle_velocity
 
 #: the car's default wheel-speed sensor: the rear axle's left wheel, 0.8 m left of and
@@ -45,7 +46,6 @@ class OdometerSim:
 def wheel_speed(kin, t_end, dt, sensor: OdometerSim, rng):
     """Measured wheel speed at IMU intervals ending at ``t_end`` (seconds from the start) of
     length ``dt``; returns ``(measured, exact)`` [m/s]."""
-    from fusion import earth
     tm = np.clip(np.asarray(t_end, float) - 0.5 * dt, 0.0, kin.duration)
     st = kin.state(tm)
     # kinematics give w_eb_b; eq. (1) wants w_ib_b and subtracts the Earth rate itself
