@@ -135,23 +135,6 @@ def in_motion_heading(gnss: GnssData, min_speed: float = 3.0):
     return float(t[ok[0]]), float(yaw[ok[0]])
 
 
-def transfer_alignment(imu: ImuData, init, noise, ref_t, ref_v_n, vel_std=0.05, options=None,
-                       t_end: float = np.inf, lever=(0.0, 0.0, 0.0)):
-    """Velocity-matching transfer alignment (memo appendix A): the EKF with the velocity of a
-    reference navigator (``ref_t`` (K,), ``ref_v_n`` (K, 3) NED [m/s], noise ``vel_std``)
-    as its only measurement, from the coarse state ``init``
-    (:class:`fusion.ekf.InitialState`, with its uncertainty). Heading becomes observable
-    with accelerations (memo eq. 3); tilts at once through gravity. Returns the
-    :class:`fusion.ekf.EkfResult`.
-    """
-    from fusion.ekf import EkfOptions, Measurements, run_ekf
-    ref_v_n = np.asarray(ref_v_n, float)
-    std = np.broadcast_to(np.asarray(vel_std, float), ref_v_n.shape)
-    meas = Measurements.build(velocities=(np.asarray(ref_t, float), ref_v_n, std))
-    o = options or EkfOptions(zupt=False, zaru=False)
-    return run_ekf(imu, init, noise, meas, lever=lever, options=o, t_end=t_end)
-
-
 # --- a recorded log's initial state ---------------------------------------------------
 def gyro_attitude(imu: ImuData, R0, gyro_bias, t_end):
     """Body-to-level attitudes ``M(t)`` at the IMU epochs up to ``t_end`` from ``R0``,

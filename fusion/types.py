@@ -116,9 +116,50 @@ class Trajectory:
 
     def to_dataframe(self):
         """This trajectory as a :class:`pandas.DataFrame`, one column per quantity with its
-        unit in the name (:func:`fusion.io.export.to_dataframe`; pandas is optional)."""
-        from fusion.io.export import to_dataframe
-        return to_dataframe(self)
+        unit in the name (:func:`trajectory_columns`; ``gps_week`` as integers).
+
+        pandas is optional; without it this raises ImportError saying how to install it.
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Trajectory.to_dataframe needs pandas: pip install pandas "
+                              "(or pip install 'fusion[pandas]')") from None
+        cols = trajectory_columns(self)
+        cols["gps_week"] = cols["gps_week"].astype(np.int64)
+        return pd.DataFrame(cols)
+
+
+#: the units of the exported columns: seconds per GPS week; deg, deg/h, mGal, ppm in SI
+_SECONDS_PER_WEEK = 604800.0
+_DEG, _DEGH, _MGAL, _PPM = np.pi / 180, np.pi / 180 / 3600, 1e-5, 1e-6
+
+
+def trajectory_columns(traj) -> dict:
+    """Named columns of ``traj`` (a :class:`Trajectory`) at the edges' units: ``{"name[unit]": (N,) array}``.
+
+    GPS week and seconds of week (``t`` past the week end rolls the week over), geodetic
+    position [deg, m], NED velocity [m/s], roll/pitch/yaw [deg], then whatever the
+    trajectory carries: position/velocity/attitude standard deviations [m, m/s, deg],
+    gyro bias [deg/h], accelerometer bias [mGal], scale factors [ppm].
+    """
+    t = np.asarray(traj.t, float)
+    dweek = np.floor(t / _SECONDS_PER_WEEK)
+    cols = {"gps_week": traj.week + dweek, "t_gps_sow[s]": t - dweek * _SECONDS_PER_WEEK,
+            "lat[deg]": np.degrees(traj.lat), "lon[deg]": np.degrees(traj.lon), "h[m]": np.asarray(traj.h, float)}
+    vel = np.asarray(traj.vel_n, float)
+    eul = np.degrees(np.asarray(traj.euler, float))
+    cols.update({f"vel_{a}[m/s]": vel[:, i] for i, a in enumerate("NED")})
+    cols.update({f"{a}[deg]": eul[:, i] for i, a in enumerate(("roll", "pitch", "yaw"))})
+    extra = [("pos_std", "NED", "m", 1.0), ("vel_std", "NED", "m/s", 1.0), ("att_std", ("roll", "pitch", "yaw"),
+             "deg", _DEG), ("gyro_bias", "xyz", "deg/h", _DEGH), ("accel_bias", "xyz", "mGal", _MGAL),
+             ("gyro_scale", "xyz", "ppm", _PPM), ("accel_scale", "xyz", "ppm", _PPM)]
+    for name, axes, unit, scale in extra:
+        a = getattr(traj, name, None)
+        if a is not None:
+            a = np.asarray(a, float) / scale
+            cols.update({f"{name}_{ax}[{unit}]": a[:, i] for i, ax in enumerate(axes)})
+    return cols
 
 
 @dataclass

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from fusion import earth
-from fusion.alignment import (coarse_level, gyrocompass, gnss_velocity, heading_from_velocity,
-                              in_motion_heading, static_alignment, transfer_alignment)
+from fusion.alignment import (coarse_level, gyrocompass, gnss_velocity, heading_from_velocity, in_motion_heading,
+                              static_alignment)
 from fusion.attitude import euler_to_dcm, wrap_angle
 from fusion.ekf import EkfOptions, InitialState
+from fusion.ekf.transfer import transfer_alignment
 from fusion.types import GnssData, ImuData
 
 DEG = np.pi / 180.0

@@ -46,10 +46,6 @@ LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
 ALLOWED = {
     # a fleet task is one ``fusion`` command run in the worker (the single-flight code path)
     ("fleet", "cli"),
-    # transfer alignment (memo appendix A) is the EKF with a reference velocity as its measurement
-    ("alignment", "ekf"),
-    # Trajectory.to_dataframe delegates to the exports' column table (pandas stays optional)
-    ("types", "io"),
 }
 
 

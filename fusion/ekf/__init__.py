@@ -7,6 +7,7 @@
   at the exact epoch, height, zero-velocity / zero-angular-rate updates, chi-square gating.
 * :func:`rts_smooth` — RTS over the stored forward pass (:mod:`fusion.ekf.rts`).
 * :func:`estimate` — the estimator entry ``(flight, init, config, smooth)`` on a prepared flight.
+* :func:`transfer_alignment` — velocity matching against a reference navigator (:mod:`fusion.ekf.transfer`).
 
 ``fusion filter CONFIG.yaml --out OUT.nav [--smooth]`` is :func:`fusion.pipeline.run`
 (:func:`fusion.pipeline.run_filter`); this package imports nothing from the pipeline or ``io``.
@@ -15,8 +16,9 @@ from fusion.ekf.filter import (EkfOptions, EkfResult, InitialState, Measurements
                                detect_standstill, initial_covariance, outage_keep, run_ekf)
 from fusion.ekf.rts import SmoothedResult, rts_smooth
 from fusion.ekf.run import estimate
+from fusion.ekf.transfer import transfer_alignment
 
 
 
 __all__ = ["estimate", "EkfOptions", "EkfResult", "InitialState", "Measurements", "SmoothedResult", "chi2_quantile",
-           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "rts_smooth"]
+           "detect_standstill", "initial_covariance", "outage_keep", "run_ekf", "rts_smooth", "transfer_alignment"]

@@ -38,54 +38,17 @@ from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
 from fusion.io.i2nav import read_nav
 from fusion.io.navfile import read_companion
 from fusion.io.textparse import atomic_write, atomic_write_text, format_chunks
+from fusion.types import trajectory_columns  # noqa: F401 (re-exported: the column table is the data contract's)
 
 FORMATS = ("csv", "kml", "gpx", "geojson")
 KML_NS = "http://www.opengis.net/kml/2.2"
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 SECONDS_PER_WEEK = 604800.0
-_DEG, _DEGH, _MGAL, _PPM = np.pi / 180, np.pi / 180 / 3600, 1e-5, 1e-6
-
-
-def trajectory_columns(traj) -> dict:
-    """Named columns of ``traj`` at the edges' units: ``{"name[unit]": (N,) array}``.
-
-    GPS week and seconds of week (``t`` past the week end rolls the week over), geodetic
-    position [deg, m], NED velocity [m/s], roll/pitch/yaw [deg], then whatever the
-    trajectory carries: position/velocity/attitude standard deviations [m, m/s, deg],
-    gyro bias [deg/h], accelerometer bias [mGal], scale factors [ppm].
-    """
-    t = np.asarray(traj.t, float)
-    dweek = np.floor(t / SECONDS_PER_WEEK)
-    cols = {"gps_week": traj.week + dweek, "t_gps_sow[s]": t - dweek * SECONDS_PER_WEEK,
-            "lat[deg]": np.degrees(traj.lat), "lon[deg]": np.degrees(traj.lon), "h[m]": np.asarray(traj.h, float)}
-    vel = np.asarray(traj.vel_n, float)
-    eul = np.degrees(np.asarray(traj.euler, float))
-    cols.update({f"vel_{a}[m/s]": vel[:, i] for i, a in enumerate("NED")})
-    cols.update({f"{a}[deg]": eul[:, i] for i, a in enumerate(("roll", "pitch", "yaw"))})
-    extra = [("pos_std", "NED", "m", 1.0), ("vel_std", "NED", "m/s", 1.0), ("att_std", ("roll", "pitch", "yaw"),
-             "deg", _DEG), ("gyro_bias", "xyz", "deg/h", _DEGH), ("accel_bias", "xyz", "mGal", _MGAL),
-             ("gyro_scale", "xyz", "ppm", _PPM), ("accel_scale", "xyz", "ppm", _PPM)]
-    for name, axes, unit, scale in extra:
-        a = getattr(traj, name, None)
-        if a is not None:
-            a = np.asarray(a, float) / scale
-            cols.update({f"{name}_{ax}[{unit}]": a[:, i] for i, ax in enumerate(axes)})
-    return cols
 
 
 def to_dataframe(traj):
-    """``traj`` as a :class:`pandas.DataFrame` with the columns of :func:`trajectory_columns`.
-
-    pandas is optional; without it this raises ImportError saying how to install it.
-    """
-    try:
-        import pandas as pd
-    except ImportError:
-        raise ImportError("Trajectory.to_dataframe needs pandas: pip install pandas "
-                          "(or pip install 'fusion[pandas]')") from None
-    cols = trajectory_columns(traj)
-    cols["gps_week"] = cols["gps_week"].astype(np.int64)
-    return pd.DataFrame(cols)
+    """``traj`` as a :class:`pandas.DataFrame` (:meth:`fusion.types.Trajectory.to_dataframe`)."""
+    return traj.to_dataframe()
 
 
 def write_csv(path, traj):
