@@ -8,11 +8,18 @@
 Every function takes a recorded log (PX4 ``.ulg``, ArduPilot ``.bin`` / ``.mat``,
 InertialNav zip, ...) or a KF-GINS YAML config, like the ``fusion`` command. These names
 are re-exported lazily from :mod:`fusion` (``import fusion`` stays light: nothing below is
-imported until first used).
+imported until first used); the graph (GTSAM) and the report's and validation's figures
+(matplotlib) are imported by the functions that use them.
 """
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from pathlib import Path
+
+from fusion.io.export import export as _export
+from fusion.io.i2nav import read_nav
+from fusion.pipeline import estimate, load
 
 __all__ = ["navigate", "filter", "smooth", "online", "read_trajectory", "export", "write_report", "write_validation"]
 
@@ -22,10 +29,6 @@ def _estimate(source, estimator: str, grade: str = "consumer", overrides=None, r
     """The one adapter to the pipeline (:func:`fusion.pipeline.load`, then
     :func:`fusion.pipeline.estimate`); returns a Trajectory with std where the estimator
     gives them (the EKF's covariance; the batch graph's keyframe marginals)."""
-    import dataclasses
-    import warnings
-
-    from fusion.pipeline import estimate, load
     flight, init, cfg = load(Path(source), grade, overrides)
     if estimator == "navigate":
         traj = estimate("navigate", flight, init, cfg)
@@ -140,13 +143,11 @@ def online(source, grade: str = "consumer", overrides=None, lag=10.0, graph=None
 
 def read_trajectory(path):
     """A ``.nav`` file (KF-GINS / OB_GINS / fusion output) as a :class:`~fusion.types.Trajectory`."""
-    from fusion.io.i2nav import read_nav
     return read_nav(path)
 
 
 def export(traj, fmt: str, out_path, rate=None):
     """Write ``traj`` as ``csv``, ``kml``, ``gpx`` or ``geojson`` (:mod:`fusion.io.export`)."""
-    from fusion.io.export import export as _export
     return _export(traj, fmt, out_path, rate=rate)
 
 

@@ -4,7 +4,8 @@ Stages (each a module of its own)::
 
     read      fusion.io.kfgins_yaml + fusion.io.i2nav (a config), fusion.io.detect (a log)
     GNSS      fusion.gnssprep      delays, velocity noise, latency, baro heights, outages
-    rest      fusion.standstill    standstill intervals -> Flight.zupt (GNSS-confirmed), Flight.still (IMU only)
+    rest      fusion.standstill    standstill intervals -> Flight.zupt (GNSS-confirmed; a config's when first
+                                   read, by a graph estimator), Flight.still (IMU only)
     align     fusion.alignment     leveling / gyrocompass / heading fit -> InitialState (logs)
     estimate  navigate | filter | filter_rts | smooth | isam2 | fixed_lag  -> Trajectory
     write     fusion.io.navfile    the .nav and its _std.txt, together
@@ -76,7 +77,7 @@ from fusion.operating_noise import floored, operating_noise
 from fusion.overrides import SETUP_DEFAULTS, _finite, apply_overrides, override_names, split_overrides  # noqa: F401
 from fusion.sensors import GRADE_DATASHEETS, preset
 from fusion.standstill import StandstillOptions
-from fusion.types import Flight, InitialState, Trajectory
+from fusion.types import Deferred, Flight, InitialState, Trajectory
 
 log = logging.getLogger("fusion")
 
@@ -221,10 +222,12 @@ def _load_config(path, overrides, allow_unknown_keys):
                                          warnings=msgs, setup={}, gnss_outage_epochs=n_out, input="config"))
     _warn_gnss_window(flight, cfg.start_time, cfg.end_time, msgs)
     t1 = cfg.end_time if np.isfinite(cfg.end_time) and cfg.end_time > 0 else np.inf
-    flight.zupt = standstill.standstill_intervals(
-        imu, cfg.noise, gnss, cfg.standstill, t_start=cfg.start_time, t_end=t1,
-        lat=float(np.asarray(cfg.init_pos, float)[0]),
-        gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
+    # the graph's standstills (IMU still, trimmed, confirmed by the GNSS as loaded): computed
+    # when first read (a graph estimator, validate), not in a run of the EKF alone
+    flight.zupt = Deferred(standstill.standstill_intervals, imu, copy.deepcopy(cfg.noise), gnss,
+                           copy.deepcopy(cfg.standstill), t_start=cfg.start_time, t_end=t1,
+                           lat=float(np.asarray(cfg.init_pos, float)[0]),
+                           gyro_bias_std=np.maximum(np.max(cfg.noise.gb_std), np.max(cfg.init_gyro_bias_std)))
     # the IMU-only rest candidates at the EKF's detector settings, over the EKF's window: its
     # zero-velocity / zero-rate updates (in-loop gates), the online graph's gated factors
     flight.still = standstill.imu_still_intervals(imu, cfg.noise, standstill.detector_options(cfg.ekf),

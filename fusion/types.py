@@ -162,6 +162,48 @@ def trajectory_columns(traj) -> dict:
     return cols
 
 
+class Deferred:
+    """A value computed on first use: ``Deferred(fn, *args, **kwargs)`` given to a
+    :class:`Flight` field that accepts one (``zupt``) makes the field ``fn(*args, **kwargs)``
+    from its first access on; a stage whose result only some estimators use costs nothing
+    in a run that does not read it (the pipeline's graph standstills on a config). The
+    value is computed once: shallow copies of the flight share it."""
+
+    __slots__ = ("fn", "args", "kwargs", "value", "done")
+
+    def __init__(self, fn, *args, **kwargs):
+        self.fn, self.args, self.kwargs, self.value, self.done = fn, args, kwargs, None, False
+
+    def __call__(self):
+        if not self.done:
+            self.value, self.done = self.fn(*self.args, **self.kwargs), True
+            self.fn = self.args = self.kwargs = None          # the inputs are no longer held
+        return self.value
+
+
+class _Computed:
+    """A dataclass field that may hold a :class:`Deferred`, evaluated (once) when read."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return None                            # the dataclass default
+        v = obj.__dict__.get(self.slot)
+        if isinstance(v, Deferred):
+            v = obj.__dict__[self.slot] = v()
+        return v
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.slot] = value
+
+    @staticmethod
+    def pending(obj, name: str) -> bool:
+        """Whether field ``name`` of ``obj`` holds a :class:`Deferred` not yet evaluated."""
+        return isinstance(obj.__dict__.get("_" + name), Deferred)
+
+
 @dataclass
 class Flight:
     """Everything a recorded (or simulated) flight gives an estimator.
@@ -175,15 +217,20 @@ class Flight:
     factors in outages); ``heights`` optional height measurements ``(t, h, std)`` [s, m, m]
     (a barometer offset to GNSS, :func:`fusion.gnssprep.baro_heights`); ``meta`` holds the
     source, lever arm ``antlever`` (body, m) and anything a reader knows (sensor grade,
-    time system, ``gps_week``).
+    time system, ``gps_week``). ``zupt`` may be given as a :class:`Deferred`, computed when
+    first read (:meth:`pending` tells whether it has been).
     """
     imu: ImuData
     gnss: Optional[GnssData] = None
     truth: Optional[Trajectory] = None
-    zupt: Optional[np.ndarray] = None
+    zupt: Optional[np.ndarray] = _Computed()
     meta: dict = field(default_factory=dict)
     heights: Optional[tuple] = None
     still: Optional[np.ndarray] = None
+
+    def pending(self, name: str = "zupt") -> bool:
+        """Whether field ``name`` still holds its :class:`Deferred` (not computed yet)."""
+        return _Computed.pending(self, name)
 
 
 def _vec3(x) -> np.ndarray:

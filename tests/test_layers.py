@@ -122,3 +122,47 @@ def test_the_check_sees_a_deferred_import(tmp_path):
     p = tmp_path / "m.py"
     p.write_text("def f():\n    from fusion.pipeline import run\n    return run\n")
     assert list(_imports(p, "fusion.ekf.m")) == [(2, "fusion.pipeline")]
+
+
+#: modules that import fusion's own modules inside a function, at most this many, each with
+#: its reason; every other module imports them at its top (issue 10)
+DEFERRED = {
+    # ``import fusion`` stays light (no numpy, tests/test_api.py): the API on first use (PEP 562)
+    "fusion/__init__.py": 1,
+    # the graph is GTSAM (~0.9 s of import): loaded when a graph estimator runs or a config has
+    # a graph: section, so ``fusion filter`` never imports it
+    "fusion/pipeline.py": 4,
+    # the same for the API's graph options, and matplotlib's figures of the report and validation
+    "fusion/api.py": 3,
+    # left in modules other developers changed in the same session (issue 10: to move up there)
+    "fusion/graph/growth.py": 1, "fusion/graph/marginals.py": 5, "fusion/graph/online.py": 2,
+    "fusion/graph/smoother.py": 6, "fusion/live.py": 16, "fusion/live_sources.py": 4, "fusion/precompile.py": 1,
+}
+
+
+def _deferred_imports(path: Path, module: str) -> list[tuple[int, str]]:
+    """(line, fusion module) of every import inside a function body of ``path``."""
+    tree = ast.parse(path.read_text())
+    mine = {(line, name) for line, name in _imports(path, module) if _top(name) or name == "fusion"}
+    inside = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            inside |= {n.lineno for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    return sorted((line, name) for line, name in mine if line in inside)
+
+
+def test_own_modules_imported_at_the_top():
+    bad = []
+    for path, module in _modules():
+        rel = str(path.relative_to(ROOT.parent))
+        found = _deferred_imports(path, module)
+        if len(found) > DEFERRED.get(rel, 0):
+            bad += [f"{rel}:{line}: imports {name} inside a function" for line, name in found]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_count_sees_only_function_level_imports(tmp_path):
+    p = tmp_path / "m.py"
+    p.write_text("import numpy\nfrom fusion import earth\n\n\nclass A:\n    def f(self):\n"
+                 "        from fusion.io.i2nav import read_nav\n        import json\n        return read_nav\n")
+    assert _deferred_imports(p, "fusion.m") == [(7, "fusion.io.i2nav")]
