@@ -16,7 +16,6 @@ import math
 import os
 import sys
 import warnings
-from pathlib import Path
 
 # One BLAS thread (set before numpy loads): the estimators' numpy work is small vectors and
 # matrices, and idle OpenBLAS workers spinning on the second core stalled GTSAM updates
@@ -43,10 +42,6 @@ COMMANDS = {
 def command_module(name: str):
     """The module of subcommand ``name`` (:data:`COMMANDS`), imported on first use."""
     return importlib.import_module(COMMANDS[name])
-
-
-def _is_config(path) -> bool:
-    return Path(path).suffix.lower() in (".yaml", ".yml")
 
 
 def _input_args(p, optional: bool = False):
