@@ -14,7 +14,8 @@ Layers, bottom up (a module may import its own layer and those below):
 4. the estimators: ``ekf``, ``graph`` (neither imports ``io``, the pipeline, or the other)
 5. ``metrics``, ``plots``, ``report``, ``report_html``, ``simulate``, ``imunoise``
 6. the jobs: ``pipeline``, ``validate``, ``logsetup``, ``convert``, ``api``, ``fleet*``, ``live*``
-7. ``cli`` (and ``precompile``, the install step that runs its commands once)
+7. ``cli`` and ``commands`` (one module per subcommand), and ``precompile`` (the install step
+   that runs its commands once)
 
 ``strapdown`` sits below the estimators because the EKF propagates its nominal state with
 the strapdown mechanization (memo figs 5, 7, 9); ARCHITECTURE.md draws them side by side.
@@ -37,18 +38,14 @@ LAYERS = {
     5: ("metrics", "plots", "report", "report_html", "simulate", "imunoise"),
     6: ("pipeline", "validate", "logsetup", "convert", "api", "fleet", "fleet_inputs", "fleet_summary", "fleet_cost",
         "live", "live_sources"),
-    7: ("cli", "precompile"),
+    7: ("cli", "commands", "precompile"),
 }
 LAYER_OF = {name: k for k, names in LAYERS.items() for name in names}
 
 #: imports that cross a layer upwards on purpose, each with its reason
 ALLOWED = {
     # a fleet task is one ``fusion`` command run in the worker (the single-flight code path)
-    ("fleet", "cli"), ("fleet_inputs", "cli"),
-    # transfer alignment (memo appendix A) is the EKF with a reference velocity as its measurement
-    ("alignment", "ekf"),
-    # Trajectory.to_dataframe delegates to the exports' column table (pandas stays optional)
-    ("types", "io"),
+    ("fleet", "cli"),
 }
 
 
@@ -125,3 +122,47 @@ def test_the_check_sees_a_deferred_import(tmp_path):
     p = tmp_path / "m.py"
     p.write_text("def f():\n    from fusion.pipeline import run\n    return run\n")
     assert list(_imports(p, "fusion.ekf.m")) == [(2, "fusion.pipeline")]
+
+
+#: modules that import fusion's own modules inside a function, at most this many, each with
+#: its reason; every other module imports them at its top (issue 10)
+DEFERRED = {
+    # ``import fusion`` stays light (no numpy, tests/test_api.py): the API on first use (PEP 562)
+    "fusion/__init__.py": 1,
+    # the graph is GTSAM (~0.9 s of import): loaded when a graph estimator runs or a config has
+    # a graph: section, so ``fusion filter`` never imports it
+    "fusion/pipeline.py": 4,
+    # the same for the API's graph options, and matplotlib's figures of the report and validation
+    "fusion/api.py": 3,
+    # left in modules other developers changed in the same session (issue 10: to move up there)
+    "fusion/graph/growth.py": 1, "fusion/graph/marginals.py": 5, "fusion/graph/online.py": 2,
+    "fusion/graph/smoother.py": 6, "fusion/live.py": 16, "fusion/live_sources.py": 4, "fusion/precompile.py": 1,
+}
+
+
+def _deferred_imports(path: Path, module: str) -> list[tuple[int, str]]:
+    """(line, fusion module) of every import inside a function body of ``path``."""
+    tree = ast.parse(path.read_text())
+    mine = {(line, name) for line, name in _imports(path, module) if _top(name) or name == "fusion"}
+    inside = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            inside |= {n.lineno for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    return sorted((line, name) for line, name in mine if line in inside)
+
+
+def test_own_modules_imported_at_the_top():
+    bad = []
+    for path, module in _modules():
+        rel = str(path.relative_to(ROOT.parent))
+        found = _deferred_imports(path, module)
+        if len(found) > DEFERRED.get(rel, 0):
+            bad += [f"{rel}:{line}: imports {name} inside a function" for line, name in found]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_count_sees_only_function_level_imports(tmp_path):
+    p = tmp_path / "m.py"
+    p.write_text("import numpy\nfrom fusion import earth\n\n\nclass A:\n    def f(self):\n"
+                 "        from fusion.io.i2nav import read_nav\n        import json\n        return read_nav\n")
+    assert _deferred_imports(p, "fusion.m") == [(7, "fusion.io.i2nav")]

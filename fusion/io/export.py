@@ -34,60 +34,25 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from fusion.errors import InputError
-from fusion.io.textparse import atomic_write_text
+from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
+from fusion.io.i2nav import read_nav
+from fusion.io.navfile import read_companion
+from fusion.io.textparse import atomic_write, atomic_write_text, format_chunks
+from fusion.types import trajectory_columns  # noqa: F401 (re-exported: the column table is the data contract's)
 
 FORMATS = ("csv", "kml", "gpx", "geojson")
 KML_NS = "http://www.opengis.net/kml/2.2"
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 SECONDS_PER_WEEK = 604800.0
-_DEG, _DEGH, _MGAL, _PPM = np.pi / 180, np.pi / 180 / 3600, 1e-5, 1e-6
-
-
-def trajectory_columns(traj) -> dict:
-    """Named columns of ``traj`` at the edges' units: ``{"name[unit]": (N,) array}``.
-
-    GPS week and seconds of week (``t`` past the week end rolls the week over), geodetic
-    position [deg, m], NED velocity [m/s], roll/pitch/yaw [deg], then whatever the
-    trajectory carries: position/velocity/attitude standard deviations [m, m/s, deg],
-    gyro bias [deg/h], accelerometer bias [mGal], scale factors [ppm].
-    """
-    t = np.asarray(traj.t, float)
-    dweek = np.floor(t / SECONDS_PER_WEEK)
-    cols = {"gps_week": traj.week + dweek, "t_gps_sow[s]": t - dweek * SECONDS_PER_WEEK,
-            "lat[deg]": np.degrees(traj.lat), "lon[deg]": np.degrees(traj.lon), "h[m]": np.asarray(traj.h, float)}
-    vel = np.asarray(traj.vel_n, float)
-    eul = np.degrees(np.asarray(traj.euler, float))
-    cols.update({f"vel_{a}[m/s]": vel[:, i] for i, a in enumerate("NED")})
-    cols.update({f"{a}[deg]": eul[:, i] for i, a in enumerate(("roll", "pitch", "yaw"))})
-    extra = [("pos_std", "NED", "m", 1.0), ("vel_std", "NED", "m/s", 1.0), ("att_std", ("roll", "pitch", "yaw"),
-             "deg", _DEG), ("gyro_bias", "xyz", "deg/h", _DEGH), ("accel_bias", "xyz", "mGal", _MGAL),
-             ("gyro_scale", "xyz", "ppm", _PPM), ("accel_scale", "xyz", "ppm", _PPM)]
-    for name, axes, unit, scale in extra:
-        a = getattr(traj, name, None)
-        if a is not None:
-            a = np.asarray(a, float) / scale
-            cols.update({f"{name}_{ax}[{unit}]": a[:, i] for i, ax in enumerate(axes)})
-    return cols
 
 
 def to_dataframe(traj):
-    """``traj`` as a :class:`pandas.DataFrame` with the columns of :func:`trajectory_columns`.
-
-    pandas is optional; without it this raises ImportError saying how to install it.
-    """
-    try:
-        import pandas as pd
-    except ImportError:
-        raise ImportError("Trajectory.to_dataframe needs pandas: pip install pandas "
-                          "(or pip install 'fusion[pandas]')") from None
-    cols = trajectory_columns(traj)
-    cols["gps_week"] = cols["gps_week"].astype(np.int64)
-    return pd.DataFrame(cols)
+    """``traj`` as a :class:`pandas.DataFrame` (:meth:`fusion.types.Trajectory.to_dataframe`)."""
+    return traj.to_dataframe()
 
 
 def write_csv(path, traj):
     """Comma-separated values, one header line ``name[unit],...`` (see :func:`trajectory_columns`)."""
-    from fusion.io.textparse import atomic_write, format_chunks
     cols = trajectory_columns(traj)
     fmt = " ".join(["%d", "%.6f", "%.11f", "%.11f", "%.4f"] + ["%.6e"] * (len(cols) - 5))
     with atomic_write(path) as f:
@@ -100,7 +65,6 @@ def _utc_iso(traj):
     """ISO 8601 UTC times of ``traj`` (None when the GPS week is unknown, i.e. 0)."""
     if not traj.week:
         return None
-    from fusion.io._logutil import GPS_EPOCH_UNIX, gps_minus_utc
     g = GPS_EPOCH_UNIX + traj.week * SECONDS_PER_WEEK + np.asarray(traj.t, float)
     u = g - gps_minus_utc(g - 18.0)
     return [datetime.fromtimestamp(x, timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z" for x in u]
@@ -178,8 +142,6 @@ def read_result(nav_path):
     and sensor-error estimates, each epoch taking the companion's last row at or before it,
     as :meth:`fusion.ekf.filter.EkfResult.trajectory` does), when the companion is there."""
     import warnings
-    from fusion.io.i2nav import read_nav
-    from fusion.io.navfile import read_companion
     traj = read_nav(nav_path)
     comp, notes = read_companion(nav_path)
     for n in notes:
