@@ -1,6 +1,6 @@
 """Initial alignment: coarse leveling, analytic gyrocompassing, in-motion heading from
-GNSS velocity, and velocity-matching transfer alignment (memo "Three-dimensional motion",
-fig. 4; "Rotating spherical Earth"; appendix A).
+GNSS velocity, and the moving start (memo "Three-dimensional motion", fig. 4; "Rotating
+spherical Earth").
 
 * **Leveling** (memo fig. 4): at rest the accelerometers read ``f_b = -R_bn g_n``, so the
   mean specific force gives roll and pitch. An accelerometer bias is indistinguishable
@@ -13,8 +13,8 @@ fig. 4; "Rotating spherical Earth"; appendix A).
   (:func:`fusion.ekf.run_ekf` with zero-velocity updates).
 * **In-motion heading**: a land vehicle moves along its body x axis, so the GNSS course
   ``atan2(v_E, v_N)`` is its heading once the speed is well above the velocity noise.
-* **Transfer alignment** (memo appendix A, velocity matching): the filter run with the
-  velocity of a reference navigator as its only measurement.
+* **Transfer alignment** (memo appendix A, velocity matching) is the EKF's, run with the
+  velocity of a reference navigator as its only measurement: :mod:`fusion.ekf.transfer`.
 * **Moving start** (:func:`moving_alignment`): the GNSS velocities (or positions) matched
   to the specific force integrated through the gyro-only attitude (velocity / position
   integration formulas, Wahba's problem, a Gauss-Newton refinement with an accelerometer
