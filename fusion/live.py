@@ -37,6 +37,7 @@ however they are chunked: a stream and its ``.tlog`` agree (tests/test_live.py).
 """
 from __future__ import annotations
 
+import collections
 import copy
 import gc
 import logging
@@ -162,6 +163,10 @@ class LiveEstimator:
         self._t_arrival = None
         self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
         self.timing: list = []
+        #: the order of the work per keyframe: ("line", k) when its record is out, ("settle",
+        #: k) when the rest of its step ran, ("smoothed", j) when keyframe j's smoothed
+        #: output went out (only the last 64)
+        self.events = collections.deque(maxlen=64)
         self._t_extend = 0.0
         self._t_feed = 0.0
         #: re-estimate the GNSS latency over the run (:meth:`_latency_refit`); off by default:
@@ -504,22 +509,31 @@ class LiveEstimator:
         out = []
         while on.k < last:
             t = time.perf_counter()
-            k = on.step()
+            k = on.solve()              # the estimate of keyframe k ...
             t1 = time.perf_counter()
             rec = self.record(k)
-            #: per keyframe: [extend that made it, step, record, from the packet's arrival to
-            #: its feed (reading, decoding, the jitter buffer), feed to the step] [s]
-            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
-            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1, self._t_feed - t_arr,
-                                t - self._t_feed - self._t_extend))
-            self._t_extend = 0.0
-            out.append(rec)
-            if self.emit is not None:
+            t2 = time.perf_counter()
+            if self.emit is not None:   # ... out first,
                 self.emit(rec)
             else:
                 self.records.append(rec)
+            self.events.append(("line", k))
+            # then what the next packet does not wait for: the step's rest (the fixed lag's
+            # hold test and the read-back of the keyframes leaving the window), the smoothed
+            # output of those that left, the bookkeeping
+            t3 = time.perf_counter()
+            on.settle()
+            self.events.append(("settle", k))
             if self.lag is not None:
                 self._smoothed_out()
+            #: per keyframe: [extend that made it, solve, record, from the packet's arrival to
+            #: its feed (reading, decoding, the jitter buffer), feed to the solve, after the
+            #: line (settle, smoothed output)] [s]
+            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
+            self.timing.append((self._t_extend, t1 - t, t2 - t1, self._t_feed - t_arr,
+                                t - self._t_feed - self._t_extend, time.perf_counter() - t3))
+            self._t_extend = 0.0
+            out.append(rec)
         return out
 
     def _smoothed_out(self, final: bool = False):
@@ -528,6 +542,7 @@ class LiveEstimator:
         ``smoothed_nav``. Called after the causal line is out."""
         on, pr = self.online, self.problem
         left = on.pop_left()
+        self.events.extend(("smoothed", j) for j in left)
         if self.emit_smoothed is not None:
             for j in left:
                 self.emit_smoothed(self.smoothed_record(j))

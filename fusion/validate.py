@@ -70,6 +70,7 @@ ESTIMATORS = {
     "rts": "EKF + RTS",
     "ekf": "EKF forward",
     "fixed_lag": "fixed lag (causal)",
+    "fixed_lag_smoothed": "fixed lag (smoothed)",
     "isam2": "iSAM2 (causal)",
     "navigate": "free inertial",
 }
@@ -96,13 +97,14 @@ _EPS = 1e-3
 # --- the estimators ---------------------------------------------------------------------
 #: validate's estimator names -> :data:`fusion.pipeline.ESTIMATORS`
 PIPELINE_NAMES = dict(batch="smooth", ekf="filter", rts="filter_rts", fixed_lag="fixed_lag", isam2="isam2",
-                      navigate="navigate")
+                      navigate="navigate", fixed_lag_smoothed="fixed_lag")
 
 
 def _run_estimator(name: str, flight, init, cfg, lag: float = 10.0, cache: dict | None = None):
     """Run estimator ``name`` on ``flight`` (:func:`fusion.pipeline.estimate`): the estimate
     as a Trajectory. ``cache`` shares one EKF pass between ``ekf`` (its forward output) and
-    ``rts`` (the smoothed one)."""
+    ``rts`` (the smoothed one), and one fixed-lag run between ``fixed_lag`` (causal) and
+    ``fixed_lag_smoothed`` (its second output, each keyframe as it left the window)."""
     from fusion.pipeline import estimate
     if name in ("ekf", "rts"):
         key = ("ekf", id(flight.gnss))
@@ -112,7 +114,17 @@ def _run_estimator(name: str, flight, init, cfg, lag: float = 10.0, cache: dict 
             if cache is not None:
                 cache[key] = res
         return res.smoothed.trajectory(with_std=False) if name == "rts" else res.trajectory(with_std=False)
-    return estimate(PIPELINE_NAMES[name], flight, init, cfg, lag=float(lag) if name == "fixed_lag" else None)
+    if name in ("fixed_lag", "fixed_lag_smoothed"):
+        # one fixed-lag run gives both rows: the causal output and its smoothed second output
+        # (each keyframe as it left the window, ``lag`` s late)
+        key = ("fixed_lag", id(flight.gnss), float(lag))
+        traj = None if cache is None else cache.get(key)
+        if traj is None:
+            traj = estimate("fixed_lag", flight, init, cfg, lag=float(lag))
+            if cache is not None:
+                cache[key] = traj
+        return traj.meta["smoothed"] if name == "fixed_lag_smoothed" else traj
+    return estimate(PIPELINE_NAMES[name], flight, init, cfg)
 
 
 # --- input and set-up -------------------------------------------------------------------
@@ -532,11 +544,12 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         say = lambda m: tqdm.write(m, file=sys.stderr)  # noqa: E731
     for i, name in enumerate(items):
         t = time.perf_counter()
-        shared = name in ("ekf", "rts") and any(k[0] == "ekf" for k in cache)
+        shared = any(k[0] == ("ekf" if name in ("ekf", "rts") else name.replace("_smoothed", "")) for k in cache)
         traj = _run_estimator(name, fl, plan["init"], cfg, lag=lag, cache=cache)
         wall = None if shared else time.perf_counter() - t
         s = score(traj, fl.gnss, held, plan, cfg.antlever)
-        label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
+        label = f"fixed lag {lag:g} s ({name == 'fixed_lag' and 'causal' or 'smoothed'})" \
+            if name.startswith("fixed_lag") else ESTIMATORS[name]
         sm_meta = traj.meta.get("smoother") if name == "rts" else None
         if sm_meta and sm_meta.get("iterations"):
             label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
@@ -551,7 +564,7 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         say(f"  [{i + 1}/{len(estimators)}] {label:26s} in-outage max {_f(s['max_horizontal']['mean'])} / "
             f"{_f(s['max_horizontal']['max'])} m, end {_f(s['final_horizontal']['mean'])} / "
             f"{_f(s['final_horizontal']['max'])} m, seen RMS {_f(s['seen_rms'])} m ("
-            + ("one EKF pass with the other" if wall is None else f"{wall:.1f} s") + ")")
+            + ("one run with the other" if wall is None else f"{wall:.1f} s") + ")")
         del traj
     cache.clear()
     summary = dict(

@@ -185,10 +185,11 @@ def main(argv=None):
             print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up "
                   f"at {r['setup']:.0f} s of data and its catch-up)")
             print(f"  smoother update [ms]           {_pct(r['update'])}")
-            for j, part in enumerate(("problem extend", "keyframe step (predict, factors, update, read)",
+            for j, part in enumerate(("problem extend", "keyframe solve (predict, factors, update, read)",
                                       "record (marginal sigmas, output dict)",
                                       "arrival to feed (socket, decoding, jitter buffer)",
-                                      "feed to step, less the extend (records in, schedule, grow)")):
+                                      "feed to step, less the extend (records in, schedule, grow)",
+                                      "after the line (step's rest, smoothed output; off the latency)")):
                 print(f"  {part} [ms]: {_pct(r['parts'][:, j])}")
             print(f"  estimate age in log time [s]   {_pct(r['age'])}   (newest packet received minus the keyframe: jitter buffer + keyframe finality)")
         else:

@@ -3,10 +3,12 @@
 
 For each log and outage setting, :func:`fusion.validate.validate` withholds the GNSS
 (position and velocity) in the outages, runs the batch smoother, EKF + RTS, EKF forward,
-fixed lag 10 s (causal) and iSAM2 (causal), and scores them on the withheld fixes: the
+fixed lag 10 s (causal, and its smoothed second output: each keyframe as it left the window)
+and iSAM2 (causal), and scores them on the withheld fixes: the
 largest horizontal distance inside each outage, mean / max over the outages. Then the
 issue's targets are checked per row: online (fixed lag and iSAM2) <= EKF forward, batch <=
-1/4 EKF forward, EKF + RTS <= 1.5 x batch (on the mean and on the max), and nothing
+1/4 EKF forward, EKF + RTS <= 1.5 x batch, fixed lag smoothed <= 1/2 its causal output
+(issue 13 section 1; on the mean and on the max), and nothing
 diverges (a run diverges when it is still more than 10 m from the fixes 10 s after GNSS
 returns, or its largest in-outage error is more than 3 x the EKF forward's).
 
@@ -14,6 +16,7 @@ Usage::
 
     python scripts/validate_all.py [--logs px4 f450 quad106 testlog2 comma] [--lengths 20 30]
         [--out out/validate_all] [--table-only] [--set KEY=VALUE ...] [--smooth-iterations N]
+        [--estimators batch rts ekf fixed_lag fixed_lag_smoothed isam2] [--lag 10]
 
 Each run writes ``OUT/<log>_<L>s/validate.{md,json,png}``; ``--table-only`` prints the
 table from those files without running anything; ``--set`` adds overrides (``fusion validate --set`` names,
@@ -50,10 +53,10 @@ LOGS = {
     "testlog2": dict(label="TestLog2 flight", path=SHARED / "inertialnav/TestLog2.mat", t0=200.0),
     "comma": dict(label="comma2k19 highway", path=SHARED / "comma2k19_example1/segment", t0=20.0),
 }
-ESTIMATORS = ["batch", "rts", "ekf", "fixed_lag", "isam2"]
-COLS = ["batch", "rts", "ekf", "fixed_lag", "isam2"]
+ESTIMATORS = ["batch", "rts", "ekf", "fixed_lag", "fixed_lag_smoothed", "isam2"]
+COLS = ["batch", "rts", "ekf", "fixed_lag", "fixed_lag_smoothed", "isam2"]
 HEAD = {"batch": "batch", "rts": "EKF + RTS", "ekf": "EKF forward", "fixed_lag": "fixed lag 10 s",
-        "isam2": "iSAM2"}
+        "fixed_lag_smoothed": "fixed lag 10 s smoothed", "isam2": "iSAM2"}
 
 
 def settings(key, lengths):
@@ -85,6 +88,9 @@ def check(rows):
             res.append((f"batch <= EKF forward / 4 ({k})", b <= e / 4, f"{b:.1f} vs {e / 4:.1f}"))
         if s is not None and b is not None:
             res.append((f"EKF + RTS <= 1.5 batch ({k})", s <= 1.5 * b, f"{s:.1f} vs {1.5 * b:.1f}"))
+        c, sm = g("fixed_lag", k), g("fixed_lag_smoothed", k)
+        if c is not None and sm is not None:
+            res.append((f"fixed lag smoothed <= causal / 2 ({k})", sm <= c / 2, f"{sm:.1f} vs {c / 2:.1f}"))
     ekf = g("ekf", "max")
     for r in rows:
         ar = r.get("after_return_max")
@@ -142,6 +148,8 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "out" / "validate_all"))
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--estimators", nargs="+", default=ESTIMATORS, choices=ESTIMATORS)
+    ap.add_argument("--lag", type=float, default=10.0, help="the fixed-lag window [s]")
     ap.add_argument("--smooth-iterations", type=int, default=0, metavar="N",
                     help="the EKF + RTS row with the iterated smoother (fusion.ekf.ieks), at most N "
                          "re-linearizations (ekf.smoother_iterations; 0: the RTS)")
@@ -163,9 +171,11 @@ def main():
             for T0, L, P in settings(key, a.lengths):
                 t = time.perf_counter()
                 print(f"=== {d['label']}: {L:g} s every {P:g} s from {T0:g} s", flush=True)
-                validate(d["path"], run_dir(out, key, L), outage=(T0, L, P), estimators=ESTIMATORS,
-                         overrides={**d.get("set", {}), **extra})
+                validate(d["path"], run_dir(out, key, L), outage=(T0, L, P), estimators=a.estimators,
+                         overrides={**d.get("set", {}), **extra}, lag=a.lag)
                 print(f"    [{time.perf_counter() - t:.0f} s]", flush=True)
+    if a.lag != 10.0:
+        HEAD.update(fixed_lag=f"fixed lag {a.lag:g} s", fixed_lag_smoothed=f"fixed lag {a.lag:g} s smoothed")
     tab, fails = table(out, a.logs, a.lengths)
     print()
     print("Largest horizontal error inside each outage [m], mean / max over the outages "

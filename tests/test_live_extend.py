@@ -59,6 +59,40 @@ def _grown(flight, init, cfg, estimator, k_cut=25, step=6):
     return whole, pr, on
 
 
+def test_step_rest_after_the_estimate_changes_nothing(sample):
+    """The fixed lag's step split in two (``solve``: the estimate; ``settle``: the hold test
+    and the read-back of the keyframes the next update marginalizes, done after the live
+    line is out): a marginal asked between the two (the live record's sigmas), the
+    read-back ahead, the same estimates bit for bit as the keyframes read when they leave."""
+    from fusion.graph.online import OnlineEstimator
+    from fusion.graph.smoother import GraphOptions, GraphProblem
+    flight, init, cfg = sample
+    go = copy.copy(cfg.graph or GraphOptions())
+    pr = GraphProblem(flight, cfg, go, "fixed_lag", init)
+    pr.zupt_candidate[:] = False
+    split = OnlineEstimator(pr, True)
+    while not split.done:
+        k = split.solve()
+        assert split._unsettled == k
+        split.covariance(k)                  # the record's sigmas, before the rest of the step
+        split.settle()
+    split.finish()
+
+    class NoReadAhead(OnlineEstimator):
+        def _preread(self, k):
+            pass
+    ref = NoReadAhead(pr, True)
+    ref.run()
+    assert ref.n_preread == 0
+    # every keyframe that left the window at a step was read ahead (61 of 71 here; the
+    # finish reads the rest, some of them read ahead too)
+    n_left = int(np.sum(pr.kf_t <= pr.kf_t[-1] - go.lag + 1e-6))
+    assert n_left > 20 and split.n_preread >= n_left
+    for name in ("p_e", "v_e", "R_eb", "bias", "scale"):
+        assert np.array_equal(getattr(ref.causal, name), getattr(split.causal, name)), name
+        assert np.array_equal(getattr(ref.est, name), getattr(split.est, name)), name
+
+
 @pytest.mark.parametrize("estimator", ["fixed_lag", "isam2"])
 def test_grown_problem_is_the_whole_problem(sample, estimator):
     from fusion.graph.online import OnlineEstimator

@@ -32,15 +32,20 @@ def run(tmp_path_factory):
     g = fl.gnss
     fl.gnss = g.select((g.t < GAP[0]) | (g.t >= GAP[1]))
     nav = Path(tmp) / "smoothed.nav"
-    causal, smoothed, grow = [], [], []
+    causal, smoothed, grow, at_emit = [], [], [], []
+
+    def emit(rec):          # the state of the step when its line goes out
+        at_emit.append((rec["k"], live.online._unsettled, len(smoothed)))
+        causal.append(rec)
     live = LiveEstimator("sample", grade="tactical", overrides={"antlever": LEVER.tolist()}, lag=LAG,
-                         emit=causal.append, emit_smoothed=smoothed.append, smoothed_nav=nav)
+                         emit=emit, emit_smoothed=smoothed.append, smoothed_nav=nav)
     for n, rec in enumerate(flight_records(fl)):
         live.feed([rec])
         if n % 1000 == 0 and nav.is_file() and causal:
             rows = nav.read_bytes().splitlines()
             grow.append((causal[-1]["t"], float(rows[-1].split()[1]) if rows else np.nan))
     traj = live.close()
+    live.at_emit = at_emit
     return live, traj, causal, smoothed, grow, nav, g.select((g.t >= GAP[0]) & (g.t < GAP[1]))
 
 
@@ -97,3 +102,32 @@ def test_online_file_causal_setup_is_the_live_run(tmp_path, capsys):
     assert main(["online", str(CONFIG), "--setup", "causal", "--out", str(a / "x.nav")]) == 2
     assert "--setup causal is for a recorded log" in capsys.readouterr().err
     assert not (a / "x.nav").exists()
+
+
+def test_line_goes_out_before_the_rest_of_the_step(run):
+    """Each keyframe's causal line is emitted as soon as its estimate is solved: the rest of
+    the step (the hold test, the read-back of the keyframes leaving the window) and the
+    smoothed output of the keyframes that left at its update come after it, before the
+    next packet."""
+    live, traj, causal, smoothed, *_ = run
+    at = live.at_emit
+    kf_t = live.problem.kf_t
+    assert len(at) == live.problem.K and [a[0] for a in at] == list(range(live.problem.K))
+    # at every line the step is still unsettled: its rest runs after the line
+    assert all(unsettled == k for k, unsettled, _ in at)
+    # the smoothed records that went out between line k and line k+1 are the keyframes
+    # that left the window at k's update: LAG seconds (less one keyframe) behind it
+    n_before = [n for *_, n in at] + [len(smoothed)]
+    n_checked = 0
+    for k in range(1, len(at) - 1):             # after the last line: the finish's flush
+        for rec in smoothed[n_before[k]:n_before[k + 1]]:
+            assert kf_t[k - 1] - LAG + 1e-6 < rec["t"] <= kf_t[k] - LAG + 1e-6
+            n_checked += 1
+    # every keyframe that left before the last step: all but the last ~LAG s of keyframes
+    assert n_checked == int(np.sum(kf_t <= kf_t[-2] - LAG + 1e-6)) > 0.8 * len(smoothed)
+    # the last events, in order: each line, then its step's rest, then its smoothed output
+    ev = list(live.events)
+    lines = [i for i, e in enumerate(ev) if e[0] == "line"]
+    for i in lines:
+        if i + 1 < len(ev):
+            assert ev[i + 1] == ("settle", ev[i][1])

@@ -87,6 +87,10 @@ class OnlineEstimator:
         self.t_pre = 0.0
         self.n_zupt = 0
         self.k = 0
+        self._unsettled = None          # keyframe solved, not settled yet (settle)
+        self._leaving = None            # {keyframe: its values} read ahead by _preread ...
+        self._leaving_of = None         # ... from this smoother (none since a re-anchoring)
+        self.n_preread = 0              #: keyframes read back from _preread's values
 
     @property
     def done(self) -> bool:
@@ -110,10 +114,20 @@ class OnlineEstimator:
                         append_rows(st, name, getattr(more, name))
 
     def step(self) -> int:
-        """Solve keyframe ``self.k``: predict it from ``k-1``, add its factors (IMU factor of
-        segment ``k-1``, GNSS, priors, gated zero velocity), update the smoother, read the
-        causal estimate back (and, for the fixed lag, the keyframes leaving the window).
+        """Solve keyframe ``self.k`` (:meth:`solve`) and settle it (:meth:`settle`).
         Returns the keyframe index stepped."""
+        k = self.solve()
+        self.settle()
+        return k
+
+    def solve(self) -> int:
+        """Keyframe ``self.k`` up to its causal estimate: predict it from ``k-1``, add its
+        factors (IMU factor of segment ``k-1``, GNSS, priors, gated zero velocity), update
+        the smoother, read the causal estimate back (and, for the fixed lag, first the
+        keyframes leaving the window). The rest of the step (:meth:`settle`) can wait until
+        the estimate is out; it runs before the next :meth:`solve` at the latest. Returns
+        the keyframe index solved."""
+        self.settle()
         problem, opt, k = self.problem, self.problem.options, self.k
         K, sc, est, causal, monitor = problem.K, problem.scale_states, self.est, self.causal, self.monitor
         if k >= K:
@@ -154,26 +168,61 @@ class OnlineEstimator:
             self.window.append(k)
         self._read([k])
         causal.copy_from(est, k)
+        self.k = k + 1
+        self._unsettled = k
+        return k
+
+    def settle(self):
+        """What the last :meth:`solve` left for after its estimate is out: the recorded
+        marginal (``record_covariance``), the fixed lag's hold test (its yaw sigma decides
+        the next update's time stamps) and the read-back of the window's keyframes that the
+        next update may marginalize (:meth:`_preread`). Nothing here changes an estimate;
+        a no-op when there is nothing to settle."""
+        k = self._unsettled
+        if k is None:
+            return
+        self._unsettled = None
         if self.causal_cov is not None:
             cov = self.covariance(k)
             if cov is not None:
                 self.causal_cov[0][k], self.causal_cov[1][k] = cov
         if self.fixed_lag:
-            self.hold.observe(self.marginals, k, est)
-        self.k = k + 1
-        return k
+            self.hold.observe(self.marginals, k, self.est)
+            self._preread(k)
 
-    def _read(self, ks):
+    def _preread(self, k: int):
+        """Fixed lag, after keyframe ``k``'s update: read the window's keyframes that the next
+        update can marginalize (time at most ``kf_t[k] + 2 keyframe_dt - lag``: the next
+        keyframe is at most a grid spacing and a quarter later) into ``_leaving`` (the
+        smoother does not change before that update, so :meth:`read_leaving` takes them from
+        there: the same values, read off the critical path)."""
+        sm, problem = self.smoother, self.problem
+        opt = problem.options
+        t_max = problem.kf_t[k] + 2.0 * opt.keyframe_dt - opt.lag + 1e-6
+        sc = problem.scale_states
+        self._leaving = {j: (sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
+                             sm.calculateEstimateConstantBias(B(j)),
+                             sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
+                         for j in self.window if problem.kf_t[j] <= t_max and j >= self.monitor.first}
+        self._leaving_of = sm
+
+    def _read(self, ks, pre: dict | None = None):
         """Keyframes ``ks`` from the smoother into ``est`` (those before a reset keep their
-        last estimate)."""
+        last estimate); ``pre``: values already read from this smoother since its last update
+        (:meth:`_preread`)."""
         sm, est, problem = self.smoother, self.est, self.problem
         sc = problem.scale_states
         for j in ks:
             if j < self.monitor.first:
                 continue
-            est.set_from(j, sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
-                         sm.calculateEstimateConstantBias(B(j)),
-                         sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
+            got = None if pre is None else pre.get(j)
+            if got is not None:
+                self.n_preread += 1
+            else:
+                got = (sm.calculateEstimatePose3(X(j)), sm.calculateEstimateVector(V(j)),
+                       sm.calculateEstimateConstantBias(B(j)),
+                       sm.calculateEstimateVector(problem.scale_key(j)) if sc else None)
+            est.set_from(j, *got)
 
     def read_leaving(self, t_cut: float = np.inf):
         """Fixed lag: read the window's keyframes at or before ``t_cut`` (those the next
@@ -186,7 +235,9 @@ class OnlineEstimator:
         """
         kf_t = self.problem.kf_t
         out = [j for j in self.window if kf_t[j] <= t_cut]
-        self._read(out)
+        pre, self._leaving = self._leaving, None
+        self._read(out, pre if self._leaving_of is self.smoother else None)
+        self._leaving_of = None
         self.window = [j for j in self.window if kf_t[j] > t_cut]
         return out
 
@@ -215,6 +266,7 @@ class OnlineEstimator:
         """Close the run: iSAM2's final (smoothed) estimate of every keyframe since the last
         re-anchoring (marginals with ``options.marginals``), the statistics into
         ``self.stats`` (``causal`` the causal estimates). Returns the final estimates."""
+        self.settle()
         problem, stats, est, monitor = self.problem, self.stats, self.est, self.monitor
         K = self.k
         if self.fixed_lag:
