@@ -197,13 +197,14 @@ class LiveEstimator:
         if imu:
             self._imu.append(imu)
             self._tc.append(self._clock(np.array([r[0] for r in imu], float)))
+        t_rec = max(float(r[0]) for s, r in records)
         if self.problem is not None and self.refit_latency:
-            self._latency_refit(max(float(r[0]) for s, r in records))
+            self._latency_refit(t_rec)
         if gps:
             self._gps.append(gps)
             if self.problem is not None:
                 self._prepare_gnss(np.array(gps, float))
-        self.t_newest = max(self.t_newest, max(float(r[0]) for s, r in records))
+        self.t_newest = max(self.t_newest, t_rec)
         self._t_arrival = time.perf_counter() if t_arrival is None else t_arrival
         if self.t_first_arrival is None:
             self.t_first_arrival = self._t_arrival
@@ -422,13 +423,15 @@ class LiveEstimator:
         from fusion.graph.growth import concat_gnss
         self._g_prep = concat_gnss(self._g_prep, g)
 
-    def _certain(self, t_last: float) -> np.ndarray:
-        """The keyframe times after ``t_last`` that are final with the data received."""
+    def _certain(self, t_last: float, t_gnss_known: float | None = None) -> np.ndarray:
+        """The keyframe times after ``t_last`` that are final with the data received
+        (``t_gnss_known``: the GNSS data time known, if computed already)."""
         from fusion.graph.growth import certain_keyframes
-        t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
+        if t_gnss_known is None:
+            t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
         t_imu = float(self._tc.rows[-1, 0])
         g = self._g_prep
-        gt = None if g is None else g.t[g.t > t_last]
+        gt = None if g is None else g.t[int(np.searchsorted(g.t, t_last, side="right")):]   # sorted
         kf = certain_keyframes(t_last, min(t_gnss_known, t_imu + self.options.keyframe_dt), gt,
                                self.options.keyframe_dt)
         return kf[kf <= t_imu]
@@ -446,7 +449,7 @@ class LiveEstimator:
         t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
         if t_gnss_known < wait + 1e-3:
             return
-        kf = self._certain(t_last)
+        kf = self._certain(t_last, t_gnss_known)
         if len(kf):
             self._extend(float(kf[-1]))
 
@@ -459,9 +462,9 @@ class LiveEstimator:
         imu = self._imu_slice(i0, min(i1, len(tc)))
         g = self._g_prep
         gnew = None
-        if g is not None:
-            sel = (g.t > t_last) & (g.t <= t_end)
-            gnew = g.select(sel) if sel.any() else None
+        if g is not None:       # the fixes in (t_last, t_end] (their times increase)
+            j0, j1 = np.searchsorted(g.t, [t_last, t_end], side="right")
+            gnew = g.select(slice(int(j0), int(j1))) if j1 > j0 else None
         t = time.perf_counter()
         pr.extend(imu, t_end, gnew, i0, self._zupt_candidates)
         self._t_extend = time.perf_counter() - t

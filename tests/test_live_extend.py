@@ -158,3 +158,17 @@ def test_growth_with_barometric_heights(sample):
     assert pr.K == whole.K and pr.h_at.shape == (pr.K,) and pr.h_std.shape == (pr.K,)
     assert np.isfinite(pr.h_at[1:20]).all() and np.isnan(pr.h_at[26:]).all()
     assert np.isfinite(whole.h_at[26:]).any()
+
+
+def test_rot_ne_of_one_point_is_the_stacked_one():
+    """``earth.rot_ne`` of a scalar latitude / longitude (the live record, the GNSS
+    velocity factor; no ``np.stack``) gives the array path's matrices bit for bit (signed
+    zeros included), and is a rotation (R R' = I to 1e-15)."""
+    from fusion import earth
+    rng = np.random.default_rng(3)
+    lat = np.r_[0.0, 0.0, np.pi / 2, rng.uniform(-np.pi / 2, np.pi / 2, 200)]
+    lon = np.r_[0.0, -0.0, np.pi, rng.uniform(-np.pi, np.pi, 200)]
+    stacked = earth.rot_ne(lat, lon)
+    one = np.array([earth.rot_ne(a, b) for a, b in zip(lat, lon)])
+    assert np.array_equal(stacked.view(np.uint64), one.view(np.uint64))
+    assert np.abs(one @ one.transpose(0, 2, 1) - np.eye(3)).max() < 1e-15
