@@ -94,8 +94,11 @@ def rot_ne(lat, lon):
     Shape ``(..., 3, 3)``; ``R_en = swapaxes(R_ne, -1, -2)``.
     """
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    if np.ndim(sl) == 0 and np.ndim(so) == 0:      # one point: the same numbers, no stacking
-        return np.array([[-sl * co, -sl * so, cl + 0.0], [-so + 0.0, co + 0.0, 0.0], [-cl * co, -cl * so, -sl + 0.0]])
+    if np.size(sl) == 1 and np.size(so) == 1:      # one point: the same numbers, no stacking
+        shape = np.shape(sl * so)
+        sl, cl, so, co = (float(np.ravel(x)[0]) for x in (sl, cl, so, co))
+        R = np.array([[-sl * co, -sl * so, cl + 0.0], [-so + 0.0, co + 0.0, 0.0], [-cl * co, -cl * so, -sl + 0.0]])
+        return R.reshape(shape + (3, 3))
     z = np.zeros_like(sl * so)
     return np.stack([
         np.stack([-sl * co, -sl * so, cl + z], -1),

@@ -420,8 +420,19 @@ class LiveEstimator:
         if self.vel_floor is not None:
             vs = np.maximum(vs, self.vel_floor[None, :])
         g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], rows[:, 7:10], vs)
-        from fusion.graph.growth import concat_gnss
-        self._g_prep = concat_gnss(self._g_prep, g)
+        from fusion.graph.growth import append_rows
+        g0 = self._g_prep
+        if g0 is None or not len(g0):
+            self._g_prep = g
+            return
+        # appended in place (doubling buffers: no copy of every fix so far per fix; the views
+        # handed out before stay valid), the same rows concat_gnss gives
+        for name in ("t", "lat", "lon", "h", "pos_std", "vel_n", "vel_std"):
+            a, b = getattr(g0, name), getattr(g, name)
+            if a is None or b is None:
+                setattr(g0, name, None)
+            else:
+                append_rows(g0, name, b)
 
     def _certain(self, t_last: float, t_gnss_known: float | None = None) -> np.ndarray:
         """The keyframe times after ``t_last`` that are final with the data received

@@ -171,4 +171,7 @@ def test_rot_ne_of_one_point_is_the_stacked_one():
     stacked = earth.rot_ne(lat, lon)
     one = np.array([earth.rot_ne(a, b) for a, b in zip(lat, lon)])
     assert np.array_equal(stacked.view(np.uint64), one.view(np.uint64))
+    ones = np.array([earth.rot_ne(lat[i:i + 1], lon[i:i + 1]) for i in range(len(lat))])     # (1,) arrays
+    assert ones.shape == (len(lat), 1, 3, 3)
+    assert np.array_equal(stacked.view(np.uint64), ones[:, 0].view(np.uint64))
     assert np.abs(one @ one.transpose(0, 2, 1) - np.eye(3)).max() < 1e-15
