@@ -111,14 +111,20 @@ def receive(log, speed, seconds, lag, grade, out_dir, name, reader="direct", rt_
     sent = json.loads(err.strip().splitlines()[-1])
     write_tlog(out_dir / f"{name}.tlog", received)
     span = float(traj.t[-1] - traj.t[0]) if traj is not None else 0.0
-    setup_end = live.t_setup + 1.0             # the keyframes of the catch-up are not live
+    setup_end = live.t_setup + 1.0             # the keyframes of the catch-up are not live ...
     k = np.asarray(sink.t) > setup_end
+    # ... nor those whose packets queued in the socket while the set-up and the catch-up ran
+    # (seconds on a loaded machine): from the first keyframe fed within 5 ms of its arrival on
+    parts = 1e3 * np.asarray(live.timing)[-len(sink.t):]
+    first = np.flatnonzero(k & (parts[:, 3] < 5.0))
+    k &= np.arange(len(k)) >= (first[0] if len(first) else len(k))
     st = traj.meta["stats"]
     return dict(name=name, sent=sent["packets"], imu=dec.counts.imu, gnss=dec.counts.gnss, late=dec.counts.late,
                 duplicates=dec.counts.duplicates, keyframes=len(sink.t), span=span,
                 wall=t_end - live.t_first_arrival, lat=1e3 * np.asarray(sink.lat)[k], age=np.asarray(sink.age)[k],
                 update=np.asarray(st["update_ms"]), resets=len(st.get("resets", [])),
-                parts=1e3 * np.asarray(live.timing)[-len(sink.t):][k], setup=live.t_setup - live.problem.kf_t[0])
+                parts=parts[k], setup=live.t_setup - live.problem.kf_t[0], backlog=int(np.sum(np.asarray(sink.t) > setup_end)
+                                                                                       - np.sum(k)))
 
 
 def file_rtf(tlog, lag, grade):
@@ -183,13 +189,13 @@ def main(argv=None):
               f"({r['late']} late, {r['duplicates']} duplicates); {r['keyframes']} keyframes, {r['resets']} resets")
         if speed > 0:
             print(f"  arrival -> NDJSON written [ms]   {_pct(r['lat'])}   (n={len(r['lat'])}, after the set-up "
-                  f"at {r['setup']:.0f} s of data and its catch-up)")
+                  f"at {r['setup']:.0f} s of data, its catch-up and {r['backlog']} keyframes of the backlog)")
             print(f"  smoother update [ms]           {_pct(r['update'])}")
-            for j, part in enumerate(("problem extend", "keyframe solve (predict, factors, update, read)",
-                                      "record (marginal sigmas, output dict)",
-                                      "arrival to feed (socket, decoding, jitter buffer)",
-                                      "feed to step, less the extend (records in, schedule, grow)",
-                                      "after the line (step's rest, smoothed output; off the latency)")):
+            labels = ("problem extend", "keyframe solve (predict, factors, update, read)",
+                      "record (marginal sigmas, output dict)", "arrival to feed (socket, decoding, jitter buffer)",
+                      "feed to step, less the extend (records in, schedule, grow)",
+                      "after the line (step's rest, smoothed output; off the latency)")
+            for j, part in zip(range(r["parts"].shape[1]), labels):
                 print(f"  {part} [ms]: {_pct(r['parts'][:, j])}")
             print(f"  estimate age in log time [s]   {_pct(r['age'])}   (newest packet received minus the keyframe: jitter buffer + keyframe finality)")
         else:

@@ -97,3 +97,24 @@ def test_f450_fixed_lag_within_ekf_and_smoothed_halves_it():
     assert s_lag["mean"] <= s_ekf["mean"] and s_lag["max"] <= s_ekf["max"], (s_lag, s_ekf)
     assert s_sm["mean"] <= 0.5 * s_lag["mean"] and s_sm["max"] <= 0.5 * s_lag["max"], (s_sm, s_lag)
     assert lag.meta["stats"]["resets"] == []
+
+
+def test_fixed_lag_window_leaves_smoothed_at_a_reanchoring(car):
+    # at a re-anchoring the fixed lag's window leaves with the old smoother, which has taken
+    # in the returning fixes (down-weighted by the Huber loss) that triggered it: the smoothed
+    # output of those keyframes is that smoother's estimate, closer to the truth than their
+    # causal one (they used to keep the causal estimate: quad106's three outages that end in a
+    # re-anchoring then had smoothed = causal, 101 m; now 29 m, docs/live.md)
+    f, cfg = car
+    bad = dataclasses.replace(cfg, init_att=cfg.init_att + np.radians([0.0, 0.0, 120.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tr = solve_graph(f, bad, GraphOptions(lag=5.0, reset_prob=1e-4, output="causal"), "fixed_lag")
+    resets = tr.meta["stats"]["resets"]
+    assert len(resets) == 2
+    t, h = _horizontal(tr, f)
+    _, hs = _horizontal(tr.meta["smoothed"], f)
+    w = (tr.t > resets[-1] - 5.0) & (tr.t < resets[-1])        # the window the reset let go
+    assert h[w].mean() > 1.0                                     # the causal estimate there is off
+    assert np.abs(hs[w] - h[w]).max() > 0.1                      # not the causal estimate ...
+    assert hs[w].mean() < 0.8 * h[w].mean()                      # ... but a smoothed one (3.1 vs 4.6 m)

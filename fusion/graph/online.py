@@ -141,6 +141,8 @@ class OnlineEstimator:
         # the sample ending at keyframe k (lever-arm rate of GNSS velocity) is segment k-1's
         fs, extra = problem.factors_at(k, est.R_eb[k], est.bias[max(k - 1, 0)])
         if monitor.diverged(self.marginals, k, est):
+            if self.fixed_lag:      # the window leaves with the old smoother: its smoothed estimates
+                self.left.extend(self.read_leaving())
             self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag, k)
             self.marginals.clear()
             fs = monitor.reanchor(k, est, fs)
