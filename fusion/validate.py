@@ -616,7 +616,8 @@ def markdown(s: dict) -> str:
         L.append(f"| {r['label']} | {r['outages']} | {_f(r['max_horizontal']['mean'])} / "
                  f"{_f(r['max_horizontal']['max'])} | {_f(r['final_horizontal']['mean'])} / "
                  f"{_f(r['final_horizontal']['max'])} | {_f(r['after_return_max'])} | {_f(r['seen_rms'])} | "
-                 + ("same EKF pass" if r["wall_s"] is None else f"{r['wall_s']:.1f}") + " |")
+                 + (f"{r['wall_s']:.1f}" if r["wall_s"] is not None else
+                    "same fixed-lag run" if r["name"] == "fixed_lag_smoothed" else "same EKF pass") + " |")
     lat = s["latency"]
     why = f"; none found: {lat['why_none']}, so 0" if lat.get("why_none") else ""
     pm = f" +- {lat['std']:.3f}" if lat.get("std") else ""

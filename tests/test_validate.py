@@ -126,3 +126,20 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path, args, what):
 def test_unknown_estimator_is_an_argument_error(tmp_path):
     r = _cli("validate", PX4, "--out", tmp_path / "v", "--estimators", "kalman")
     assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_fixed_lag_smoothed_row_is_the_same_runs_second_output(car, tmp_path):
+    # one fixed-lag run gives two rows: its causal output and its smoothed one (each keyframe
+    # as it left the window). With a window longer than the 20 s outages every in-outage
+    # keyframe has seen the returning fixes before it left: the smoothed error is a small
+    # part of the causal one (issue 13: at most 1/2 on the real logs)
+    s = validate(car["config"], tmp_path, outage=OUTAGE, estimators=["fixed_lag", "fixed_lag_smoothed"], lag=25.0,
+                 quiet=True, figure=False, keep_estimates=True)
+    R = {r["name"]: r for r in s["results"]}
+    assert R["fixed_lag_smoothed"]["wall_s"] is None and R["fixed_lag"]["wall_s"] > 0
+    assert R["fixed_lag_smoothed"]["label"] == "fixed lag 25 s (smoothed)"
+    est = s["estimates"]
+    assert est["fixed_lag_smoothed"] is est["fixed_lag"].meta["smoothed"]
+    c, m = R["fixed_lag"]["max_horizontal"], R["fixed_lag_smoothed"]["max_horizontal"]
+    assert R["fixed_lag"]["outages"] == R["fixed_lag_smoothed"]["outages"] == 4
+    assert m["mean"] <= c["mean"] / 2 and m["max"] <= c["max"] / 2      # 0.26 / 0.44 m against 4.32 / 6.74 m
