@@ -116,15 +116,20 @@ def test_line_goes_out_before_the_rest_of_the_step(run):
     # at every line the step is still unsettled: its rest runs after the line
     assert all(unsettled == k for k, unsettled, _ in at)
     # the smoothed records that went out between line k and line k+1 are the keyframes
-    # that left the window at k's update: LAG seconds (less one keyframe) behind it
+    # that left the window at k's update: LAG seconds (less one keyframe) behind it; at a
+    # re-anchoring the whole window, with the smoother it leaves (this run has one)
+    resets = live.online.monitor.resets
     n_before = [n for *_, n in at] + [len(smoothed)]
-    n_checked = 0
+    n_checked = n_window = 0
     for k in range(1, len(at) - 1):             # after the last line: the finish's flush
         for rec in smoothed[n_before[k]:n_before[k + 1]]:
-            assert kf_t[k - 1] - LAG + 1e-6 < rec["t"] <= kf_t[k] - LAG + 1e-6
+            upper = kf_t[k] if kf_t[k] in resets else kf_t[k] - LAG + 1e-6
+            assert kf_t[k - 1] - LAG + 1e-6 < rec["t"] <= upper
             n_checked += 1
+            n_window += bool(rec["t"] > kf_t[k] - LAG + 1e-6)
+    assert len(resets) == 1 and 0 < n_window <= LAG
     # every keyframe that left before the last step: all but the last ~LAG s of keyframes
-    assert n_checked == int(np.sum(kf_t <= kf_t[-2] - LAG + 1e-6)) > 0.8 * len(smoothed)
+    assert n_checked == n_before[len(at) - 1] > 0.8 * len(smoothed)
     # the last events, in order: each line, then its step's rest, then its smoothed output
     ev = list(live.events)
     lines = [i for i, e in enumerate(ev) if e[0] == "line"]
