@@ -548,8 +548,9 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         traj = _run_estimator(name, fl, plan["init"], cfg, lag=lag, cache=cache)
         wall = None if shared else time.perf_counter() - t
         s = score(traj, fl.gnss, held, plan, cfg.antlever)
-        label = f"fixed lag {lag:g} s ({name == 'fixed_lag' and 'causal' or 'smoothed'})" \
-            if name.startswith("fixed_lag") else ESTIMATORS[name]
+        label = ESTIMATORS[name]
+        if name.startswith("fixed_lag"):
+            label = f"fixed lag {lag:g} s ({'causal' if name == 'fixed_lag' else 'smoothed'})"
         sm_meta = traj.meta.get("smoother") if name == "rts" else None
         if sm_meta and sm_meta.get("iterations"):
             label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
