@@ -37,6 +37,7 @@ however they are chunked: a stream and its ``.tlog`` agree (tests/test_live.py).
 """
 from __future__ import annotations
 
+import collections
 import copy
 import gc
 import logging
@@ -45,8 +46,19 @@ import time
 
 import numpy as np
 
-from fusion import earth
+from fusion import earth, gnssprep
+from fusion.attitude import dcm_to_euler
+from fusion.ekf.run import rts_config
 from fusion.errors import InputError
+from fusion.graph.growth import append_rows, certain_keyframes
+from fusion.graph.online import OnlineEstimator
+from fusion.graph.run import latency_stats, std_table
+from fusion.graph.smoother import GraphProblem
+from fusion.io import _logutil as U
+from fusion.io.mavlink import UNIX_2001, UNKNOWN_VD_STD, flight_from_arrays
+from fusion.io.navfile import nav_text
+from fusion.pipeline import estimate, setup_log
+from fusion.standstill import StandstillOptions, _moving_variance_flags, thresholds
 from fusion.types import Flight, GnssData, ImuData
 
 log = logging.getLogger("fusion")
@@ -103,9 +115,6 @@ def latency_fit(flight: Flight, source, grade: str, overrides: dict | None, late
     :func:`fusion.gnssprep.velocity_noise` over the fixes above :data:`FLOOR_MIN_SPEED`.
     Returns ``(position LatencyFit or None, velocity LatencyFit or None, floor (3,) [m/s] or None)``."""
     import dataclasses
-    from fusion import gnssprep
-    from fusion.ekf.run import rts_config
-    from fusion.pipeline import estimate, setup_log
     f2, init, cfg = setup_log(flight, source, grade, {**(overrides or {}), "gnss_latency": 0.0})
     g = f2.gnss
     if g is None or g.vel_n is None or len(g) < 20:
@@ -228,6 +237,10 @@ class LiveEstimator:
         self._t_arrival = None
         self.t_first_arrival = None     #: arrival of the first record [perf_counter s]
         self.timing: list = []
+        #: the order of the work per keyframe: ("line", k) when its record is out, ("settle",
+        #: k) when the rest of its step ran, ("smoothed", j) when keyframe j's smoothed
+        #: output went out (only the last 64)
+        self.events = collections.deque(maxlen=64)
         self._t_extend = 0.0
         self._t_feed = 0.0
         #: re-estimate the GNSS latencies over the run (:meth:`_latency_refit`, :func:`latency_fit`):
@@ -265,13 +278,14 @@ class LiveEstimator:
         if imu:
             self._imu.append(imu)
             self._tc.append(self._clock(np.array([r[0] for r in imu], float)))
+        t_rec = max(float(r[0]) for s, r in records)
         if self.problem is not None and self.refit_latency:
-            self._latency_refit(max(float(r[0]) for s, r in records))
+            self._latency_refit(t_rec)
         if gps:
             self._gps.append(gps)
             if self.problem is not None:
                 self._prepare_gnss(np.array(gps, float))
-        self.t_newest = max(self.t_newest, max(float(r[0]) for s, r in records))
+        self.t_newest = max(self.t_newest, t_rec)
         self._t_arrival = time.perf_counter() if t_arrival is None else t_arrival
         if self.t_first_arrival is None:
             self.t_first_arrival = self._t_arrival
@@ -307,7 +321,6 @@ class LiveEstimator:
         if self.smoothed_nav is not None:
             self.smoothed_nav.close()
         causal = stats.pop("causal")
-        from fusion.graph.run import latency_stats, std_table
         traj = pr.trajectory(causal, dict(estimator="fixed_lag" if self.lag else "isam2", stats=stats,
                                           source=self.source))
         stats["latency"] = latency_stats(stats.get("update_ms", ()))
@@ -320,8 +333,6 @@ class LiveEstimator:
     def _clock(self, t):
         """Record times on the estimator's clock (GPS seconds of the first record's week for
         Unix ``time_usec``, as :func:`fusion.io.mavlink.flight_from_arrays`)."""
-        from fusion.io import _logutil as U
-        from fusion.io.mavlink import UNIX_2001
         t = np.asarray(t, float)
         if self.week0 is None:
             self.week0 = int(U.utc_to_gps(t[:1])[0][0]) if t[0] > UNIX_2001 else 0
@@ -349,12 +360,6 @@ class LiveEstimator:
     def _start(self):
         """The set-up on the buffer, then the problem up to its last certain keyframe."""
         import dataclasses
-        from fusion import gnssprep
-        from fusion.graph.online import OnlineEstimator
-        from fusion.graph.smoother import GraphProblem
-        from fusion.io.mavlink import UNKNOWN_VD_STD, flight_from_arrays
-        from fusion.pipeline import setup_log
-        from fusion.standstill import StandstillOptions, thresholds
         rows = self._imu.rows
         fl = flight_from_arrays((rows[:, 0], rows[:, 1:4], rows[:, 4:7]), self._gps.rows.copy(), self.source)
         fl.meta.update(self.meta)
@@ -418,7 +423,6 @@ class LiveEstimator:
     def _flight_now(self) -> Flight:
         """The records received so far as a :class:`~fusion.types.Flight` (copies), on the
         estimator's clock, as the set-up takes them."""
-        from fusion.io.mavlink import flight_from_arrays
         rows = self._imu.rows
         fl = flight_from_arrays((rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy()), self._gps.rows.copy(),
                                 self.source)
@@ -511,8 +515,18 @@ class LiveEstimator:
         else:
             vel = self._retime_velocity(rows[:, 0], rows[:, 7:10])
         g = GnssData(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4:7], vel, vs)
-        from fusion.graph.growth import concat_gnss
-        self._g_prep = concat_gnss(self._g_prep, g)
+        g0 = self._g_prep
+        if g0 is None or not len(g0):
+            self._g_prep = g
+            return
+        # appended in place (doubling buffers: no copy of every fix so far per fix; the views
+        # handed out before stay valid), the same rows concat_gnss gives
+        for name in ("t", "lat", "lon", "h", "pos_std", "vel_n", "vel_std"):
+            a, b = getattr(g0, name), getattr(g, name)
+            if a is None or b is None:
+                setattr(g0, name, None)
+            else:
+                append_rows(g0, name, b)
 
     def _retime_velocity(self, t, v):
         """The fixes' velocities (valid ``d = vel_latency - latency`` s before their fix times
@@ -531,13 +545,14 @@ class LiveEstimator:
         out[ok] = out[ok] + d * (out[ok] - vp[ok]) / dt[ok, None]
         return out
 
-    def _certain(self, t_last: float) -> np.ndarray:
-        """The keyframe times after ``t_last`` that are final with the data received."""
-        from fusion.graph.growth import certain_keyframes
-        t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
+    def _certain(self, t_last: float, t_gnss_known: float | None = None) -> np.ndarray:
+        """The keyframe times after ``t_last`` that are final with the data received
+        (``t_gnss_known``: the GNSS data time known, if computed already)."""
+        if t_gnss_known is None:
+            t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
         t_imu = float(self._tc.rows[-1, 0])
         g = self._g_prep
-        gt = None if g is None else g.t[g.t > t_last]
+        gt = None if g is None else g.t[int(np.searchsorted(g.t, t_last, side="right")):]   # sorted
         kf = certain_keyframes(t_last, min(t_gnss_known, t_imu + self.options.keyframe_dt), gt,
                                self.options.keyframe_dt)
         return kf[kf <= t_imu]
@@ -555,7 +570,7 @@ class LiveEstimator:
         t_gnss_known = self._clock(np.array([self.t_newest]))[0] - self.latency
         if t_gnss_known < wait + 1e-3:
             return
-        kf = self._certain(t_last)
+        kf = self._certain(t_last, t_gnss_known)
         if len(kf):
             self._extend(float(kf[-1]))
 
@@ -568,9 +583,9 @@ class LiveEstimator:
         imu = self._imu_slice(i0, min(i1, len(tc)))
         g = self._g_prep
         gnew = None
-        if g is not None:
-            sel = (g.t > t_last) & (g.t <= t_end)
-            gnew = g.select(sel) if sel.any() else None
+        if g is not None:       # the fixes in (t_last, t_end] (their times increase)
+            j0, j1 = np.searchsorted(g.t, [t_last, t_end], side="right")
+            gnew = g.select(slice(int(j0), int(j1))) if j1 > j0 else None
         t = time.perf_counter()
         pr.extend(imu, t_end, gnew, i0, self._zupt_candidates)
         self._t_extend = time.perf_counter() - t
@@ -591,7 +606,6 @@ class LiveEstimator:
         """Causal zero-velocity candidates at keyframe times ``kf_t``: the trailing-window
         still detector at the sample ending there, and no GNSS fix in the last
         :data:`ZUPT_SLACK` seconds."""
-        from fusion.standstill import _moving_variance_flags
         kf_t = np.asarray(kf_t, float)
         tc = self._tc.rows[:, 0]
         w = self._still_w
@@ -618,22 +632,31 @@ class LiveEstimator:
         out = []
         while on.k < last:
             t = time.perf_counter()
-            k = on.step()
+            k = on.solve()              # the estimate of keyframe k ...
             t1 = time.perf_counter()
             rec = self.record(k)
-            #: per keyframe: [extend that made it, step, record, from the packet's arrival to
-            #: its feed (reading, decoding, the jitter buffer), feed to the step] [s]
-            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
-            self.timing.append((self._t_extend, t1 - t, time.perf_counter() - t1, self._t_feed - t_arr,
-                                t - self._t_feed - self._t_extend))
-            self._t_extend = 0.0
-            out.append(rec)
-            if self.emit is not None:
+            t2 = time.perf_counter()
+            if self.emit is not None:   # ... out first,
                 self.emit(rec)
             else:
                 self.records.append(rec)
+            self.events.append(("line", k))
+            # then what the next packet does not wait for: the step's rest (the fixed lag's
+            # hold test and the read-back of the keyframes leaving the window), the smoothed
+            # output of those that left, the bookkeeping
+            t3 = time.perf_counter()
+            on.settle()
+            self.events.append(("settle", k))
             if self.lag is not None:
                 self._smoothed_out()
+            #: per keyframe: [extend that made it, solve, record, from the packet's arrival to
+            #: its feed (reading, decoding, the jitter buffer), feed to the solve, after the
+            #: line (settle, smoothed output)] [s]
+            t_arr = self._t_arrival if self._t_arrival is not None else self._t_feed
+            self.timing.append((self._t_extend, t1 - t, t2 - t1, self._t_feed - t_arr,
+                                t - self._t_feed - self._t_extend, time.perf_counter() - t3))
+            self._t_extend = 0.0
+            out.append(rec)
         return out
 
     def _smoothed_out(self, final: bool = False):
@@ -642,6 +665,7 @@ class LiveEstimator:
         ``smoothed_nav``. Called after the causal line is out."""
         on, pr = self.online, self.problem
         left = on.pop_left()
+        self.events.extend(("smoothed", j) for j in left)
         if self.emit_smoothed is not None:
             for j in left:
                 self.emit_smoothed(self.smoothed_record(j))
@@ -661,7 +685,6 @@ class LiveEstimator:
         from the smoother's marginals right after the update); ``gnss`` (a fix at this
         keyframe), ``update_ms`` (the smoother update), ``latency_ms`` (arrival of the
         packet that completed the keyframe to this record)."""
-        pr = self.problem
         rec, R_ne, R_nb = self._state(self.online.causal, k)
         rec["update_ms"] = 1e3 * float(self.online.t_update[-1])
         if self.sigmas:
@@ -688,7 +711,6 @@ class LiveEstimator:
     def _state(self, st, k: int):
         """Keyframe ``k`` of ``st`` (:class:`~fusion.graph.smoother.KeyframeStates`): the
         record's state fields, ``R_ne``, ``R_nb``."""
-        from fusion.attitude import dcm_to_euler
         pr = self.problem
         lat, lon, h = earth.ecef_to_geodetic(st.p_e[k])
         R_ne = earth.rot_ne(lat, lon)
@@ -712,7 +734,6 @@ class NavAppender:
         self.rows = 0
 
     def append(self, traj):
-        from fusion.io.navfile import nav_text
         text = nav_text(traj, self.path, self.rows)
         if self.fh is None:
             from pathlib import Path
