@@ -30,8 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion import gnssprep
 from fusion.errors import InputError
-from fusion.io.mavlink import UNKNOWN_VD_STD, MavlinkDecoder
+from fusion.io.detect import read_log
+from fusion.io.mavlink import UNKNOWN_VD_STD, MavlinkDecoder, connection_string
+from fusion.io.textparse import atomic_write
 
 RCVBUF = 4 << 20            #: receive buffer asked for the UDP socket [bytes] (kernel-capped)
 
@@ -175,7 +178,6 @@ def _udp_socket(url: str):
     with a large receive buffer; returns ``(connection, socket)``."""
     from pymavlink import mavutil
 
-    from fusion.io.mavlink import connection_string
     if url.startswith("udpout:") or url.startswith("tcp"):
         raise InputError(f"--source {url!r}: listen with udp://HOST:PORT or udpin:HOST:PORT")
     conn = mavutil.mavlink_connection(connection_string(url, listen=True))
@@ -393,7 +395,6 @@ def run_lines(url: str, live, idle_timeout: float | None = None, ready=None):
 
 def write_tlog(path, datagrams):
     """The received datagrams as a ``.tlog`` (atomic)."""
-    from fusion.io.textparse import atomic_write
     with atomic_write(path) as fh:
         fh.write(b"".join(struct.pack(">Q", s) + d for s, d in datagrams))
 
@@ -445,8 +446,6 @@ def run_source(url: str, live, idle_timeout: float | None = None, tlog=None, rea
     if Path(url).exists():
         # any other log: its records in time order through the live estimator (the causal
         # set-up and growth of a live run); stated receiver delays removed first
-        from fusion import gnssprep
-        from fusion.io.detect import read_log
         fl = read_log(url)
         if fl.gnss is not None and len(fl.gnss):
             fl.gnss, _ = gnssprep.undelay(fl.gnss, fl.meta)

@@ -136,7 +136,7 @@ DEFERRED = {
     "fusion/api.py": 3,
     # left in modules other developers changed in the same session (issue 10: to move up there)
     "fusion/graph/growth.py": 1, "fusion/graph/marginals.py": 5, "fusion/graph/online.py": 2,
-    "fusion/graph/smoother.py": 6, "fusion/live_sources.py": 4, "fusion/precompile.py": 1,
+    "fusion/graph/smoother.py": 6, "fusion/precompile.py": 1,
 }
 
 
