@@ -52,6 +52,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
 import sys
 import time
 import warnings
@@ -482,6 +483,110 @@ def residual_shift(traj, seen, lever, shifts=np.arange(-0.3, 0.3001, 0.01)) -> f
 
 
 # --- the job ----------------------------------------------------------------------------
+#: estimators worth a process of their own: each a long sequential pass (the fixed lag's GTSAM
+#: updates are half of the README's main job), while the others share the parent
+FORKED = ("fixed_lag", "isam2")
+
+
+def _estimate_row(name, job, shift, cache=None):
+    """Run and score one estimator: ``(row, residual shift or None, estimate or None)``."""
+    fl, plan, cfg, lag = job["fl"], job["plan"], job["cfg"], job["lag"]
+    t = time.perf_counter()
+    shared = cache is not None and name in ("ekf", "rts") and any(k[0] == "ekf" for k in cache)
+    traj = _run_estimator(name, fl, plan["init"], cfg, lag=lag, cache=cache)
+    wall = None if shared else time.perf_counter() - t
+    s = score(traj, fl.gnss, job["held"], plan, cfg.antlever)
+    label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
+    sm_meta = traj.meta.get("smoother") if name == "rts" else None
+    if sm_meta and sm_meta.get("iterations"):
+        label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
+    row = dict(name=name, label=label, wall_s=wall, **s)
+    if sm_meta:
+        row["smoother"] = {k: v for k, v in sm_meta.items() if k != "history"}
+    rs = residual_shift(traj, fl.gnss, cfg.antlever) if shift else None
+    return row, rs, (traj if job["keep"] else None)
+
+
+def _forked_names(estimators, workers):
+    """The estimators of :data:`FORKED` to run in child processes: none on one core, on a
+    platform without ``fork`` or when nothing else is left for this process to run."""
+    if workers is None:
+        try:
+            workers = min(2, len(os.sched_getaffinity(0)))
+        except AttributeError:                       # pragma: no cover - not Linux
+            workers = min(2, os.cpu_count() or 1)
+    if workers < 2 or not sys.platform.startswith("linux"):
+        return []
+    names = [e for e in estimators if e in FORKED]
+    return names[:max(0, min(workers - 1, len(estimators) - 1))]
+
+
+class _Forked:
+    """``fn(*args)`` started in a forked child process (it inherits the prepared flight: nothing
+    is copied to it). :meth:`result` waits for its pickled result; ``None`` if the child
+    failed in any way (the caller then runs ``fn`` itself, so that an error is raised where
+    it happens, with its own type and traceback)."""
+
+    def __init__(self, fn, *args):
+        import multiprocessing as mp
+        ctx = mp.get_context("fork")
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=self._child, args=(send, fn, args), daemon=True)
+        self._proc.start()
+        send.close()
+
+    @staticmethod
+    def _child(send, fn, args):
+        try:
+            send.send(fn(*args))
+        except BaseException:                        # noqa: BLE001 - the parent reruns it
+            pass
+        send.close()
+
+    def result(self):
+        """The child's result, or ``None`` if it failed."""
+        try:
+            return self._recv.recv()
+        except EOFError:
+            return None
+        finally:
+            self._recv.close()
+            self._proc.join()
+
+    def cancel(self):
+        """Stop the child (the parent failed first)."""
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self._recv.close()
+
+
+def _estimate_all(items, forked, job, shift_of, cache, figure, rows, kept, say):
+    """Run (or collect from :class:`_Forked`) and score each estimator in order, printing
+    its line; fills ``rows``, ``kept`` and the plan's residual shift."""
+    n = len(items)
+    for i, name in enumerate(items):
+        out = None
+        if name in forked:
+            if figure:                           # matplotlib loads while the child works
+                from fusion import plots  # noqa: F401
+            out = forked.pop(name).result()
+        if out is None:
+            out = _estimate_row(name, job, name == shift_of, cache)
+        row, rs, traj = out
+        if rs is not None:
+            job["plan"]["residual_shift"] = dict(estimator=name, value=rs)
+        rows.append(row)
+        if job["keep"]:
+            kept[name] = traj
+        wall = row["wall_s"]
+        say(f"  [{i + 1}/{n}] {row['label']:26s} in-outage max {_f(row['max_horizontal']['mean'])} / "
+            f"{_f(row['max_horizontal']['max'])} m, end {_f(row['final_horizontal']['mean'])} / "
+            f"{_f(row['final_horizontal']['max'])} m, seen RMS {_f(row['seen_rms'])} m ("
+            + ("one EKF pass with the other" if wall is None else f"{wall:.1f} s") + ")")
+        del traj
+
+
 def _progress(items, quiet):
     if quiet or not sys.stderr.isatty():
         return items
@@ -494,7 +599,7 @@ def _progress(items, quiet):
 
 def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade: str = "consumer",
              overrides: dict | None = None, lag: float = 10.0, quiet: bool = False, figure: bool = True,
-             keep_estimates: bool = False) -> dict:
+             keep_estimates: bool = False, workers: int | None = None) -> dict:
     """Withhold GNSS in outages, run ``estimators`` and score them on the withheld fixes.
 
     Parameters
@@ -508,6 +613,9 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
     keep_estimates : also return the estimates (``summary["estimates"]``: name ->
         Trajectory) and the withheld fixes (``summary["withheld"]``, GnssData, latency applied);
         not written to the JSON.
+    workers : processes the estimators share (default: the cores this process may use, at
+        most 2); with 2 or more, the online graphs (:data:`FORKED`) each run in a forked child
+        beside the others (same inputs, same code: the same numbers); 1 runs everything here.
 
     Returns the summary dict written to ``validate.json``.
     """
@@ -526,33 +634,19 @@ def validate(source, out_dir, outage=None, estimators=DEFAULT_ESTIMATORS, grade:
         f"{len(held)} of {len(held) + len(fl.gnss)} fixes withheld; latency {lat['value']:.3f} s ({lat['method']}"
         + (f"; none found: {lat['why_none']}" if lat.get("why_none") else "") + ")")
     rows, cache, kept = [], {}, {}
+    shift_of = "batch" if "batch" in estimators else estimators[0]
+    job = dict(fl=fl, held=held, plan=plan, cfg=cfg, lag=lag, keep=keep_estimates)
+    forked = {name: _Forked(_estimate_row, name, job, name == shift_of)
+              for name in _forked_names(estimators, workers)}
     items = _progress(estimators, quiet)
     if items is not estimators and not quiet:          # a tqdm bar: print above it
         from tqdm import tqdm
         say = lambda m: tqdm.write(m, file=sys.stderr)  # noqa: E731
-    for i, name in enumerate(items):
-        t = time.perf_counter()
-        shared = name in ("ekf", "rts") and any(k[0] == "ekf" for k in cache)
-        traj = _run_estimator(name, fl, plan["init"], cfg, lag=lag, cache=cache)
-        wall = None if shared else time.perf_counter() - t
-        s = score(traj, fl.gnss, held, plan, cfg.antlever)
-        label = ESTIMATORS[name] if name != "fixed_lag" else f"fixed lag {lag:g} s (causal)"
-        sm_meta = traj.meta.get("smoother") if name == "rts" else None
-        if sm_meta and sm_meta.get("iterations"):
-            label = f"EKF + iterated smoother ({sm_meta['iterations']} it.)"
-        row = dict(name=name, label=label, wall_s=wall, **s)
-        if sm_meta:
-            row["smoother"] = {k: v for k, v in sm_meta.items() if k != "history"}
-        if name == "batch" or (i == 0 and "batch" not in estimators):
-            plan["residual_shift"] = dict(estimator=name, value=residual_shift(traj, fl.gnss, cfg.antlever))
-        rows.append(row)
-        if keep_estimates:
-            kept[name] = traj
-        say(f"  [{i + 1}/{len(estimators)}] {label:26s} in-outage max {_f(s['max_horizontal']['mean'])} / "
-            f"{_f(s['max_horizontal']['max'])} m, end {_f(s['final_horizontal']['mean'])} / "
-            f"{_f(s['final_horizontal']['max'])} m, seen RMS {_f(s['seen_rms'])} m ("
-            + ("one EKF pass with the other" if wall is None else f"{wall:.1f} s") + ")")
-        del traj
+    try:
+        _estimate_all(items, forked, job, shift_of, cache, figure, rows, kept, say)
+    finally:
+        for f in forked.values():
+            f.cancel()
     cache.clear()
     summary = dict(
         input=str(source), kind=flight.meta.get("validate_input"), grade=grade if flight.meta.get(

@@ -1,0 +1,60 @@
+"""`fusion validate` runs the online graphs in a forked child beside the other estimators:
+the same inputs and code, so the same numbers to the last bit as everything in one process."""
+import json
+
+import numpy as np
+import pytest
+
+from fusion import validate as V
+from fusion.simulate import write_dataset
+
+OUTAGE = (40.0, 20.0, 60.0)
+
+
+@pytest.fixture(scope="module")
+def car(tmp_path_factory):
+    """A 160 s simulated car drive (consumer IMU, 2 Hz GNSS): two complete outages."""
+    out = tmp_path_factory.mktemp("car")
+    return write_dataset(out, profile="car", grade="consumer", seed=5, duration=160.0, quiet=True,
+                         imu_rate=100.0, gnss_rate=2.0)
+
+
+def _without_wall(summary):
+    s = json.loads(json.dumps(V.jsonable({k: v for k, v in summary.items() if k not in ("estimates", "withheld")})))
+    s.pop("wall_s")
+    for r in s["results"]:
+        r.pop("wall_s")
+    return s
+
+
+def test_forked_fixed_lag_equals_the_one_process_run(car, tmp_path):
+    if not V._forked_names(["rts", "fixed_lag"], 2):
+        pytest.skip("no fork start method on this platform")   # pragma: no cover - Linux runs it
+    kw = dict(outage=OUTAGE, estimators=["fixed_lag", "rts"], quiet=True, figure=False, keep_estimates=True)
+    one = V.validate(car["config"], tmp_path / "one", workers=1, **kw)
+    two = V.validate(car["config"], tmp_path / "two", workers=2, **kw)
+    assert _without_wall(one) == _without_wall(two)
+    # the estimate handed back from the child is the in-process one, bit for bit
+    a, b = one["estimates"]["fixed_lag"], two["estimates"]["fixed_lag"]
+    for k in ("t", "lat", "lon", "h", "vel_n", "euler"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)))
+    # and it scores as a causal estimate should here: the fixed lag no better inside the
+    # outages than the smoother (both see the same fixes; the RTS bridges from both ends)
+    rows = {r["name"]: r for r in two["results"]}
+    assert rows["fixed_lag"]["outages"] == rows["rts"]["outages"] == 2
+    assert rows["rts"]["max_horizontal"]["mean"] < rows["fixed_lag"]["max_horizontal"]["mean"]
+
+
+def test_forked_names_leave_work_for_the_parent():
+    assert V._forked_names(["batch", "rts", "ekf", "fixed_lag"], 1) == []
+    if V._forked_names(["rts", "fixed_lag"], 2):
+        assert V._forked_names(["batch", "rts", "ekf", "fixed_lag"], 2) == ["fixed_lag"]
+        assert V._forked_names(["fixed_lag", "isam2"], 2) == ["fixed_lag"]     # the other runs here
+        assert V._forked_names(["fixed_lag", "isam2", "ekf"], 3) == ["fixed_lag", "isam2"]
+
+
+def test_a_failing_child_is_rerun_here_with_its_own_error():
+    def boom(x):
+        raise ValueError(f"bad {x}")
+    f = V._Forked(boom, 3)
+    assert f.result() is None                       # the caller reruns it and gets ValueError
