@@ -508,14 +508,20 @@ def _estimate_row(name, job, shift, cache=None):
 
 
 def _forked_names(estimators, workers):
-    """The estimators of :data:`FORKED` to run in child processes: none on one core, on a
-    platform without ``fork`` or when nothing else is left for this process to run."""
+    """The estimators of :data:`FORKED` to run in child processes: none on one core, off
+    Linux (``fork`` is the only start method that inherits the prepared flight, and only
+    Linux has it safely), in a process with other threads (a fork copies only the calling
+    one: a Dask worker running ``fusion fleet``) or in a daemonic one; never all of them
+    (this process runs one estimator itself)."""
+    import multiprocessing
+    import threading
     if workers is None:
         try:
             workers = min(2, len(os.sched_getaffinity(0)))
         except AttributeError:                       # pragma: no cover - not Linux
             workers = min(2, os.cpu_count() or 1)
-    if workers < 2 or not sys.platform.startswith("linux"):
+    if (workers < 2 or not sys.platform.startswith("linux") or threading.active_count() > 1
+            or multiprocessing.current_process().daemon):
         return []
     names = [e for e in estimators if e in FORKED]
     return names[:max(0, min(workers - 1, len(estimators) - 1))]

@@ -1,6 +1,8 @@
 """`fusion validate` runs the online graphs in a forked child beside the other estimators:
 the same inputs and code, so the same numbers to the last bit as everything in one process."""
 import json
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -28,8 +30,9 @@ def _without_wall(summary):
 
 
 def test_forked_fixed_lag_equals_the_one_process_run(car, tmp_path):
-    if not V._forked_names(["rts", "fixed_lag"], 2):
-        pytest.skip("no fork start method on this platform")   # pragma: no cover - Linux runs it
+    if not sys.platform.startswith("linux"):
+        pytest.skip("validate forks only on Linux")             # pragma: no cover
+    assert V._forked_names(["rts", "fixed_lag"], 2) == ["fixed_lag"]
     kw = dict(outage=OUTAGE, estimators=["fixed_lag", "rts"], quiet=True, figure=False, keep_estimates=True)
     one = V.validate(car["config"], tmp_path / "one", workers=1, **kw)
     two = V.validate(car["config"], tmp_path / "two", workers=2, **kw)
@@ -45,12 +48,26 @@ def test_forked_fixed_lag_equals_the_one_process_run(car, tmp_path):
     assert rows["rts"]["max_horizontal"]["mean"] < rows["fixed_lag"]["max_horizontal"]["mean"]
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="validate forks only on Linux")
 def test_forked_names_leave_work_for_the_parent():
     assert V._forked_names(["batch", "rts", "ekf", "fixed_lag"], 1) == []
-    if V._forked_names(["rts", "fixed_lag"], 2):
-        assert V._forked_names(["batch", "rts", "ekf", "fixed_lag"], 2) == ["fixed_lag"]
-        assert V._forked_names(["fixed_lag", "isam2"], 2) == ["fixed_lag"]     # the other runs here
-        assert V._forked_names(["fixed_lag", "isam2", "ekf"], 3) == ["fixed_lag", "isam2"]
+    assert V._forked_names(["batch", "rts", "ekf", "fixed_lag"], 2) == ["fixed_lag"]
+    assert V._forked_names(["fixed_lag", "isam2"], 2) == ["fixed_lag"]     # the other runs here
+    assert V._forked_names(["fixed_lag", "isam2", "ekf"], 3) == ["fixed_lag", "isam2"]
+    assert V._forked_names(["batch", "ekf"], 2) == []
+
+
+def test_no_fork_beside_other_threads():
+    """A fork copies only the calling thread: with another one running (a Dask worker in
+    ``fusion fleet``) everything runs in this process."""
+    stop = threading.Event()
+    th = threading.Thread(target=stop.wait)
+    th.start()
+    try:
+        assert V._forked_names(["batch", "fixed_lag"], 2) == []
+    finally:
+        stop.set()
+        th.join()
 
 
 def test_a_failing_child_is_rerun_here_with_its_own_error():
