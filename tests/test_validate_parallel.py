@@ -29,13 +29,18 @@ def _without_wall(summary):
     return s
 
 
-def test_forked_fixed_lag_equals_the_one_process_run(car, tmp_path):
+def test_forked_fixed_lag_equals_the_one_process_run(car, tmp_path, monkeypatch):
     if not sys.platform.startswith("linux"):
         pytest.skip("validate forks only on Linux")             # pragma: no cover
     assert V._forked_names(["rts", "fixed_lag"], 2) == ["fixed_lag"]
     kw = dict(outage=OUTAGE, estimators=["fixed_lag", "rts"], quiet=True, figure=False, keep_estimates=True)
     one = V.validate(car["config"], tmp_path / "one", workers=1, **kw)
+    got = []                                        # what came back from the child, if anything
+    result = V._Forked.result
+    monkeypatch.setattr(V._Forked, "result", lambda self: got.append(result(self)) or got[-1])
     two = V.validate(car["config"], tmp_path / "two", workers=2, **kw)
+    assert len(got) == 1 and got[0] is not None     # the fixed lag ran in the child, not again here
+    assert got[0][0]["name"] == "fixed_lag"
     assert _without_wall(one) == _without_wall(two)
     # the estimate handed back from the child is the in-process one, bit for bit
     a, b = one["estimates"]["fixed_lag"], two["estimates"]["fixed_lag"]
