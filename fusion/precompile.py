@@ -53,14 +53,20 @@ def _run_share(jobs, quiet: bool) -> int:
     """Run ``jobs`` in this process through :func:`fusion.cli.main`."""
     from fusion.cli import main as fusion_main
     for name, args in jobs:
-        t0 = time.process_time()
+        t0 = _cpu()
         rc = fusion_main([*args, "--quiet"])
         if rc:
             print(f"fusion.precompile: `fusion {' '.join(args)}` failed ({rc})", file=sys.stderr)
             return rc
         if not quiet:
-            print(f"precompiled {name:26s} {time.process_time() - t0:6.1f} s CPU", flush=True)
+            print(f"precompiled {name:26s} {_cpu() - t0:6.1f} s CPU", flush=True)
     return 0
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and the children it waited for (validate's forked one)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ru.ru_utime + ru.ru_stime
 
 
 def _cores() -> int:
