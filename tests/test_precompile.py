@@ -61,3 +61,56 @@ print("DONE", flush=True)
                        env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 0 and "DONE" in p.stdout, p.stderr[-3000:]
     assert sum(ln.startswith("COMPILED ") for ln in p.stdout.splitlines()) == 1
+
+
+def _readme_job():
+    """The fusion commands of the README's set-up section (step 1 and step 2), as argv lists."""
+    import re
+    import shlex
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Set-up on a fresh machine", 1)[1].split("\n## ", 1)[0]
+    cmds = []
+    for block in re.findall(r"```\n(.*?)```", section, re.S):
+        for part in block.replace("\n", " ").split("&&"):
+            words = shlex.split(part)
+            if words and words[0] == "fusion":
+                cmds.append(words[1:])
+    return cmds
+
+
+def _without_out(argv):
+    out, skip = [], False
+    for w in argv:
+        if skip:
+            skip = False
+        elif w == "--out":
+            skip = True
+        else:
+            out.append(w)
+    return out
+
+
+def test_the_install_step_runs_the_readmes_main_job():
+    """The shares of fusion.precompile are the README's commands (outputs elsewhere), and
+    together run every estimator of validate's default set: a kernel the job uses is one the
+    install step compiled."""
+    from fusion.precompile import shares, PX4
+    from fusion.validate import DEFAULT_ESTIMATORS
+    readme = _readme_job()
+    assert [c[0] for c in readme] == ["validate", "smooth", "report"]
+    rel = lambda argv: [w.replace(str(ROOT) + "/", "") for w in argv]  # noqa: E731
+    jobs = {name: rel(args) for s in shares(Path("/o")) for name, args in s}
+    est = []
+    for name, args in jobs.items():
+        cmd = args[0]
+        ref = next(c for c in readme if c[0] == cmd)
+        if cmd == "validate":
+            i = args.index("--estimators")
+            est += args[i + 1:]
+            args = args[:i]
+        if cmd == "report":         # the report reads the .nav smooth wrote: the path differs
+            assert args[1].endswith(".nav") and ref[1].endswith(".nav")
+            args, ref = args[2:], ref[2:]
+        assert _without_out(args) == _without_out(ref), name
+    assert sorted(est) == sorted(DEFAULT_ESTIMATORS)
+    assert PX4.exists()
