@@ -507,6 +507,11 @@ def _estimate_row(name, job, shift, cache=None):
     return row, rs, (traj if job["keep"] else None)
 
 
+def _single_threaded() -> bool:
+    import threading
+    return threading.active_count() == 1
+
+
 def _forked_names(estimators, workers):
     """The estimators of :data:`FORKED` to run in child processes: none on one core, off
     Linux (``fork`` is the only start method that inherits the prepared flight, and only
@@ -514,13 +519,12 @@ def _forked_names(estimators, workers):
     one: a Dask worker running ``fusion fleet``) or in a daemonic one; never all of them
     (this process runs one estimator itself)."""
     import multiprocessing
-    import threading
     if workers is None:
         try:
             workers = min(2, len(os.sched_getaffinity(0)))
         except AttributeError:                       # pragma: no cover - not Linux
             workers = min(2, os.cpu_count() or 1)
-    if (workers < 2 or not sys.platform.startswith("linux") or threading.active_count() > 1
+    if (workers < 2 or not sys.platform.startswith("linux") or not _single_threaded()
             or multiprocessing.current_process().daemon):
         return []
     names = [e for e in estimators if e in FORKED]
