@@ -134,6 +134,9 @@ DEFERRED = {
     "fusion/pipeline.py": 4,
     # the same for the API's graph options, and matplotlib's figures of the report and validation
     "fusion/api.py": 3,
+    # fusion.plots is matplotlib (~0.5 s): loaded while the forked fixed lag runs, or only
+    # when validate draws its figure
+    "fusion/validate.py": 2,
     # left in modules other developers changed in the same session (issue 10: to move up there)
     "fusion/graph/growth.py": 1, "fusion/graph/marginals.py": 5, "fusion/graph/online.py": 2,
     "fusion/graph/smoother.py": 6, "fusion/precompile.py": 1,
