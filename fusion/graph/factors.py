@@ -32,7 +32,8 @@ of segment ``k`` (see :func:`effective_bias_between`).
   (:func:`effective_bias_between`), its prior one on ``E_0, S_0``
   (:func:`effective_bias_prior`), both exact ``JacobianFactor`` s held by a
   ``LinearContainerFactor`` (the variables are vector spaces); the scales themselves are a
-  random walk ``BetweenFactorVector`` (:func:`scale_between`).
+  random walk ``BetweenFactorVector`` (:func:`scale_between`), or the EKF's first-order
+  Gauss-Markov process ``S_j = phi S_i + w`` (:func:`scale_gauss_markov`, a linear factor).
 
 :func:`robust` wraps a base noise model in an M-estimator (Huber by default).
 """
@@ -47,7 +48,7 @@ from fusion import earth
 __all__ = ["X", "V", "B", "C", "S", "robust", "ned_cov_to_ecef", "gnss_position_factor", "gnss_velocity_factors",
            "zero_velocity_factor", "standstill_pose_factor", "zero_rate_factor", "zero_rate_attitude_factor", "height_factor", "pose_prior",
            "velocity_prior", "bias_prior", "bias_between", "imu_factor", "weak_prior", "scale_prior", "scale_between",
-           "effective_bias_prior", "effective_bias_between", "linear_factor"]
+           "effective_bias_prior", "effective_bias_between", "linear_factor", "scale_gauss_markov", "gauss_markov_step"]
 
 GNSS_OMEGA = 7.2921151467e-5      # gnss::OMGE in GTSAM's GnssCommon
 GNSS_C = 299792458.0              # gnss::C_LIGHT
@@ -244,6 +245,32 @@ def scale_prior(key_s, scale6, std6):
 def scale_between(key_i, key_j, sigmas6):
     """Scale-factor random walk ``S_j - S_i ~ N(0, diag(sigmas6^2))``."""
     return gtsam.BetweenFactorVector(key_i, key_j, np.zeros(6), _diag_sigmas(sigmas6))
+
+
+def gauss_markov_step(sigma, tau, dt, floor_psd: float = 0.0):
+    """Exact discrete step of the first-order Gauss-Markov process ``x' = -x / tau + eta``
+    (stationary sigma ``sigma``) over ``dt``: ``x_j = phi x_i + w`` with
+    ``phi = exp(-dt / tau)`` and ``var(w) = sigma^2 (1 - phi^2)`` (memo appendix B; the EKF's
+    model, :mod:`fusion.ekf.model`). ``tau`` infinite or <= 0: a random constant
+    (``phi = 1``). The noise variance is floored at ``floor_psd * dt`` (a zero variance would
+    be a hard constraint). Returns ``(phi, std)``, arrays shaped as ``sigma``."""
+    sigma = np.asarray(sigma, float)
+    dt = float(dt)
+    if np.isfinite(tau) and tau > 0:
+        phi = np.full_like(sigma, np.exp(-dt / float(tau)))
+        var = sigma ** 2 * -np.expm1(-2.0 * dt / float(tau))
+    else:
+        phi, var = np.ones_like(sigma), np.zeros_like(sigma)
+    return phi, np.sqrt(np.maximum(var, floor_psd * dt))
+
+
+def scale_gauss_markov(key_i, key_j, phi6, sigmas6):
+    """First-order Gauss-Markov step of the scale errors (:func:`gauss_markov_step`):
+    residual ``(S_j - diag(phi6) S_i) / sigmas6``, an exact ``JacobianFactor`` (vector-space
+    variables) held by a ``LinearContainerFactor`` (:func:`linear_factor`)."""
+    w = 1.0 / np.asarray(sigmas6, float)
+    jac = gtsam.JacobianFactor(key_i, -np.diag(w * np.asarray(phi6, float)), key_j, np.diag(w), _ZERO6, _UNIT6)
+    return linear_factor(jac)
 
 
 _ZERO_VALUES = gtsam.Values()      # zero biases / scales, shared: each factor copies its own keys

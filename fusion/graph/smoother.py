@@ -24,7 +24,8 @@ Scale factors
 -------------
 With ``options.scale_states`` the accelerometer and gyro scale-factor errors (the 21
 states of the EKF, :mod:`fusion.ekf.model`) are variables ``S(m)``, one per
-``options.scale_block`` seconds (piecewise constant, a random walk between blocks;
+``options.scale_block`` seconds (piecewise constant, a random walk or, with ``options.scale_model="gauss_markov"``, the
+EKF's first-order Gauss-Markov step between blocks;
 :meth:`GraphProblem.scale_key`), and the IMU factor's bias ``B(k)`` is the *effective*
 bias ``E_k = b_k + D_k S`` of segment ``k`` (``D_k`` = diag of its mean measured specific
 force and angular rate; :func:`fusion.graph.factors.effective_bias_between`). ``KeyframeStates.bias`` holds ``E``,
@@ -63,6 +64,8 @@ ESTIMATORS = ("batch", "isam2", "fixed_lag")
 SCALE_RW_FLOOR = 1e-18
 #: floor on the initial scale-factor sigma [-] (a zero sigma would be a hard constraint)
 SCALE_STD_FLOOR = 1e-9
+#: the scale-factor processes of ``GraphOptions.scale_model``
+SCALE_MODELS = ("random_walk", "gauss_markov")
 
 
 @dataclass
@@ -140,6 +143,12 @@ class GraphOptions:
     #: one scale variable per block of this length [s] (piecewise constant, the random walk
     #: between blocks: the scales move over hours). <= 0: one per keyframe
     scale_block: float = 60.0
+    #: the scales' process between blocks: "random_walk" (density ``2 sigma^2 / tau``, the
+    #: short-interval limit; the variance grows without bound) or "gauss_markov" (the EKF's
+    #: first-order Gauss-Markov step ``S_j = exp(-dt / tau) S_i + w``,
+    #: ``var(w) = sigma^2 (1 - exp(-2 dt / tau))``: with the prior at ``sigma`` every block's
+    #: scale stays inside its sigma; :func:`~fusion.graph.factors.scale_gauss_markov`)
+    scale_model: str = "random_walk"
     #: barometric heights of the set-up (``flight.heights``) as height factors, one per
     #: keyframe, and the GNSS vertical sigma widened as the EKF's
     #: (:meth:`GraphProblem._height_tables`)
@@ -329,9 +338,13 @@ class GraphProblem:
         std0 = np.r_[np.broadcast_to(np.asarray(_cfg(c, "init_accel_scale_std", n.as_std), float), (3,)),
                      np.broadcast_to(np.asarray(_cfg(c, "init_gyro_scale_std", n.gs_std), float), (3,))]
         self.scale_std0 = np.maximum(std0, SCALE_STD_FLOOR)
-        q = gm_random_walk_psd(np.r_[np.broadcast_to(n.as_std, (3,)), np.broadcast_to(n.gs_std, (3,))],
-                               float(n.corr_time))
+        self.scale_sigma = np.r_[np.broadcast_to(np.asarray(n.as_std, float), (3,)),
+                                 np.broadcast_to(np.asarray(n.gs_std, float), (3,))]
+        self.scale_tau = float(n.corr_time)
+        q = gm_random_walk_psd(self.scale_sigma, self.scale_tau)
         self.scale_psd = np.maximum(q, SCALE_RW_FLOOR)
+        if self.options.scale_model not in SCALE_MODELS:
+            raise ValueError(f"unknown scale_model {self.options.scale_model!r}; choose one of {SCALE_MODELS}")
         D = np.zeros((self.K, 6))
         if self.K > 1:
             D[:-1] = segment_mean_rates(self.stream, self.kf_index, self.pre.T)
@@ -354,6 +367,14 @@ class GraphProblem:
                     pos = max(0.1 * float(np.median(np.min(ps, axis=1))), 1e-4)
             return {"position": pos}
         return th
+
+    def scale_step_factor(self, key_i, key_j, dt: float):
+        """The scales' process from ``key_i`` to ``key_j``, ``dt`` seconds later
+        (``options.scale_model``): random walk or Gauss-Markov step."""
+        if self.options.scale_model == "gauss_markov":
+            phi, std = F.gauss_markov_step(self.scale_sigma, self.scale_tau, dt, SCALE_RW_FLOOR)
+            return F.scale_gauss_markov(key_i, key_j, phi, std)
+        return F.scale_between(key_i, key_j, np.sqrt(self.scale_psd * dt))
 
     def scale_key(self, k: int):
         """The scale variable of keyframe ``k`` (its block's)."""
@@ -552,7 +573,7 @@ class GraphProblem:
                     # random walk from this block's first keyframe to the next one's
                     j0 = int(np.searchsorted(self.scale_of, self.scale_of[s]))
                     dt_blk = max(float(self.kf_t[k] - self.kf_t[j0]), T)
-                    out.append(F.scale_between(ss, sk, np.sqrt(self.scale_psd * dt_blk)))
+                    out.append(self.scale_step_factor(ss, sk, dt_blk))
             else:
                 out.append(F.bias_between(B(s), B(k), self.model.bias_sigmas(T)))
             if self.seg_static[s]:
