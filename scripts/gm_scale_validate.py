@@ -11,7 +11,8 @@ own code (:func:`validate_all.table`).
 Usage::
 
     OPENBLAS_NUM_THREADS=1 python scripts/gm_scale_validate.py --base BASE --out OUT \\
-        [--logs testlog2 f450 ...] [--lengths 20 30] [--set KEY=VALUE ...] [--table-only]
+        [--logs testlog2 f450 ...] [--lengths 20 30] [--set KEY=VALUE ...] [--table-only] [--wait] [--resume]
+        [--estimators batch fixed_lag isam2]
 """
 from __future__ import annotations
 
@@ -51,6 +52,9 @@ def main():
     ap.add_argument("--lengths", nargs="+", type=float, default=[20.0, 30.0])
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--estimators", nargs="+", default=GRAPH, choices=GRAPH)
+    ap.add_argument("--resume", action="store_true", help="skip the runs whose OUT/<log>_<L>s/validate.json exists")
+    ap.add_argument("--wait", action="store_true", help="wait for each base run to appear (a base run under way)")
     a = ap.parse_args()
     out, base = Path(a.out), Path(a.base)
     extra = {}
@@ -66,13 +70,18 @@ def main():
             d = VA.LOGS[key]
             for T0, L, P in VA.settings(key, a.lengths):
                 bj = VA.run_dir(base, key, L) / "validate.json"
+                while a.wait and not bj.is_file():
+                    time.sleep(20)
                 if not bj.is_file():
                     print(f"=== {d['label']} {L:g} s: no base run in {bj.parent}: skipped", flush=True)
                     continue
+                od = VA.run_dir(out, key, L)
+                if a.resume and (od / "validate.json").is_file():
+                    merge(bj, od / "validate.json")
+                    continue
                 t = time.perf_counter()
                 print(f"=== {d['label']}: {L:g} s every {P:g} s from {T0:g} s", flush=True)
-                od = VA.run_dir(out, key, L)
-                validate(d["path"], od, outage=(T0, L, P), estimators=GRAPH, overrides={**d.get("set", {}), **extra})
+                validate(d["path"], od, outage=(T0, L, P), estimators=a.estimators, overrides={**d.get("set", {}), **extra})
                 merge(bj, od / "validate.json")
                 print(f"    [{time.perf_counter() - t:.0f} s]", flush=True)
     tab, fails = VA.table(out, a.logs, a.lengths)

@@ -76,6 +76,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -185,12 +186,14 @@ def run_one(seed: int, grade: str = "tactical", kind: str = "constant", duration
     return out
 
 
-def _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, estimator, robust="huber"):
+def _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, estimator, robust="huber",
+                   graph_options=None):
     """The drive, IMU and initial error of :func:`run_one` as a :class:`GraphProblem` for
     ``estimator`` (default options, no standstill factors and no causal zero velocity, as the
     filter has no ZUPT; scale-factor states when the IMU has scale errors, ``kind``
     ``constant`` / ``preset``, as the filter's); ``robust`` the GNSS factors' M-estimator
-    (``GraphOptions.robust``: the default Huber, or None, the filter's Gaussian update)."""
+    (``GraphOptions.robust``: the default Huber, or None, the filter's Gaussian update);
+    ``graph_options`` further :class:`~fusion.graph.smoother.GraphOptions` fields (``--graph``)."""
     from fusion.graph import smoother as GS
     from fusion.simulate.dataset import flight_config
     model = modelled_errors(grade, kind, tau)
@@ -199,7 +202,8 @@ def _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, esti
     rng = np.random.default_rng([seed, 20240517])
     init = perturbed_initial_state(fl, rng)
     opts = GS.GraphOptions(marginals=False, causal_zupt=False, robust=robust,
-                           scale_states=(kind != "gm") if scale_states is None else scale_states)
+                           scale_states=(kind != "gm") if scale_states is None else scale_states,
+                           **(graph_options or {}))
     return fl, GS.GraphProblem(fl, flight_config(fl), opts, estimator=estimator, init=init)
 
 
@@ -231,7 +235,7 @@ def _graph_nees(fl, problem, est, Px, Pv, duration, stride):
 
 def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
                   outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0, scale_states: bool | None = None,
-                  robust: str | None = "huber", **_) -> dict:
+                  robust: str | None = "huber", graph_options=None, **_) -> dict:
     """The same drive, IMU and initial error as :func:`run_one` (:func:`_graph_problem`),
     through the batch factor graph (:func:`fusion.graph.smoother.solve_batch`). NEES at the
     keyframes on the ``stride`` grid against the keyframe marginals
@@ -240,7 +244,8 @@ def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", du
     from fusion.graph import smoother as GS
     from fusion.graph.marginals import keyframe_blocks
     import gtsam
-    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "batch", robust)
+    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "batch", robust,
+                                 graph_options)
     est = GS.solve_batch(problem, {})
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for k in range(problem.K):                  # the graph as solve_batch built it, at the solution
@@ -254,14 +259,16 @@ def run_graph_one(seed: int, grade: str = "tactical", kind: str = "constant", du
 
 def run_fixed_lag_one(seed: int, grade: str = "tactical", kind: str = "constant", duration: float = 600.0,
                       outages=DEFAULT_OUTAGES, stride: float = 1.0, tau: float = 3600.0,
-                      scale_states: bool | None = None, robust: str | None = "huber", **_) -> dict:
+                      scale_states: bool | None = None, robust: str | None = "huber", graph_options=None,
+                      **_) -> dict:
     """The same drive through the incremental fixed-lag smoother (default 10 s lag), scored
     on its causal output -- each keyframe's estimate right after its own update, what
     ``fusion online`` writes -- against the marginal covariance it had then
     (:class:`fusion.graph.online.OnlineEstimator` with ``record_covariance``). ``resets``:
     the monitor's re-anchorings (none expected)."""
     from fusion.graph.online import OnlineEstimator
-    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "fixed_lag", robust)
+    fl, problem = _graph_problem(seed, grade, kind, duration, outages, tau, scale_states, "fixed_lag", robust,
+                                 graph_options)
     stats: dict = {}
     oe = OnlineEstimator(problem, True, stats, record_covariance=True)
     oe.run()
@@ -397,6 +404,9 @@ def main(argv=None):
     ap.add_argument("--check-ned", action="store_true", help="also compute the NEES from fusion.metrics.nav_errors")
     ap.add_argument("--robust", choices=("huber", "none"), default="huber",
                     help="factor graph: the GNSS factors' M-estimator (default Huber as shipped; none = Gaussian)")
+    ap.add_argument("--graph", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="factor graph: further GraphOptions fields (values as JSON or text), e.g. "
+                         "scale_model=gauss_markov scale_noise=true")
     ap.add_argument("--out", type=Path, default=None, help="folder for nees_vs_time.png")
     ap.add_argument("--estimator", choices=tuple(RUNNERS), default="ekf",
                     help="the reference EKF (forward filter), the batch factor graph (run_graph_one) or the "
@@ -409,7 +419,15 @@ def main(argv=None):
     print(f"fusion {name} NEES Monte Carlo: car {a.duration:g} s, {a.grade} ({a.model}), GNSS 1 Hz, "
           f"outages {outages}, ZUPT/ZARU {'on' if a.zupt else 'off'}"
           + ("" if a.estimator == "ekf" else f", GNSS M-estimator {a.robust}"))
-    graph_kw = {} if a.estimator == "ekf" else dict(robust=None if a.robust == "none" else a.robust)
+    gopt = {}
+    for kv in a.graph:
+        k, _, v = kv.partition("=")
+        try:
+            gopt[k] = json.loads(v)
+        except ValueError:
+            gopt[k] = v
+    graph_kw = {} if a.estimator == "ekf" else dict(robust=None if a.robust == "none" else a.robust,
+                                                    graph_options=gopt)
     s = study(a.runs, a.seed0, decor=a.decor, verbose=True, grade=a.grade, kind=a.model, duration=a.duration,
               outages=outages, **graph_kw, tau=a.tau, options=opts, check_ned=a.check_ned and a.estimator == "ekf",
               runner=RUNNERS[a.estimator])

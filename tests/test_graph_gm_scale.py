@@ -108,3 +108,10 @@ def test_gm_scale_states_recover_injected_scales(scale_drive):
     # observable axes: the predicted sigma shrank well below the prior's
     assert sd[5] < 0.3 * p.scale_std0[5] and sd[0] < 0.5 * p.scale_std0[0], (sd * 1e6, p.scale_std0 * 1e6)
     assert abs(s[5] - truth[5]) < 600e-6, (s * 1e6, truth * 1e6)
+
+
+def test_unknown_scale_model_is_an_option_error(scale_drive):
+    from fusion.errors import OptionError
+    f, c = scale_drive
+    with pytest.raises(OptionError, match="graph.scale_model"):
+        GraphProblem(f, c, GraphOptions(scale_states=True, scale_model="gauss"), "batch")

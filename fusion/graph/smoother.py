@@ -49,6 +49,7 @@ import numpy as np
 
 from fusion import earth
 from fusion.attitude import euler_to_dcm
+from fusion.errors import OptionError
 from fusion.graph import _kernels
 from fusion.graph import factors as F
 from fusion.graph.factors import B, S, V, X
@@ -265,6 +266,8 @@ class GraphProblem:
     def __init__(self, flight, config, options: GraphOptions | None = None, estimator: str = "batch",
                  init=None):
         self.options = opt = options or GraphOptions()
+        if opt.scale_model not in SCALE_MODELS:
+            raise OptionError("graph.scale_model", f"{opt.scale_model!r} is not one of {', '.join(SCALE_MODELS)}")
         self.flight, self.config = flight, config
         imu = flight.imu
         t0 = max(float(_cfg(config, "start_time", imu.t0) or imu.t0), float(imu.t0))
@@ -343,8 +346,6 @@ class GraphProblem:
         self.scale_tau = float(n.corr_time)
         q = gm_random_walk_psd(self.scale_sigma, self.scale_tau)
         self.scale_psd = np.maximum(q, SCALE_RW_FLOOR)
-        if self.options.scale_model not in SCALE_MODELS:
-            raise ValueError(f"unknown scale_model {self.options.scale_model!r}; choose one of {SCALE_MODELS}")
         D = np.zeros((self.K, 6))
         if self.K > 1:
             D[:-1] = segment_mean_rates(self.stream, self.kf_index, self.pre.T)
