@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import validate_all as VA  # noqa: E402
 
 GRAPH = ["batch", "fixed_lag", "isam2"]
+EKF_ROWS = ("rts", "ekf")
 
 
 def merge(base_js: Path, out_js: Path):
@@ -38,7 +39,7 @@ def merge(base_js: Path, out_js: Path):
     o = json.loads(out_js.read_text())
     have = {r["name"]: r for r in o["results"]}
     for r in b["results"]:
-        if r["name"] not in have:
+        if r["name"] in EKF_ROWS:
             have[r["name"]] = r
     o["results"] = [have[n] for n in VA.ESTIMATORS if n in have]
     out_js.write_text(json.dumps(o, indent=1))
