@@ -11,7 +11,7 @@ own code (:func:`validate_all.table`).
 Usage::
 
     OPENBLAS_NUM_THREADS=1 python scripts/gm_scale_validate.py --base BASE --out OUT \\
-        [--logs testlog2 f450 ...] [--lengths 20 30] [--set KEY=VALUE ...] [--table-only] [--wait] [--resume]
+        [--logs testlog2 f450 ...] [--lengths 20 30] [--set KEY=VALUE ...] [--table-only] [--wait] [--resume] [--merge-later]
         [--estimators batch fixed_lag isam2]
 """
 from __future__ import annotations
@@ -55,6 +55,8 @@ def main():
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--estimators", nargs="+", default=GRAPH, choices=GRAPH)
     ap.add_argument("--resume", action="store_true", help="skip the runs whose OUT/<log>_<L>s/validate.json exists")
+    ap.add_argument("--merge-later", action="store_true",
+                    help="run without the base run, then wait for it to merge its EKF rows")
     ap.add_argument("--wait", action="store_true", help="wait for each base run to appear (a base run under way)")
     a = ap.parse_args()
     out, base = Path(a.out), Path(a.base)
@@ -67,24 +69,33 @@ def main():
             extra[k] = v
     if not a.table_only:
         from fusion.validate import validate
+        pending = []      # (base json, run json) to merge
         for key in a.logs:
             d = VA.LOGS[key]
             for T0, L, P in VA.settings(key, a.lengths):
                 bj = VA.run_dir(base, key, L) / "validate.json"
-                while a.wait and not bj.is_file():
+                while a.wait and not a.merge_later and not bj.is_file():
                     time.sleep(20)
-                if not bj.is_file():
+                if not bj.is_file() and not a.merge_later:
                     print(f"=== {d['label']} {L:g} s: no base run in {bj.parent}: skipped", flush=True)
                     continue
                 od = VA.run_dir(out, key, L)
                 if a.resume and (od / "validate.json").is_file():
-                    merge(bj, od / "validate.json")
+                    pending.append((bj, od / "validate.json"))
                     continue
                 t = time.perf_counter()
                 print(f"=== {d['label']}: {L:g} s every {P:g} s from {T0:g} s", flush=True)
                 validate(d["path"], od, outage=(T0, L, P), estimators=a.estimators, overrides={**d.get("set", {}), **extra})
+                if a.merge_later:
+                    pending.append((bj, od / "validate.json"))
+                    print(f"    [{time.perf_counter() - t:.0f} s]", flush=True)
+                    continue
                 merge(bj, od / "validate.json")
                 print(f"    [{time.perf_counter() - t:.0f} s]", flush=True)
+        for bj, oj in pending:
+            while not bj.is_file():
+                time.sleep(20)
+            merge(bj, oj)
     tab, fails = VA.table(out, a.logs, a.lengths)
     print()
     print("Largest horizontal error inside each outage [m], mean / max over the outages "
