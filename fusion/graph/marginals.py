@@ -33,6 +33,7 @@ import numpy as np
 from scipy.linalg.lapack import dgeqrf
 
 from fusion import earth
+from fusion.graph.factors import V, X
 
 log = logging.getLogger(__name__)
 
@@ -187,7 +188,6 @@ def ned_std(est, Px, Pv):
 
 def chain_blocks(graph, values, K: int):
     """The pose (K,6,6) and velocity (K,3,3) marginal covariances of :func:`chain_covariances`."""
-    from fusion.graph.factors import V, X
     covs, where = chain_covariances(graph, values, K)
     Px = np.empty((K, 6, 6))
     Pv = np.empty((K, 3, 3))
@@ -202,7 +202,6 @@ def chain_blocks(graph, values, K: int):
 def keyframe_blocks(problem, graph, values):
     """Pose and velocity marginal covariances of every keyframe: :func:`chain_blocks`, or
     GTSAM's (Cholesky, else QR through a one-shot iSAM2) when the graph is not a chain."""
-    from fusion.graph.factors import V, X
     from fusion.graph.smoother import _is_indeterminant, _isam2_params
     if not problem.scale_states:
         with contextlib.suppress(NotAChain):

@@ -25,6 +25,7 @@ import numpy as np
 from fusion import earth
 from fusion.graph import factors as F
 from fusion.graph.factors import B, V, X
+from fusion.graph.growth import append_rows
 from fusion.graph.preintegration import bias_of
 from fusion.graph.smoother import (GraphProblem, KeyframeStates, _is_indeterminant, _isam2_params, _offending_key,
                                    _read_states, _std_from_marginals)
@@ -99,7 +100,6 @@ class OnlineEstimator:
 
     def grow(self):
         """Make room for the keyframes the problem gained (after ``problem.extend``)."""
-        from fusion.graph.growth import append_rows
         K = self.problem.K
         if self.causal_cov is not None and K > len(self.causal_cov[0]):
             n = K - len(self.causal_cov[0])

@@ -53,8 +53,10 @@ from fusion.errors import OptionError
 from fusion.graph import _kernels
 from fusion.graph import factors as F
 from fusion.graph.factors import B, S, V, X
+from fusion.graph.odometry import add_vehicle_velocity_factors
 from fusion.graph.preintegration import (ImuModel, Preintegrator, bias_of, build_stream, gm_random_walk_psd,
                                          keyframe_times)
+from fusion.standstill import flags_from_intervals, imu_still_intervals
 from fusion.types import Trajectory
 
 log = logging.getLogger(__name__)
@@ -310,7 +312,6 @@ class GraphProblem:
         self.extra_factors: dict = {}
         odo = _cfg(config, "odometer", None)              # odometer / NHC (fusion.graph.odometry)
         if odo is not None and odo.active:
-            from fusion.graph.odometry import add_vehicle_velocity_factors
             add_vehicle_velocity_factors(self, odo)
         self._gnss_tables()
         self._height_tables()
@@ -503,7 +504,6 @@ class GraphProblem:
         """(K,) keyframes that the IMU moving-variance detector (the EKF's thresholds) flags
         as at rest, that are not already standstills, and that have no GNSS epoch within
         ``slack`` [s] (outages): candidates of the online estimators' gated ZUPT."""
-        from fusion.standstill import flags_from_intervals, imu_still_intervals
         imu = self.flight.imu
         if len(imu.t) < 2:
             return np.zeros(self.K, bool)
