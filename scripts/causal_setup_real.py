@@ -18,7 +18,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import sys
 import time
@@ -33,32 +32,9 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 
-def live_run(path, ov, t_ref, pattern, lag, setup, refit):
-    """The live estimator on the log with the outage fixes removed before it sees them."""
-    from fusion import gnssprep
-    from fusion.io.detect import read_log
-    from fusion.live import LiveEstimator
-    from fusion.live_sources import log_meta, run_flight
-    from fusion.metrics import outage_mask
-    fl = read_log(path)
-    fl.gnss, _ = gnssprep.undelay(fl.gnss, fl.meta)
-    t0, L, P = pattern
-    fl.gnss = fl.gnss.select(~outage_mask(fl.gnss.t, t_ref + t0, L, P))
-    if "end_time" in ov:
-        fl = copy.copy(fl)
-        fl.imu = fl.imu.slice(-np.inf, float(ov["end_time"]))
-        fl.gnss = fl.gnss.select(fl.gnss.t <= float(ov["end_time"]))
-    live = LiveEstimator(str(path), lag=lag, setup_seconds=setup, emit=lambda r: None, sigmas=False)
-    live.refit_latency = refit in ("latency", "all", "floor")
-    live.refit_vel_floor = refit in ("all", "floor")
-    live.meta = log_meta(fl)
-    run_flight(fl, live)
-    return live.close(), live
-
-
 def main(argv=None):
     import online_real as R
-    from live_real import _floors
+    from live_real import _floors, live_run
     from fusion import pipeline
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--logs", default="px4,f450,quad106,testlog2,comma")

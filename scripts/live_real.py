@@ -53,8 +53,8 @@ def live_run(path, ov, t_ref, pattern, lag, setup, refit="none"):
         fl.imu = fl.imu.slice(-np.inf, float(ov["end_time"]))
         fl.gnss = fl.gnss.select(fl.gnss.t <= float(ov["end_time"]))
     live = LiveEstimator(str(path), lag=lag, setup_seconds=setup, emit=lambda r: None, sigmas=False)
-    live.refit_latency = refit in ("latency", "all")
-    live.refit_vel_floor = refit == "all"
+    live.refit_latency = refit in ("latency", "all", "floor")     # floor: latency fits gated off
+    live.refit_vel_floor = refit in ("all", "floor")
     live.meta = log_meta(fl)
     run_flight(fl, live)
     return live.close(), live
