@@ -19,6 +19,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 from fusion.graph import marginals as M
 from fusion.graph import smoother as S
+from fusion.graph.isam import isam2_params, std_from_marginals
 from fusion.pipeline import estimate, load
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -53,10 +54,10 @@ def _assert_same(a, b, rtol):
 def test_chain_qr_and_cholesky_marginals_agree():
     problem, est, graph, values = _solved_graph(SAMPLE)
     chol, qr, chain = (_fresh(problem, est) for _ in range(3))
-    S._std_from_marginals(problem, chol, gtsam.Marginals(graph, values).marginalCovariance)
-    isam = gtsam.ISAM2(S._isam2_params(problem.options, threshold=problem.relinearize_threshold()))
+    std_from_marginals(problem, chol, gtsam.Marginals(graph, values).marginalCovariance)
+    isam = gtsam.ISAM2(isam2_params(problem.options, threshold=problem.relinearize_threshold()))
     isam.update(graph, values)
-    S._std_from_marginals(problem, qr, isam.marginalCovariance)
+    std_from_marginals(problem, qr, isam.marginalCovariance)
     M.chain_std(problem, graph, values, chain)
     _assert_same(chol, qr, 1e-5)
     _assert_same(chain, qr, 1e-8)

@@ -214,7 +214,7 @@ def test_causal_zupt_in_outages_only_at_rest():
 def test_relinearize_threshold_per_quantity(perfect_car):
     # a per-quantity threshold becomes GTSAM's per-symbol map and the online run is the
     # same as with the equal single number; unknown quantities are refused
-    from fusion.graph.smoother import relinearize_thresholds
+    from fusion.graph.isam import relinearize_thresholds
     assert relinearize_thresholds(0.02) == 0.02
     assert relinearize_thresholds({"rotation": 1e-3}).size() == 5        # x, v, b, s, c
     with pytest.raises(ValueError, match="unknown relinearize_threshold keys"):

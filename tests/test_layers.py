@@ -137,10 +137,9 @@ DEFERRED = {
     # fusion.plots is matplotlib (~0.5 s): loaded while the forked fixed lag runs, or only
     # when validate draws its figure
     "fusion/validate.py": 2,
-    # the graph package's own cycle: the smoother runs the growth, marginals and online
-    # estimators, which build on its GraphProblem and iSAM2 helpers (to break by moving
-    # those helpers into a module of their own below both)
-    "fusion/graph/growth.py": 1, "fusion/graph/marginals.py": 3, "fusion/graph/smoother.py": 4,
+    # the smoother's entry point runs the online estimator, which builds on its GraphProblem
+    # (to break by moving solve_graph's dispatch into fusion.graph.run)
+    "fusion/graph/smoother.py": 2,
     # fusion.gnss_screen loads scipy.special (~1 s): only when the online estimator gates
     "fusion/graph/online.py": 1,
     # the main job through fusion.cli in a worker process: loaded only when a share runs

@@ -18,7 +18,7 @@ import numpy as np
 
 from fusion import earth
 from fusion.graph import _kernels
-from fusion.graph.preintegration import build_stream, keyframe_times
+from fusion.graph.preintegration import build_stream, keyframe_times, scale_blocks, segment_mean_rates
 from fusion.types import GnssData
 
 
@@ -208,7 +208,6 @@ def _dt_median(pr) -> float:
 def _append_scale(pr, K0):
     """Mean measured rates ``D`` of the new segments (and of the former last keyframe's,
     now complete) and the scale blocks of the new keyframes."""
-    from fusion.graph.smoother import scale_blocks, segment_mean_rates
     D = np.zeros((pr.K, 6))
     D[:K0 - 1] = pr.D[:K0 - 1]
     D[K0 - 1:-1] = segment_mean_rates(pr.stream, pr.kf_index[K0 - 1:], pr.pre.T[K0 - 1:])

@@ -34,6 +34,7 @@ from scipy.linalg.lapack import dgeqrf
 
 from fusion import earth
 from fusion.graph.factors import V, X
+from fusion.graph.isam import is_indeterminant, isam2_params, std_from_marginals
 
 log = logging.getLogger(__name__)
 
@@ -202,7 +203,6 @@ def chain_blocks(graph, values, K: int):
 def keyframe_blocks(problem, graph, values):
     """Pose and velocity marginal covariances of every keyframe: :func:`chain_blocks`, or
     GTSAM's (Cholesky, else QR through a one-shot iSAM2) when the graph is not a chain."""
-    from fusion.graph.smoother import _is_indeterminant, _isam2_params
     if not problem.scale_states:
         with contextlib.suppress(NotAChain):
             return chain_blocks(graph, values, problem.K)
@@ -211,9 +211,9 @@ def keyframe_blocks(problem, graph, values):
     try:                            # GTSAM eliminates lazily: any covariance can throw
         return blocks(gtsam.Marginals(graph, values).marginalCovariance)
     except RuntimeError as err:
-        if not _is_indeterminant(err):
+        if not is_indeterminant(err):
             raise
-    isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
+    isam = gtsam.ISAM2(isam2_params(problem.options, threshold=problem.relinearize_threshold()))
     isam.update(graph, values)
     return blocks(isam.marginalCovariance)
 
@@ -226,17 +226,16 @@ def chain_std(problem, graph, values, est):
 def gtsam_std(problem, graph, values, est, stats):
     """GTSAM's marginals: Cholesky (:class:`gtsam.Marginals`; it eliminates lazily, so the
     first covariance can throw too), else QR through a one-shot iSAM2."""
-    from fusion.graph.smoother import _is_indeterminant, _isam2_params, _std_from_marginals
     if stats.get("linear_solver") != "MULTIFRONTAL_QR":     # the solve needed QR: Cholesky fails here too
         try:
-            return _std_from_marginals(problem, est, gtsam.Marginals(graph, values).marginalCovariance)
+            return std_from_marginals(problem, est, gtsam.Marginals(graph, values).marginalCovariance)
         except RuntimeError as err:
-            if not _is_indeterminant(err):
+            if not is_indeterminant(err):
                 raise
     # tight standstill sigmas or a weakly observed heading defeat Cholesky: QR
-    isam = gtsam.ISAM2(_isam2_params(problem.options, threshold=problem.relinearize_threshold()))
+    isam = gtsam.ISAM2(isam2_params(problem.options, threshold=problem.relinearize_threshold()))
     isam.update(graph, values)
-    _std_from_marginals(problem, est, isam.marginalCovariance)
+    std_from_marginals(problem, est, isam.marginalCovariance)
     stats["marginals_qr"] = True
     return est
 
@@ -260,7 +259,6 @@ def batch_std(problem, graph, values, est, stats, required: bool = False):
     ``stats["t_marginals"]`` the time). When even that fails on an indeterminate system:
     raised if ``required`` (``graph.marginals: true``), else logged, ``est`` left without sigmas
     and the reason in ``stats["marginals_failed"]``."""
-    from fusion.graph.smoother import _is_indeterminant
     t = time.perf_counter()
     try:
         if problem.scale_states:
@@ -272,7 +270,7 @@ def batch_std(problem, graph, values, est, stats, required: bool = False):
         try:
             gtsam_std(problem, graph, values, est, stats)
         except RuntimeError as err:
-            if required or not _is_indeterminant(err):
+            if required or not is_indeterminant(err):
                 raise
             est.pos_std = est.vel_std = est.att_std = None
             stats["marginals_failed"] = str(err).strip().splitlines()[0]

@@ -27,8 +27,8 @@ from fusion.graph import factors as F
 from fusion.graph.factors import B, V, X
 from fusion.graph.growth import append_rows
 from fusion.graph.preintegration import bias_of
-from fusion.graph.smoother import (GraphProblem, KeyframeStates, _is_indeterminant, _isam2_params, _offending_key,
-                                   _read_states, _std_from_marginals)
+from fusion.graph.isam import is_indeterminant, isam2_params, offending_key, std_from_marginals
+from fusion.graph.smoother import GraphProblem, KeyframeStates, _read_states
 from fusion.types import Trajectory
 
 log = logging.getLogger("fusion.graph.smoother")
@@ -74,7 +74,7 @@ class OnlineEstimator:
         self.causal = KeyframeStates.empty(problem.kf_t, scale=sc)
         self.causal_cov = (np.full((problem.K, 6, 6), np.nan), np.full((problem.K, 3, 3), np.nan)) \
             if record_covariance else None
-        self.params = _isam2_params(opt, self.fixed_lag, problem.relinearize_threshold())
+        self.params = isam2_params(opt, self.fixed_lag, problem.relinearize_threshold())
         self.smoother, self.hold = new_smoother(problem, self.params, self.fixed_lag)
         #: the smoother's marginals since its last update (the monitor, the hold and the live
         #: output ask for the same keyframe's: computed once)
@@ -277,7 +277,7 @@ class OnlineEstimator:
             final = self.smoother.calculateEstimate()
             est = _read_states(problem, final, est, range(monitor.first, K))
             if problem.options.marginals and not monitor.resets:
-                _std_from_marginals(problem, est, self.smoother.marginalCovariance)
+                std_from_marginals(problem, est, self.smoother.marginalCovariance)
         t_update = self.t_update
         stats["t_preintegrate"] = self.t_pre
         stats["causal_zupts"] = self.n_zupt
@@ -502,11 +502,11 @@ def _recovering_update(update, retry, linearization_point, values, problem, stat
         update()
         return
     except RuntimeError as err:
-        if not _is_indeterminant(err):
+        if not is_indeterminant(err):
             raise
         err0 = err
     for attempt in range(problem.options.max_recoveries):
-        key = _offending_key(err0)
+        key = offending_key(err0)
         lin = linearization_point()
         src = lin if (key is not None and lin.exists(key)) else values
         if key is None or not src.exists(key):
@@ -519,7 +519,7 @@ def _recovering_update(update, retry, linearization_point, values, problem, stat
             retry(g)
             return
         except RuntimeError as err:
-            if not _is_indeterminant(err):
+            if not is_indeterminant(err):
                 raise
             err0 = err
     raise err0

@@ -418,3 +418,26 @@ class Preintegrator:
     def set_gravity(self, s: int, n_gravity):
         """Re-centre gravity of segment ``s`` (the PIM and its factor follow the params)."""
         self.params[s].n_gravity = np.asarray(n_gravity, float)
+
+
+def segment_mean_rates(st, kf_index, T) -> np.ndarray:
+    """Mean measured specific force and angular rate (dt-weighted) of each segment between
+    the keyframes at stream indices ``kf_index`` (n + 1,), of durations ``T`` (n,): (n, 6)."""
+    i0 = np.asarray(kf_index[:-1], np.int64)
+    a, n = int(i0[0]), int(kf_index[-1])     # the samples of the segments (reduceat sums to the end)
+    T = np.maximum(np.asarray(T, float), 1e-12)[:, None]
+    out = np.empty((len(i0), 6))
+    for j, rate in ((0, st.acc), (3, st.gyr)):
+        out[:, j:j + 3] = np.add.reduceat(rate[a:n] * st.dt[a:n, None], i0 - a, axis=0) / T
+    return out
+
+
+def scale_blocks(kf_t, block: float):
+    """The scale-factor block of each keyframe (one block per ``block`` seconds; 0: one per
+    keyframe) and whether a keyframe is the first of its block."""
+    kf_t = np.asarray(kf_t, float)
+    if float(block) > 0:
+        of = np.floor((kf_t - kf_t[0]) / float(block) + 1e-9).astype(np.int64)
+    else:
+        of = np.arange(len(kf_t), dtype=np.int64)
+    return of, (np.r_[True, np.diff(of) > 0] if len(of) else np.zeros(0, bool))

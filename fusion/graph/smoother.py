@@ -39,7 +39,6 @@ in ``meta["recoveries"]``, and the run goes on.
 from __future__ import annotations
 
 import logging
-import re
 import time
 from types import SimpleNamespace
 from dataclasses import dataclass
@@ -53,9 +52,12 @@ from fusion.errors import OptionError
 from fusion.graph import _kernels
 from fusion.graph import factors as F
 from fusion.graph.factors import B, S, V, X
+from fusion.graph.growth import extend_problem
+from fusion.graph.isam import is_indeterminant, offending_key
+from fusion.graph.marginals import batch_std
 from fusion.graph.odometry import add_vehicle_velocity_factors
 from fusion.graph.preintegration import (ImuModel, Preintegrator, bias_of, build_stream, gm_random_walk_psd,
-                                         keyframe_times)
+                                         keyframe_times, scale_blocks, segment_mean_rates)
 from fusion.standstill import flags_from_intervals, imu_still_intervals
 from fusion.types import Trajectory
 
@@ -218,29 +220,6 @@ class KeyframeStates:
 
     def pose(self, k):
         return gtsam.Pose3(gtsam.Rot3(self.R_eb[k]), self.p_e[k])
-
-
-def segment_mean_rates(st, kf_index, T) -> np.ndarray:
-    """Mean measured specific force and angular rate (dt-weighted) of each segment between
-    the keyframes at stream indices ``kf_index`` (n + 1,), of durations ``T`` (n,): (n, 6)."""
-    i0 = np.asarray(kf_index[:-1], np.int64)
-    a, n = int(i0[0]), int(kf_index[-1])     # the samples of the segments (reduceat sums to the end)
-    T = np.maximum(np.asarray(T, float), 1e-12)[:, None]
-    out = np.empty((len(i0), 6))
-    for j, rate in ((0, st.acc), (3, st.gyr)):
-        out[:, j:j + 3] = np.add.reduceat(rate[a:n] * st.dt[a:n, None], i0 - a, axis=0) / T
-    return out
-
-
-def scale_blocks(kf_t, block: float):
-    """The scale-factor block of each keyframe (one block per ``block`` seconds; 0: one per
-    keyframe) and whether a keyframe is the first of its block."""
-    kf_t = np.asarray(kf_t, float)
-    if float(block) > 0:
-        of = np.floor((kf_t - kf_t[0]) / float(block) + 1e-9).astype(np.int64)
-    else:
-        of = np.arange(len(kf_t), dtype=np.int64)
-    return of, (np.r_[True, np.diff(of) > 0] if len(of) else np.zeros(0, bool))
 
 
 def _cfg(config, name, default=None):
@@ -526,7 +505,6 @@ class GraphProblem:
     def extend(self, imu, t_end: float, gnss=None, src_offset: int = 0, zupt_candidate=None) -> int:
         """Append keyframes up to ``t_end`` (stream pieces, preintegration inputs, GNSS rows):
         :func:`fusion.graph.growth.extend_problem`. Returns the number of keyframes added."""
-        from fusion.graph.growth import extend_problem
         return extend_problem(self, imu, t_end, gnss, src_offset, zupt_candidate)
 
     # --- pieces ------------------------------------------------------------------
@@ -695,47 +673,12 @@ class GraphProblem:
 
 
 # --- recovery from indeterminant systems ---------------------------------------------
-_NEAR = re.compile(r"near variable\s+(\d+)")
-
-
-def _offending_key(err: Exception):
-    m = _NEAR.search(str(err))
-    return int(m.group(1)) if m else None
-
-
-def _is_indeterminant(err: Exception) -> bool:
-    return isinstance(err, RuntimeError) and "ndetermina" in str(err)
-
-
 def _read_states(problem: GraphProblem, values, est: KeyframeStates, ks=None):
     sc = problem.scale_states
     for k in (range(problem.K) if ks is None else ks):
         est.set_from(k, values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k)),
                      values.atVector(problem.scale_key(k)) if sc else None)
     return est
-
-
-def _std_from_marginals(problem, est, cov_of):
-    K = problem.K
-    est.pos_std = np.zeros((K, 3))
-    est.vel_std = np.zeros((K, 3))
-    est.att_std = np.zeros((K, 3))
-    for k in range(K):
-        lat, lon = earth.ecef_to_geodetic(est.p_e[k])[:2]
-        R_ne = earth.rot_ne(lat, lon)
-        R_nb = R_ne @ est.R_eb[k]
-        Px = cov_of(X(k))
-        Pv = cov_of(V(k))
-        est.att_std[k] = np.sqrt(np.diag(R_nb @ Px[:3, :3] @ R_nb.T))
-        est.pos_std[k] = np.sqrt(np.diag(R_nb @ Px[3:, 3:] @ R_nb.T))
-        est.vel_std[k] = np.sqrt(np.diag(R_ne @ Pv @ R_ne.T))
-    if problem.scale_states:
-        blk = {}
-        for k in range(K):
-            key = problem.scale_key(k)
-            if key not in blk:
-                blk[key] = np.sqrt(np.diag(cov_of(key)))
-        est.scale_std = np.array([blk[problem.scale_key(k)] for k in range(K)])
 
 
 # --- batch -------------------------------------------------------------------------
@@ -764,9 +707,9 @@ def _lm(graph, values, problem, stats, method: str = "lm", max_iterations: int |
             stats["iterations"] = stats.get("iterations", 0) + lm.iterations()
             return result
         except RuntimeError as err:
-            if not _is_indeterminant(err) or attempt == opt.max_recoveries:
+            if not is_indeterminant(err) or attempt == opt.max_recoveries:
                 raise
-            key = _offending_key(err)
+            key = offending_key(err)
             name = gtsam.DefaultKeyFormatter(key) if key is not None else "?"
             stats.setdefault("recoveries", []).append(name)
             if method != "lm":
@@ -825,46 +768,11 @@ def solve_batch(problem: GraphProblem, stats: dict) -> KeyframeStates:
     stats["t_solve"] = time.perf_counter() - t
     problem.pre.release_steps()
     if problem.options.marginals is not False:     # None (default) or True: the keyframe sigmas
-        from fusion.graph.marginals import batch_std
         batch_std(problem, graph, result, est, stats, required=problem.options.marginals is True)
     return est
 
 
 # --- online: iSAM2 and fixed lag ---------------------------------------------------------
-_THRESHOLD_KEYS = ("rotation", "position", "velocity", "accel_bias", "gyro_bias", "scale")
-
-
-def relinearize_thresholds(th):
-    """iSAM2's relinearization threshold: a float as it is, a per-quantity dict (see
-    :attr:`GraphOptions.relinearize_threshold`) as GTSAM's per-symbol map (X: rotation then
-    position, V, B: accelerometer then gyro, S: scales, C: clock)."""
-    if isinstance(th, str):
-        raise ValueError(f"relinearize_threshold {th!r}: resolve 'auto' with GraphProblem.relinearize_threshold()")
-    if not isinstance(th, dict):
-        return float(th)
-    bad = set(th) - set(_THRESHOLD_KEYS)
-    if bad:
-        raise ValueError(f"unknown relinearize_threshold keys {sorted(bad)}; use {list(_THRESHOLD_KEYS)}")
-    g = {k: float(th.get(k, 0.01)) for k in _THRESHOLD_KEYS}
-    m = gtsam.ISAM2ThresholdMap()
-    m.insert(("x", np.r_[np.full(3, g["rotation"]), np.full(3, g["position"])]))
-    m.insert(("v", np.full(3, g["velocity"])))
-    m.insert(("b", np.r_[np.full(3, g["accel_bias"]), np.full(3, g["gyro_bias"])]))
-    m.insert(("s", np.full(6, g["scale"])))
-    m.insert(("c", np.full(1, 0.01)))     # the Doppler factors' (fixed) clock-drift scalars
-    return m
-
-
-def _isam2_params(opt: GraphOptions, fixed_lag: bool = False, threshold=None) -> gtsam.ISAM2Params:
-    p = gtsam.ISAM2Params()
-    p.setFactorization("QR")
-    p.setRelinearizeThreshold(relinearize_thresholds(opt.relinearize_threshold if threshold is None else threshold))
-    p.relinearizeSkip = opt.relinearize_skip
-    partial = opt.partial_relinearization_check
-    p.enablePartialRelinearizationCheck = (not fixed_lag) if partial is None else bool(partial)
-    return p
-
-
 # --- entry point -----------------------------------------------------------------------
 def release_heap():
     """Hand freed C++ heap back to the OS (glibc ``malloc_trim``; no-op elsewhere).
