@@ -97,15 +97,7 @@ def main():
                 time.sleep(20)
             merge(bj, oj)
     tab, fails = VA.table(out, a.logs, a.lengths)
-    print()
-    print("Largest horizontal error inside each outage [m], mean / max over the outages "
-          f"(graph overrides {extra}; EKF rows from {base}):")
-    print()
-    print(tab)
-    print()
-    print("Targets that fail:" if fails else "All targets hold.")
-    for f in fails:
-        print("- " + f)
+    VA.print_table(tab, fails, f"graph overrides {extra}; EKF rows from {base}")
 
 
 if __name__ == "__main__":

@@ -177,9 +177,14 @@ def main():
     if a.lag != 10.0:
         HEAD.update(fixed_lag=f"fixed lag {a.lag:g} s", fixed_lag_smoothed=f"fixed lag {a.lag:g} s smoothed")
     tab, fails = table(out, a.logs, a.lengths)
+    print_table(tab, fails, "GNSS withheld, scored on the withheld fixes at the antenna")
+
+
+def print_table(tab: str, fails, what: str) -> None:
+    """Print the table of :func:`table` under its title (``what`` in parentheses) and the
+    targets that fail."""
     print()
-    print("Largest horizontal error inside each outage [m], mean / max over the outages "
-          "(GNSS withheld, scored on the withheld fixes at the antenna):")
+    print(f"Largest horizontal error inside each outage [m], mean / max over the outages ({what}):")
     print()
     print(tab)
     print()
